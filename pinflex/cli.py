@@ -1,0 +1,97 @@
+"""The ``pinflex`` command (DESIGN.md section 5). Every study writes JSON with ``--json PATH``
+and figures with ``--plot PATH``; the JSON keys named by the issues are a stable contract."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _write_json(data: dict, path: str | None) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as f:
+            json.dump(data, f, indent=1)
+
+
+def _cmd_verify_element(args: argparse.Namespace) -> int:
+    from .verify.element import ElementStudyOptions, plot_element_study, run_element_study
+
+    opts = ElementStudyOptions(directions_per_geometry=args.directions, oracle=not args.no_oracle)
+    result = run_element_study(opts, progress=lambda msg: print(f"[verify element] {msg}", file=sys.stderr))
+    data = result.to_json()
+    _write_json(data, args.json)
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_element_study(result, args.plot)
+    summary = data["summary"]
+    print(f"pinflex verify element: {data['n_cases']} cases in {result.wall_s:.1f} s")
+    print("  paper case slopes:", ", ".join(f"N={n}: {s:.3f}" for n, s in data["paper_case"]["slopes"].items()))
+    def fmt(v):
+        if v["min"] is None:
+            return "below round-off"
+        return f"[{v['min']:.3f}, {v['max']:.3f}]" + (f" ({v['below_round_off']} at round-off)" if v["below_round_off"] else "")
+
+    print("  slope ranges over all cases (lead: parity-resolved leading part; plain: raw error)")
+    for q in ("d", "sigma", "d_action", "sigma_action"):
+        for key in (f"{q}_slopes", f"{q}_slopes_plain"):
+            row = summary[key]
+            print(f"  {key:25s} " + "  ".join(f"N={n}: {fmt(v)}" for n, v in row.items()))
+    print(f"  rigid_reference_max_error          {data['rigid_reference_max_error']:.2e}")
+    print(f"  endpoint_identity_max_error        {data['endpoint_identity_max_error']:.2e}")
+    if not args.no_oracle:
+        print(f"  oracle_max_coefficient_difference  {data['oracle_max_coefficient_difference']:.2e} (relative)")
+    if args.json:
+        print(f"  JSON: {args.json}")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    return 0
+
+
+def _cmd_bench_lie(args: argparse.Namespace) -> int:
+    from .bench import LieBenchOptions, bench_lie
+
+    data = bench_lie(LieBenchOptions(n_twists=args.n_twists, n_card_points=args.n_card_points, repeat=args.repeat))
+    _write_json(data, args.json)
+    print(
+        f"pinflex bench lie: speedup_exp {data['speedup_exp']:.1f}x, speedup_log {data['speedup_log']:.1f}x "
+        f"({data['n_twists']} twists vs a loop over pin.exp6/pin.log6); "
+        f"card_build_s {data['card_build_s']:.3f}, card_eval_10k_s {data['card_eval_10k_s']:.3f}"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pinflex", description=__doc__)
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"pinflex {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    verify = sub.add_parser("verify", help="verification studies").add_subparsers(dest="study", required=True)
+    p = verify.add_parser("element", help="relative-log and section-coordinate convergence campaign")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the convergence figure (PNG)")
+    p.add_argument("--directions", type=int, default=4, help="perturbation directions per reference geometry")
+    p.add_argument("--no-oracle", action="store_true", help="skip the coefficient comparison with the oracle")
+    p.set_defaults(func=_cmd_verify_element)
+
+    bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
+    p = bench.add_parser("lie", help="batched exp/log against Pinocchio loops; card build and evaluation")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--n-twists", type=int, default=100_000)
+    p.add_argument("--n-card-points", type=int, default=10_000)
+    p.add_argument("--repeat", type=int, default=3)
+    p.set_defaults(func=_cmd_bench_lie)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

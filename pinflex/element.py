@@ -1,0 +1,520 @@
+"""Element-local SE(3) coordinates: the exact relative log ``d`` and the section coordinate ``sigma``.
+
+Paper Section 3 and Appendix B. An element has reference endpoint poses ``G_a^0, G_b^0`` and
+endpoint perturbations ``q_a, q_b`` (right perturbations, ``G = G^0 Exp(q^)``, eq:endpoint_poses).
+
+Exact maps (batched over leading axes):
+
+* :func:`reference_relative_log` -- ``d0 = Log((G_a^0)^-1 G_b^0)`` (eq:d0)
+* :func:`relative_log` -- ``d = Log[Exp(-q_a) Exp(d0) Exp(q_b)]`` (eq:d_exact), with Jacobians
+* :func:`chart_matrix`, :func:`endpoints_from_chart` -- ``q_b = A0 q_a + r`` (eq:endpoint_relative_chart)
+* :func:`element_strain`, :func:`element_potential` (eq:element_potential) with
+  :func:`average_section_stiffness` (eq:average_section_stiffness)
+* :func:`section_coordinate` -- ``sigma = Log[Exp(-lam d0) Exp(q_a) Exp(lam d)]`` (eq:sigma_exact), its
+  rate ``sigma_,lam`` and Jacobian, and the operators ``E_sigma, D_sigma, Y_sigma`` (eq:sigma_operators)
+
+Finite-order cards (eq:finite_cards): :class:`ElementCard` holds ``d^[N]`` and builds ``sigma^[N]``
+by the reference-anchored construction of the paper, as truncated polynomial maps in
+``z_e = (q_a, r)`` (12 variables, ``q_a`` first). "Degree" is always total degree in the
+endpoint perturbations, never in ``d0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from math import factorial
+from typing import Callable
+
+import numpy as np
+from numpy.polynomial import chebyshev as _cheb
+from scipy.special import bernoulli
+
+from . import lie
+from .poly import Poly, basis, bilinear
+
+__all__ = [
+    "reference_relative_log",
+    "relative_log",
+    "relative_log_jacobians",
+    "chart_matrix",
+    "chart_jacobian",
+    "endpoints_from_chart",
+    "chart_from_endpoints",
+    "average_section_stiffness",
+    "element_strain",
+    "element_potential",
+    "element_potential_gradient",
+    "section_coordinate",
+    "section_coordinate_rate",
+    "section_coordinate_jacobian",
+    "section_operators",
+    "se3_structure_constants",
+    "poly_bracket",
+    "anchored_increment_series",
+    "magnus_terms",
+    "ElementCard",
+    "build_card",
+    "MAX_CARD_DEGREE",
+]
+
+MAX_CARD_DEGREE = 6
+
+
+# --------------------------------------------------------------------------------------------
+# exact relative log
+# --------------------------------------------------------------------------------------------
+
+
+def reference_relative_log(Ga0: np.ndarray, Gb0: np.ndarray) -> np.ndarray:
+    """Finite reference relative log ``d0 = Log((G_a^0)^-1 G_b^0)^v`` (eq:d0).
+
+    Parameters
+    ----------
+    Ga0, Gb0 : ndarray, shape (..., 4, 4)
+        Reference endpoint section poses (m for translations).
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+    """
+    return lie.log(lie.inverse(Ga0) @ np.asarray(Gb0, dtype=float))
+
+
+def relative_log(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Exact current relative log ``d = Log[Exp(-q_a) Exp(d0) Exp(q_b)]^v`` (eq:d_exact).
+
+    Parameters
+    ----------
+    d0 : ndarray, shape (..., 6)
+    qa, qb : ndarray, shape (..., 6)
+        Endpoint perturbations (broadcasting).
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+        ``d``; ``delta d = d - d0``.
+    """
+    return lie.log(lie.exp(-np.asarray(qa)) @ lie.exp(d0) @ lie.exp(qb))
+
+
+def relative_log_jacobians(d0, qa, qb) -> tuple[np.ndarray, np.ndarray]:
+    """Partial derivatives ``(dd/dq_a, dd/dq_b)`` of :func:`relative_log`, each ``(..., 6, 6)``.
+
+    With the right Jacobian ``J_r(x) = dexp_{-x}``:
+    ``dd/dq_b = J_r(d)^-1 J_r(q_b)`` and ``dd/dq_a = -J_r(d)^-1 Ad(Exp(-d)) J_r(q_a)``.
+    """
+    qa = np.asarray(qa, dtype=float)
+    qb = np.asarray(qb, dtype=float)
+    d = relative_log(d0, qa, qb)
+    Jd_inv = lie.dexp_inv(-d)
+    dd_dqb = Jd_inv @ lie.dexp(-qb)
+    dd_dqa = -Jd_inv @ lie.Ad(lie.exp(-d)) @ lie.dexp(-qa)
+    return dd_dqa, dd_dqb
+
+
+# --------------------------------------------------------------------------------------------
+# endpoint-relative chart
+# --------------------------------------------------------------------------------------------
+
+
+def chart_matrix(d0: np.ndarray) -> np.ndarray:
+    """``A0 = Ad(Exp(-d0))`` ``(..., 6, 6)`` of the endpoint-relative chart (eq:endpoint_relative_chart)."""
+    return lie.Ad(lie.exp(-np.asarray(d0, dtype=float)))
+
+
+def endpoints_from_chart(d0, qa, r) -> np.ndarray:
+    """``q_b = A0 q_a + r`` (eq:endpoint_relative_chart); shapes ``(..., 6)``."""
+    return np.einsum("...ij,...j->...i", chart_matrix(d0), qa) + r
+
+
+def chart_from_endpoints(d0, qa, qb) -> np.ndarray:
+    """``r = q_b - A0 q_a`` (eq:endpoint_relative_chart); shapes ``(..., 6)``."""
+    return np.asarray(qb) - np.einsum("...ij,...j->...i", chart_matrix(d0), qa)
+
+
+def chart_jacobian(d0) -> np.ndarray:
+    """``d(q_a, q_b)/d(q_a, r) = [[I, 0], [A0, I]]`` ``(..., 12, 12)``.
+
+    Right-multiply an endpoint Jacobian ``(..., m, 12)`` by it to get the chart Jacobian.
+    """
+    A0 = chart_matrix(d0)
+    out = np.zeros(A0.shape[:-2] + (12, 12))
+    out[..., :6, :6] = np.eye(6)
+    out[..., 6:, 6:] = np.eye(6)
+    out[..., 6:, :6] = A0
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# strain and potential
+# --------------------------------------------------------------------------------------------
+
+
+def average_section_stiffness(
+    stiffness: Callable[[np.ndarray], np.ndarray] | np.ndarray, s_a: float, s_b: float, *, n_gauss: int = 8
+) -> np.ndarray:
+    """Element-average sectional constitutive matrix (eq:average_section_stiffness).
+
+    ``K_bar = 1/L_e int_{s_a}^{s_b} K(s) ds`` by ``n_gauss``-point Gauss-Legendre quadrature.
+
+    Parameters
+    ----------
+    stiffness : callable ``s (n,) -> (n, 6, 6)`` or constant array ``(6, 6)``
+        Sectional stiffness ``K(s)`` (N, N m^2 units by block) in the section frame.
+    s_a, s_b : float
+        Element end coordinates along the beam (m), ``s_b > s_a``.
+
+    Returns
+    -------
+    ndarray, shape (6, 6)
+    """
+    if not s_b > s_a:
+        raise ValueError(f"element must have s_b > s_a, got s_a={s_a}, s_b={s_b}")
+    if not callable(stiffness):
+        K = np.asarray(stiffness, dtype=float)
+        if K.shape != (6, 6):
+            raise ValueError(f"section stiffness must be 6x6, got shape {K.shape}")
+        return K.copy()
+    x, w = np.polynomial.legendre.leggauss(n_gauss)
+    s = 0.5 * (s_a + s_b) + 0.5 * (s_b - s_a) * x
+    K = np.asarray(stiffness(s), dtype=float)
+    if K.shape != (n_gauss, 6, 6):
+        raise ValueError(f"stiffness(s) must return shape ({n_gauss}, 6, 6), got {K.shape}")
+    return 0.5 * np.einsum("i,ijk->jk", w, K)
+
+
+def element_strain(d0, d, length) -> np.ndarray:
+    """Element strain increment ``eps_e = (d - d0) / L_e`` (eq:element_potential), ``(..., 6)``."""
+    if np.any(np.asarray(length) <= 0):
+        raise ValueError(f"element length must be positive, got {length}")
+    return (np.asarray(d) - np.asarray(d0)) / np.asarray(length)[..., None]
+
+
+def element_potential(d0, qa, qb, K_bar, length) -> np.ndarray:
+    """Element strain energy ``U_e = 1/(2 L_e) dd^T K_bar dd`` (eq:element_potential), in J.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+    K_bar : ndarray, shape (..., 6, 6)
+        Averaged section stiffness (eq:average_section_stiffness).
+    length : float or ndarray (...,)
+        Element length ``L_e`` (m).
+    """
+    dd = relative_log(d0, qa, qb) - d0
+    L = np.asarray(length, dtype=float)
+    return 0.5 * np.einsum("...i,...ij,...j->...", dd, K_bar, dd) / L
+
+
+def element_potential_gradient(d0, qa, qb, K_bar, length) -> np.ndarray:
+    """Gradient of :func:`element_potential` with respect to ``(q_a, q_b)``, shape ``(..., 12)``."""
+    dd = relative_log(d0, qa, qb) - d0
+    Ja, Jb = relative_log_jacobians(d0, qa, qb)
+    f = np.einsum("...ij,...j->...i", K_bar, dd) / np.asarray(length, dtype=float)[..., None]
+    return np.concatenate(
+        [np.einsum("...ji,...j->...i", Ja, f), np.einsum("...ji,...j->...i", Jb, f)], axis=-1
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# exact section coordinate
+# --------------------------------------------------------------------------------------------
+
+
+def section_coordinate(d0, qa, qb, lam) -> np.ndarray:
+    """Exact section coordinate ``sigma = Log[Exp(-lam d0) Exp(q_a) Exp(lam d)]`` (eq:sigma_exact).
+
+    ``G_e(lam) = G_e^0(lam) Exp(sigma^)`` with ``G_e^0(lam) = G_a^0 Exp(lam d0)``
+    (eq:reference_interp, eq:current_interp); ``sigma(0) = q_a``, ``sigma(1) = q_b``.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+    lam : float or ndarray (...,)
+        Element coordinate ``(s - s_a)/L_e`` in ``[0, 1]``.
+    """
+    lam = np.asarray(lam, dtype=float)[..., None]
+    d = relative_log(d0, qa, qb)
+    return lie.log(lie.exp(-lam * d0) @ lie.exp(qa) @ lie.exp(lam * d))
+
+
+def section_coordinate_rate(d0, qa, qb, lam) -> np.ndarray:
+    """``sigma_,lam = J_r(sigma)^-1 (d - Ad(Exp(-lam d)) Ad(Exp(-q_a)) d0)``, shape ``(..., 6)``.
+
+    ``sigma_,s = sigma_,lam / L_e`` is the section interpolation derivative of eq:sigma_operators.
+    """
+    lam_ = np.asarray(lam, dtype=float)[..., None]
+    qa = np.asarray(qa, dtype=float)
+    d = relative_log(d0, qa, qb)
+    sigma = lie.log(lie.exp(-lam_ * d0) @ lie.exp(qa) @ lie.exp(lam_ * d))
+    body = d - np.einsum(
+        "...ij,...j->...i", lie.Ad(lie.exp(-lam_ * d)) @ lie.Ad(lie.exp(-qa)), np.broadcast_to(d0, d.shape)
+    )
+    return np.einsum("...ij,...j->...i", lie.dexp_inv(-sigma), body)
+
+
+def section_coordinate_jacobian(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray]:
+    """``(sigma_,q, Y_sigma)`` with respect to ``q = (q_a, q_b)``, each ``(..., 6, 12)``.
+
+    ``Y_sigma = D_sigma sigma_,q`` (eq:sigma_operators) maps endpoint rates to the section body
+    twist relative to the reference interpolation:
+    ``Y_sigma dq = Ad(Exp(-lam d)) J_r(q_a) dq_a + lam J_r(lam d) dd``.
+    """
+    lam_ = np.asarray(lam, dtype=float)[..., None]
+    qa = np.asarray(qa, dtype=float)
+    qb = np.asarray(qb, dtype=float)
+    d = relative_log(d0, qa, qb)
+    sigma = lie.log(lie.exp(-lam_ * d0) @ lie.exp(qa) @ lie.exp(lam_ * d))
+    Ja, Jb = relative_log_jacobians(d0, qa, qb)
+    lam2 = lam_[..., None]
+    Jrl = lam2 * lie.dexp(-lam_ * d)
+    Y_a = lie.Ad(lie.exp(-lam_ * d)) @ lie.dexp(-qa) + Jrl @ Ja
+    Y_b = Jrl @ Jb
+    Y = np.concatenate([Y_a, Y_b], axis=-1)
+    return lie.dexp_inv(-sigma) @ Y, Y
+
+
+def section_operators(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(E_sigma, D_sigma) = (Ad(Exp(-sigma)), dexp_{-sigma})`` (eq:sigma_operators), each ``(..., 6, 6)``."""
+    sigma = np.asarray(sigma, dtype=float)
+    return lie.Ad(lie.exp(-sigma)), lie.dexp(-sigma)
+
+
+# --------------------------------------------------------------------------------------------
+# polynomial Lie algebra
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=None)
+def se3_structure_constants() -> np.ndarray:
+    """``f[c, a, b]`` with ``[x, y]_c = f[c, a, b] x_a y_b`` for :func:`pinflex.lie.bracket`."""
+    E = np.eye(6)
+    f = lie.bracket(E[:, None, :], E[None, :, :])  # (a, b, c)
+    out = np.ascontiguousarray(np.moveaxis(f, -1, 0))
+    out.setflags(write=False)
+    return out
+
+
+def poly_bracket(x: Poly, y: Poly) -> Poly:
+    """se(3) bracket of polynomial twists (value shapes ``(..., 6)``, broadcasting)."""
+    return bilinear(x, y, se3_structure_constants())
+
+
+# --------------------------------------------------------------------------------------------
+# reference-anchored construction
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=None)
+def _chebyshev_nodes(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev-Lobatto nodes on [0, 1] and the spectral matrix of ``f -> int_0^t f``."""
+    j = np.arange(m + 1)
+    x = -np.cos(np.pi * j / m)  # ascending in [-1, 1]
+    t = 0.5 * (x + 1.0)
+    V = _cheb.chebvander(x, m)  # values = V @ coeffs
+    eye = np.eye(m + 1)
+    Vint = np.stack([_cheb.chebval(x, _cheb.chebint(eye[k], lbnd=-1.0)) for k in range(m + 1)], axis=1)
+    Q = 0.5 * Vint @ np.linalg.inv(V)  # dt = dx / 2
+    t.setflags(write=False)
+    Q.setflags(write=False)
+    return t, Q
+
+
+def magnus_terms(anchor: np.ndarray, degree: int, *, nodes: int | None = None) -> list[Poly]:
+    """Interaction-picture Magnus terms ``Omega_1 .. Omega_degree`` of ``chi_R(a, e)`` in ``e``.
+
+    ``chi_R(a, e) = Log[Exp(-a) Exp(a + e)] = sum_k Omega_k`` (eq:chiR) where ``Y(t) =
+    Exp(-t a) Exp(t (a + e))`` solves ``Y' = b_I(t) Y`` with the interaction field
+    ``b_I(t) = Ad(Exp(-t a)) e`` (eq:interaction_field). The Magnus generator
+    ``Omega' = sum_j B_j/j! ad_Omega^j b_I`` is solved degree by degree (eq:magnus1 ``Omega_1 =
+    dexp_{-a} e``, eq:magnus2 and higher) with the time integrals evaluated spectrally on
+    Chebyshev-Lobatto nodes in ``t`` (exact to round-off: the integrands are entire in ``t``).
+    ``Omega_k`` is homogeneous of degree ``k`` in ``e``; the anchor ``a`` is kept exactly.
+
+    Parameters
+    ----------
+    anchor : ndarray, shape (6,)
+        Finite anchor ``a`` (e.g. ``d0`` or ``lam d0``).
+    degree : int
+    nodes : int, optional
+        Number of Chebyshev intervals; default grows with ``degree * |rotation of a|``.
+
+    Returns
+    -------
+    list of Poly on ``basis(6, degree)``, each of shape (6,)
+        ``[Omega_1(1), ..., Omega_degree(1)]``.
+    """
+    a = np.asarray(anchor, dtype=float)
+    theta = float(np.linalg.norm(a[3:]))
+    m = nodes if nodes is not None else int(24 + 4 * np.ceil(degree * (theta + 0.1 * np.linalg.norm(a[:3]))))
+    t, Q = _chebyshev_nodes(m)
+    b = basis(6, degree)
+    # b_I(t_j) = Ad(Exp(-t_j a)) e : shape (nodes, 6)
+    AdT = lie.Ad(lie.exp(-t[:, None] * a[None, :]))
+    A = Poly.linear(b, AdT)
+
+    def integrate(p: Poly) -> Poly:
+        return Poly(b, np.einsum("ij,j...->i...", Q, p.coeffs))
+
+    Bn = bernoulli(degree + 1)
+    Bn[1] = -0.5  # Magnus generator for Y' = A Y uses B_1 = -1/2
+    Omega: list[Poly] = [None, integrate(A)]  # 1-based; values at nodes
+    S: dict[tuple[int, int], Poly] = {}
+    for n in range(2, degree + 1):
+        S[(n, 1)] = poly_bracket(Omega[n - 1], A)
+        for j in range(2, n):
+            acc = None
+            for mm in range(1, n - j + 1):
+                if (n - mm, j - 1) in S:
+                    term = poly_bracket(Omega[mm], S[(n - mm, j - 1)])
+                    acc = term if acc is None else acc + term
+            if acc is not None:
+                S[(n, j)] = acc
+        rate = None
+        for j in range(1, n):
+            if (n, j) in S and Bn[j] != 0.0:
+                term = S[(n, j)] * (float(Bn[j]) / factorial(j))
+                rate = term if rate is None else rate + term
+        Omega.append(integrate(rate))
+    return [Poly(b, om.coeffs[-1]) for om in Omega[1:]]
+
+
+def anchored_increment_series(anchor: np.ndarray, degree: int) -> Poly:
+    """``chi_R(a, e) = Log[Exp(-a) Exp(a + e)]`` through degree ``degree`` in ``e`` (eq:chiR, eq:F_d0).
+
+    With ``a = d0`` this is the exact-reference increment map ``F_{d0}`` (eq:F_d0, eq:F_series):
+    its linear part is ``dexp_{-d0}``. Returns a Poly on ``basis(6, degree)``, shape (6,).
+    """
+    return _sum(magnus_terms(anchor, degree))
+
+
+def _sum(terms):
+    out = terms[0]
+    for t in terms[1:]:
+        out = out + t
+    return out
+
+
+def _series_reversion(F: Poly) -> Poly:
+    """Homogeneous series reversion of ``F(e) = F1 e + F2[e,e] + ...`` (eq:d_reversion1, eq:d_reversionn).
+
+    Returns ``G`` with ``F(G(c)) = c`` through the degree of ``F.basis``: ``G_1 = F1^-1 c`` and
+    ``G_n = -F1^-1 [F(G_1 + .. + G_{n-1}) - c]_n``.
+    """
+    b = F.basis
+    F1 = F.coeffs[:, b.block(1)]
+    if np.linalg.cond(F1) > 1e12:
+        raise ValueError(
+            f"series reversion: the linear part dexp_-d0 of F_d0 is singular (cond {np.linalg.cond(F1):.3e}); "
+            "the reference rotation is at a multiple of 2 pi"
+        )
+    F1inv = np.linalg.inv(F1)
+    c = Poly.variables(b)
+    G = c.transform(F1inv)
+    for n in range(2, b.degree + 1):
+        resid = (F.compose(G) - c).homogeneous(n)
+        G = G - resid.transform(F1inv)
+    return G
+
+
+def _bch_poly(x: Poly, y: Poly, degree: int) -> Poly:
+    return _sum(lie.bch_series(x, y, degree, poly_bracket))
+
+
+@dataclass(frozen=True)
+class ElementCard:
+    """Degree-``N`` reference-anchored card of one element (eq:finite_cards).
+
+    Attributes
+    ----------
+    d0 : ndarray, shape (6,)
+        Finite reference relative log (eq:d0), kept exactly.
+    degree : int
+        Total degree ``N`` in ``z_e = (q_a, r)``.
+    delta_d : Poly
+        ``Pi_{<=N} delta d(z_e)`` on ``basis(12, N)``, shape (6,); ``d^[N] = d0 + delta_d``.
+    chi : Poly
+        ``chi(q_a, r) = Log[Exp(-A0 q_a) Exp(A0 q_a + r)]`` (eq:chi_d), truncated.
+    increment : Poly
+        ``F_{d0}(e)`` on ``basis(6, N)`` (eq:F_series).
+    reversion : Poly
+        ``F_{d0}^{-1}(c)`` on ``basis(6, N)`` (eq:d_reversion1, eq:d_reversionn).
+
+    Use :func:`build_card` to construct, :meth:`sigma` for section cards.
+    """
+
+    d0: np.ndarray
+    degree: int
+    delta_d: Poly
+    chi: Poly
+    increment: Poly
+    reversion: Poly
+    _sigma_cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def basis(self):
+        return self.delta_d.basis
+
+    @property
+    def chart(self) -> np.ndarray:
+        """``A0 = Ad(Exp(-d0))`` (eq:endpoint_relative_chart)."""
+        return chart_matrix(self.d0)
+
+    def d(self, z: np.ndarray) -> np.ndarray:
+        """``d^[N](z) = d0 + delta_d(z)`` at points ``z`` ``(..., 12)``; returns ``(..., 6)``."""
+        return self.d0 + self.delta_d(z)
+
+    def sigma(self, lam: float) -> Poly:
+        """Section card ``sigma^[N](lam)`` (eq:finite_cards) on ``basis(12, N)``, shape (6,).
+
+        ``sigma = BCH(q_hat_a, chi_R(lam d0, lam delta_d))`` (eq:sigma_bch, eq:sigma_app_exact) with
+        ``q_hat_a = Ad(Exp(-lam d0)) q_a`` (eq:anchored_defs), ``chi_R`` from the Magnus terms
+        with anchor ``lam d0`` composed with the card ``lam delta_d``, and the small-small BCH
+        projected at total degree ``N`` in ``(q_a, r)`` (eq:sigma_degree2 for ``N = 2``).
+        """
+        lam = float(lam)
+        if lam not in self._sigma_cache:
+            a = lam * self.d0
+            z = Poly.variables(self.basis)
+            qhat = z[:6].transform(lie.Ad(lie.exp(-a)))
+            chiR = anchored_increment_series(a, self.degree).compose(self.delta_d * lam)
+            self._sigma_cache[lam] = _bch_poly(qhat, chiR, self.degree)
+        return self._sigma_cache[lam]
+
+
+def build_card(d0: np.ndarray, degree: int) -> ElementCard:
+    """Build the degree-``degree`` card of an element with reference relative log ``d0``.
+
+    The reference-anchored construction (Appendix B): ``chi(q_a, r)`` by the small-small BCH of
+    ``-A0 q_a`` and ``A0 q_a + r`` (eq:chi_d); ``F_{d0}`` from the interaction-picture Magnus
+    terms with the finite anchor ``d0`` (eq:F_d0, eq:F_series); homogeneous series reversion
+    of ``F_{d0}`` (eq:d_reversion1, eq:d_reversionn) in the increment variable, composed with
+    ``chi`` and projected by ``Pi_{<=N}`` in ``(q_a, r)`` (eq:finite_cards).
+
+    Parameters
+    ----------
+    d0 : array_like, shape (6,)
+        Reference relative log; its rotation angle must be below pi (valid log chart).
+    degree : int
+        ``1 <= degree <= MAX_CARD_DEGREE``.
+    """
+    d0 = np.array(d0, dtype=float).reshape(-1)
+    if d0.shape != (6,) or not np.all(np.isfinite(d0)):
+        raise ValueError(f"d0 must be a finite 6-vector, got {d0!r}")
+    if not (1 <= int(degree) <= MAX_CARD_DEGREE):
+        raise ValueError(f"card degree must be in 1..{MAX_CARD_DEGREE}, got {degree}")
+    if np.linalg.norm(d0[3:]) >= np.pi:
+        raise ValueError(
+            f"d0 rotation angle {np.linalg.norm(d0[3:]):.6f} rad is not below pi: outside the principal log chart"
+        )
+    degree = int(degree)
+    b = basis(12, degree)
+    z = Poly.variables(b)
+    x = z[:6].transform(chart_matrix(d0))
+    chi = _bch_poly(-x, x + z[6:], degree)
+    F = anchored_increment_series(d0, degree)
+    G = _series_reversion(F)
+    delta_d = G.compose(chi)
+    d0.setflags(write=False)
+    return ElementCard(d0=d0, degree=degree, delta_d=delta_d, chi=chi, increment=F, reversion=G)

@@ -1,0 +1,552 @@
+"""SE(3) and se(3) toolkit, batched over leading axes.
+
+Conventions (stated once, asserted in ``tests/test_lie.py``; see DESIGN.md section 1):
+
+* A twist is ``x = [v; w]`` with the linear part first, exactly Pinocchio's ``Motion``.
+* ``hat(x) = [[w^, v], [0, 0]]`` (4x4), ``vee`` is its inverse.
+* Perturbations are right (body) perturbations, ``G = G0 Exp(q^)``.
+* ``Ad(H)`` is the 6x6 adjoint, ``V_A = Ad(H_AB) V_B`` (eq:pairing); it equals Pinocchio's ``SE3.action``.
+* ``ad(x)`` is the algebra adjoint, ``ad(x) y = [x, y]``; it equals Pinocchio's ``Motion(x).action``.
+* ``coad(x) = ad(x).T`` is the plain dual (eq:pairing), ``<coad(x) mu, y> = <mu, ad(x) y>``.
+* ``dexp(x) = sum_k ad(x)^k / (k+1)!`` is the left Jacobian ``dexp_x``; the right Jacobian
+  ``dexp_{-x} = dexp(-x)`` equals Pinocchio's ``Jexp6(x)`` and satisfies
+  ``Exp(x + dx) = Exp(x) Exp(dexp(-x) dx) + O(dx^2)``; ``dexp_inv(-x)`` equals ``Jlog6(Exp(x))``.
+
+Every function accepts arrays with arbitrary leading batch axes: twists ``(..., 6)``, poses
+``(..., 4, 4)``, operators ``(..., 6, 6)``. Coefficient functions use Taylor series below
+``SERIES_THRESHOLD`` rad so that no closed form is evaluated in its cancellation regime.
+"""
+
+from __future__ import annotations
+
+from math import factorial
+from typing import Callable, TypeVar
+
+import numba
+import numpy as np
+from scipy.special import bernoulli
+
+__all__ = [
+    "LogBranchError",
+    "NotRigidTransformError",
+    "skew",
+    "unskew",
+    "hat",
+    "vee",
+    "exp",
+    "log",
+    "inverse",
+    "Ad",
+    "ad",
+    "coad",
+    "bracket",
+    "dexp",
+    "dexp_inv",
+    "bch",
+    "bch_series",
+    "act_point",
+]
+
+SERIES_THRESHOLD = 1.0
+"""Rotation angle (rad) below which coefficient functions use their Taylor series."""
+
+_NTERMS = 10
+_BERNOULLI = bernoulli(2 * _NTERMS + 2)
+
+
+class LogBranchError(ValueError):
+    """Raised where the principal logarithm of a rotation is not unique (angle at pi)."""
+
+
+class NotRigidTransformError(ValueError):
+    """Raised where an input that must be a rigid transform is not one."""
+
+
+# --------------------------------------------------------------------------------------------
+# coefficient functions of theta, stable for all angles
+# --------------------------------------------------------------------------------------------
+
+
+def _series(theta2: np.ndarray, coeffs: list[float]) -> np.ndarray:
+    out = np.zeros_like(theta2)
+    for c in reversed(coeffs):
+        out = out * theta2 + c
+    return out
+
+
+_A_SER = [(-1) ** k / factorial(2 * k + 1) for k in range(_NTERMS)]  # sin t / t
+_B_SER = [(-1) ** k / factorial(2 * k + 2) for k in range(_NTERMS)]  # (1 - cos t) / t^2
+_C_SER = [(-1) ** k / factorial(2 * k + 3) for k in range(_NTERMS)]  # (t - sin t) / t^3
+_Q2_SER = [(-1) ** k / factorial(2 * k + 4) for k in range(_NTERMS)]  # (t^2 + 2cos t - 2)/(2t^4)
+_Q3_SER = [(-1) ** k * (k + 1) / factorial(2 * k + 5) for k in range(_NTERMS)]
+# D(t) = (1 - (t/2) cot(t/2)) / t^2 = sum_{n>=1} (-1)^(n+1) B_2n t^(2n-2) / (2n)!
+_D_SER = [(-1) ** (n + 1) * float(_BERNOULLI[2 * n]) / factorial(2 * n) for n in range(1, _NTERMS + 1)]
+
+
+def _coefficient(
+    theta: np.ndarray, series: list[float], closed: Callable[[np.ndarray], np.ndarray], threshold: float
+) -> np.ndarray:
+    """Evaluate one coefficient function: Taylor series below ``threshold``, closed form above."""
+    theta = np.asarray(theta, dtype=float)
+    small = theta < threshold
+    if np.all(small):
+        return _series(theta * theta, series)
+    out = np.empty_like(theta)
+    big = ~small
+    out[big] = closed(theta[big])
+    if np.any(small):
+        ts = theta[small]
+        out[small] = _series(ts * ts, series)
+    return out
+
+
+def _closed_B(t):
+    return 2.0 * np.sin(0.5 * t) ** 2 / (t * t)
+
+
+def _closed_C(t):
+    return (t - np.sin(t)) / t**3
+
+
+def _closed_Q2(t):
+    return (t * t + 2.0 * np.cos(t) - 2.0) / (2.0 * t**4)
+
+
+def _closed_Q3(t):
+    return (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t**5)
+
+
+def _closed_D(t):
+    h = 0.5 * t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (1.0 - h * np.cos(h) / np.sin(h)) / (t * t)
+
+
+# (series, closed form, threshold): the closed form free of cancellation (B) switches at 1e-3 rad
+# with a 4-term series (error < t^8/9! ~ 3e-30); the others switch at SERIES_THRESHOLD.
+_FUNCS = {
+    "B": (_B_SER[:4], _closed_B, 1e-3),  # (1 - cos t) / t^2
+    "C": (_C_SER, _closed_C, SERIES_THRESHOLD),  # (t - sin t) / t^3
+    "Q2": (_Q2_SER, _closed_Q2, SERIES_THRESHOLD),
+    "Q3": (_Q3_SER, _closed_Q3, SERIES_THRESHOLD),
+    "D": (_D_SER, _closed_D, SERIES_THRESHOLD),  # (1 - (t/2) cot(t/2)) / t^2
+}
+
+
+def _coefficients(theta: np.ndarray, names: str) -> list[np.ndarray]:
+    """Coefficient functions of the rotation angle, in the order of ``names`` (e.g. ``"A B C"``)."""
+    return [_coefficient(theta, *_FUNCS[n]) for n in names.split()]
+
+
+# --------------------------------------------------------------------------------------------
+# hat / vee
+# --------------------------------------------------------------------------------------------
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``w^`` of ``w`` with shape ``(..., 3)``; returns ``(..., 3, 3)``."""
+    w = np.asarray(w, dtype=float)
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def unskew(S: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`skew` on the skew part: ``(..., 3, 3) -> (..., 3)``."""
+    S = np.asarray(S, dtype=float)
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], axis=-1
+    )
+
+
+def hat(x: np.ndarray) -> np.ndarray:
+    """se(3) hat map ``x = [v; w] (..., 6) -> [[w^, v], [0, 0]] (..., 4, 4)``."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape[:-1] + (4, 4))
+    out[..., :3, :3] = skew(x[..., 3:])
+    out[..., :3, 3] = x[..., :3]
+    return out
+
+
+def vee(X: np.ndarray) -> np.ndarray:
+    """se(3) vee map ``(..., 4, 4) -> (..., 6)``, inverse of :func:`hat`."""
+    X = np.asarray(X, dtype=float)
+    return np.concatenate([X[..., :3, 3], unskew(X[..., :3, :3])], axis=-1)
+
+
+def _cross(a, b):
+    return np.cross(a, b)
+
+
+# --------------------------------------------------------------------------------------------
+# Exp / Log
+# --------------------------------------------------------------------------------------------
+
+
+_A_ARR = np.array(_A_SER)
+_B_ARR = np.array(_B_SER)
+_C_ARR = np.array(_C_SER)
+_D_ARR = np.array(_D_SER)
+
+
+@numba.njit(cache=True, inline="always")
+def _horner(t2, coeffs):
+    out = 0.0
+    for k in range(len(coeffs) - 1, -1, -1):
+        out = out * t2 + coeffs[k]
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _abc_scalar(t2):
+    """A = sin t/t, B = (1 - cos t)/t^2, C = (t - sin t)/t^3 of one angle (scalar kernel)."""
+    t = np.sqrt(t2)
+    if t < SERIES_THRESHOLD:
+        return _horner(t2, _A_ARR), _horner(t2, _B_ARR), _horner(t2, _C_ARR)
+    st = np.sin(t)
+    sh = np.sin(0.5 * t)
+    return st / t, 2.0 * sh * sh / t2, (t - st) / (t2 * t)
+
+
+@numba.njit(cache=True)
+def _exp_kernel(x, out):
+    for i in range(x.shape[0]):
+        v1, v2, v3, w1, w2, w3 = x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5]
+        t2 = w1 * w1 + w2 * w2 + w3 * w3
+        A, B, C = _abc_scalar(t2)
+        diag = 1.0 - B * t2
+        out[i, 0, 0] = diag + B * w1 * w1
+        out[i, 1, 1] = diag + B * w2 * w2
+        out[i, 2, 2] = diag + B * w3 * w3
+        b12, b13, b23 = B * w1 * w2, B * w1 * w3, B * w2 * w3
+        out[i, 0, 1] = b12 - A * w3
+        out[i, 1, 0] = b12 + A * w3
+        out[i, 0, 2] = b13 + A * w2
+        out[i, 2, 0] = b13 - A * w2
+        out[i, 1, 2] = b23 - A * w1
+        out[i, 2, 1] = b23 + A * w1
+        c1 = w2 * v3 - w3 * v2
+        c2 = w3 * v1 - w1 * v3
+        c3 = w1 * v2 - w2 * v1
+        out[i, 0, 3] = v1 + B * c1 + C * (w2 * c3 - w3 * c2)
+        out[i, 1, 3] = v2 + B * c2 + C * (w3 * c1 - w1 * c3)
+        out[i, 2, 3] = v3 + B * c3 + C * (w1 * c2 - w2 * c1)
+        out[i, 3, 0] = 0.0
+        out[i, 3, 1] = 0.0
+        out[i, 3, 2] = 0.0
+        out[i, 3, 3] = 1.0
+
+
+def exp(x: np.ndarray) -> np.ndarray:
+    """Group exponential ``Exp(x^)`` of twists ``(..., 6)``; returns poses ``(..., 4, 4)``.
+
+    ``R = I + A W + B W^2``, ``p = (I + B W + C W^2) v`` with ``W = w^``, ``A = sin t/t``,
+    ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3`` (compiled kernel, series below
+    ``SERIES_THRESHOLD``). Equal to ``pin.exp6(x).homogeneous`` to round-off.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.shape[-1:] != (6,):
+        raise ValueError(f"expected twists of shape (..., 6), got {x.shape}")
+    lead = x.shape[:-1]
+    xf = np.ascontiguousarray(x.reshape(-1, 6))
+    out = np.empty((xf.shape[0], 4, 4))
+    _exp_kernel(xf, out)
+    return out.reshape(lead + (4, 4))
+
+
+_LOG_OK, _LOG_NONFINITE, _LOG_NOT_RIGID, _LOG_AT_PI = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def _log_kernel(H, out, check, tol, branch_tol, status, info):
+    for i in range(H.shape[0]):
+        R00, R01, R02 = H[i, 0, 0], H[i, 0, 1], H[i, 0, 2]
+        R10, R11, R12 = H[i, 1, 0], H[i, 1, 1], H[i, 1, 2]
+        R20, R21, R22 = H[i, 2, 0], H[i, 2, 1], H[i, 2, 2]
+        p1, p2, p3 = H[i, 0, 3], H[i, 1, 3], H[i, 2, 3]
+        if check:
+            acc = 0.0
+            for a in range(4):
+                for b in range(4):
+                    acc += H[i, a, b]
+            if not np.isfinite(acc):
+                status[i] = _LOG_NONFINITE
+                continue
+            g00 = R00 * R00 + R10 * R10 + R20 * R20 - 1.0
+            g11 = R01 * R01 + R11 * R11 + R21 * R21 - 1.0
+            g22 = R02 * R02 + R12 * R12 + R22 * R22 - 1.0
+            g01 = R00 * R01 + R10 * R11 + R20 * R21
+            g02 = R00 * R02 + R10 * R12 + R20 * R22
+            g12 = R01 * R02 + R11 * R12 + R21 * R22
+            ortho = max(abs(g00), abs(g11), abs(g22), abs(g01), abs(g02), abs(g12))
+            row = max(abs(H[i, 3, 0]), abs(H[i, 3, 1]), abs(H[i, 3, 2]), abs(H[i, 3, 3] - 1.0))
+            det = (
+                R00 * (R11 * R22 - R12 * R21) - R01 * (R10 * R22 - R12 * R20) + R02 * (R10 * R21 - R11 * R20)
+            )
+            if ortho > tol or row > tol or det < 0.0:
+                status[i] = _LOG_NOT_RIGID
+                info[i] = max(ortho, row)
+                continue
+        c = 0.5 * (R00 + R11 + R22 - 1.0)
+        c = min(1.0, max(-1.0, c))
+        s1, s2, s3 = 0.5 * (R21 - R12), 0.5 * (R02 - R20), 0.5 * (R10 - R01)
+        s = np.sqrt(s1 * s1 + s2 * s2 + s3 * s3)
+        theta = np.arctan2(s, c)
+        if np.pi - theta <= branch_tol:
+            status[i] = _LOG_AT_PI
+            info[i] = theta
+            continue
+        if c > -0.9:
+            t2 = theta * theta
+            A = _horner(t2, _A_ARR) if theta < SERIES_THRESHOLD else np.sin(theta) / theta
+            w1, w2, w3 = s1 / A, s2 / A, s3 / A
+        else:  # near pi: axis from the symmetric part (1 - c) a a^T
+            S00, S11, S22 = R00 - c, R11 - c, R22 - c
+            S01, S02, S12 = 0.5 * (R01 + R10), 0.5 * (R02 + R20), 0.5 * (R12 + R21)
+            if S00 >= S11 and S00 >= S22:
+                n = np.sqrt(S00 * (1.0 - c))
+                a1, a2, a3 = S00 / n, S01 / n, S02 / n
+            elif S11 >= S22:
+                n = np.sqrt(S11 * (1.0 - c))
+                a1, a2, a3 = S01 / n, S11 / n, S12 / n
+            else:
+                n = np.sqrt(S22 * (1.0 - c))
+                a1, a2, a3 = S02 / n, S12 / n, S22 / n
+            if a1 * s1 + a2 * s2 + a3 * s3 < 0.0:
+                a1, a2, a3 = -a1, -a2, -a3
+            w1, w2, w3 = theta * a1, theta * a2, theta * a3
+        t2 = theta * theta
+        if theta < SERIES_THRESHOLD:
+            D = _horner(t2, _D_ARR)
+        else:
+            h = 0.5 * theta
+            D = (1.0 - h * np.cos(h) / np.sin(h)) / t2
+        c1 = w2 * p3 - w3 * p2
+        c2 = w3 * p1 - w1 * p3
+        c3 = w1 * p2 - w2 * p1
+        out[i, 0] = p1 - 0.5 * c1 + D * (w2 * c3 - w3 * c2)
+        out[i, 1] = p2 - 0.5 * c2 + D * (w3 * c1 - w1 * c3)
+        out[i, 2] = p3 - 0.5 * c3 + D * (w1 * c2 - w2 * c1)
+        out[i, 3] = w1
+        out[i, 4] = w2
+        out[i, 5] = w3
+        status[i] = _LOG_OK
+
+
+def log(H: np.ndarray, *, check: bool = True, branch_tol: float = 1e-10, tol: float = 1e-8) -> np.ndarray:
+    """Group logarithm ``Log(H)^v`` of poses ``(..., 4, 4)``; returns twists ``(..., 6)``.
+
+    The principal branch (rotation angle in ``[0, pi)``) is returned; equal to ``pin.log6(H)``
+    to round-off. ``w`` from the skew part (from the symmetric part near pi, where the skew part
+    loses accuracy), ``v = (I - W/2 + D W^2) p`` with ``D = (1 - (t/2) cot(t/2))/t^2``.
+
+    Raises
+    ------
+    LogBranchError
+        Where the rotation angle is within ``branch_tol`` of pi: the branch is undefined there.
+    NotRigidTransformError
+        When ``check`` is true and an input is non-finite or not a rigid transform within ``tol``.
+    """
+    H = np.asarray(H, dtype=float)
+    if H.shape[-2:] != (4, 4):
+        raise NotRigidTransformError(f"expected poses of shape (..., 4, 4), got {H.shape}")
+    lead = H.shape[:-2]
+    Hf = np.ascontiguousarray(H.reshape(-1, 4, 4))
+    out = np.empty((Hf.shape[0], 6))
+    status = np.zeros(Hf.shape[0], dtype=np.int8)
+    info = np.zeros(Hf.shape[0])
+    _log_kernel(Hf, out, bool(check), float(tol), float(branch_tol), status, info)
+    if np.any(status):
+        i = int(np.argmax(status != 0))
+        code = int(status[i])
+        if code == _LOG_NONFINITE:
+            raise NotRigidTransformError(f"pose at flat batch index {i} contains non-finite entries")
+        if code == _LOG_NOT_RIGID:
+            raise NotRigidTransformError(
+                f"pose at flat batch index {i} is not a rigid transform: "
+                f"orthonormality/bottom-row error {info[i]:.3e} > {tol:g} or det R < 0"
+            )
+        raise LogBranchError(
+            f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within {branch_tol:g} of pi: "
+            "the principal logarithm is not unique there"
+        )
+    return out.reshape(lead + (6,))
+
+
+def inverse(H: np.ndarray) -> np.ndarray:
+    """Inverse of poses ``(..., 4, 4)``."""
+    H = np.asarray(H, dtype=float)
+    Rt = np.swapaxes(H[..., :3, :3], -1, -2)
+    out = np.zeros_like(H)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, H[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def act_point(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply poses ``(..., 4, 4)`` to points ``(..., 3)``: ``R p + t``."""
+    H = np.asarray(H, dtype=float)
+    return np.einsum("...ij,...j->...i", H[..., :3, :3], p) + H[..., :3, 3]
+
+
+# --------------------------------------------------------------------------------------------
+# adjoints
+# --------------------------------------------------------------------------------------------
+
+
+def Ad(H: np.ndarray) -> np.ndarray:
+    """Group adjoint ``Ad_H = [[R, p^ R], [0, R]]`` ``(..., 6, 6)`` of poses ``(..., 4, 4)``.
+
+    ``V_A = Ad(H_AB) V_B`` and ``w_B = Ad(H_AB).T w_A`` (eq:pairing); equals ``pin.SE3(H).action``.
+    """
+    H = np.asarray(H, dtype=float)
+    R, p = H[..., :3, :3], H[..., :3, 3]
+    out = np.zeros(H.shape[:-2] + (6, 6))
+    out[..., :3, :3] = R
+    out[..., 3:, 3:] = R
+    out[..., :3, 3:] = skew(p) @ R
+    return out
+
+
+def ad(x: np.ndarray) -> np.ndarray:
+    """Algebra adjoint ``ad_x = [[w^, v^], [0, w^]]`` ``(..., 6, 6)``; equals ``pin.Motion(x).action``."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape[:-1] + (6, 6))
+    W = skew(x[..., 3:])
+    out[..., :3, :3] = W
+    out[..., 3:, 3:] = W
+    out[..., :3, 3:] = skew(x[..., :3])
+    return out
+
+
+def coad(x: np.ndarray) -> np.ndarray:
+    """Coadjoint ``ad*_x = ad_x.T`` ``(..., 6, 6)`` (plain dual under eq:pairing).
+
+    Pinocchio's ``Motion(x).cross(Force(mu))`` equals ``-coad(x) @ mu``.
+    """
+    return np.swapaxes(ad(x), -1, -2)
+
+
+def bracket(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Lie bracket ``[x, y] = ad_x y`` of twists ``(..., 6)`` (broadcasting)."""
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    vx, wx, vy, wy = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
+    return np.concatenate([np.cross(wx, vy) + np.cross(vx, wy), np.cross(wx, wy)], axis=-1)
+
+
+def dexp(x: np.ndarray) -> np.ndarray:
+    """Left Jacobian ``dexp_x = sum_k ad_x^k/(k+1)!`` ``(..., 6, 6)`` of twists ``(..., 6)``.
+
+    ``Exp(x + dx) = Exp(dexp_x dx) Exp(x)``; the right Jacobian is ``dexp(-x) = pin.Jexp6(x)``.
+    """
+    x = np.asarray(x, dtype=float)
+    v, w = x[..., :3], x[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    B, C, Q2, Q3 = _coefficients(theta, "B C Q2 Q3")
+    W, Vh = skew(w), skew(v)
+    W2 = W @ W
+    J = np.eye(3) + B[..., None, None] * W + C[..., None, None] * W2
+    Q = _q_block(Vh, W, W2, C, Q2, Q3)
+    out = np.zeros(x.shape[:-1] + (6, 6))
+    out[..., :3, :3] = J
+    out[..., 3:, 3:] = J
+    out[..., :3, 3:] = Q
+    return out
+
+
+def _q_block(Vh, W, W2, C, Q2, Q3):
+    """Coupling block of the SE(3) left Jacobian (v-first ordering)."""
+    WV = W @ Vh
+    VW = Vh @ W
+    WVW = WV @ W
+    return (
+        0.5 * Vh
+        + C[..., None, None] * (WV + VW + WVW)
+        + Q2[..., None, None] * (W2 @ Vh + VW @ W - 3.0 * WVW)
+        + Q3[..., None, None] * (WVW @ W + W @ WVW)
+    )
+
+
+def dexp_inv(x: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`dexp`, ``dexp_x^{-1} = ad_x / (exp(ad_x) - 1)`` ``(..., 6, 6)``.
+
+    ``dexp_inv(-x)`` equals ``pin.Jlog6(Exp(x))`` for rotation angles below pi. Raises
+    ``ValueError`` where the rotation angle is a nonzero multiple of 2 pi (dexp is singular).
+    """
+    x = np.asarray(x, dtype=float)
+    v, w = x[..., :3], x[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    k = np.round(theta / (2 * np.pi))
+    if np.any((k > 0) & (np.abs(theta - 2 * np.pi * k) < 1e-8)):
+        raise ValueError(f"dexp is singular at rotation angle {np.max(theta):.6f} rad (a multiple of 2 pi)")
+    C, Q2, Q3, D = _coefficients(theta, "C Q2 Q3 D")
+    W, Vh = skew(w), skew(v)
+    W2 = W @ W
+    Jinv = np.eye(3) - 0.5 * W + D[..., None, None] * W2
+    Q = _q_block(Vh, W, W2, C, Q2, Q3)
+    out = np.zeros(x.shape[:-1] + (6, 6))
+    out[..., :3, :3] = Jinv
+    out[..., 3:, 3:] = Jinv
+    out[..., :3, 3:] = -Jinv @ Q @ Jinv
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Baker-Campbell-Hausdorff
+# --------------------------------------------------------------------------------------------
+
+T = TypeVar("T")
+
+
+def bch_series(x: T, y: T, degree: int, bracket_fn: Callable[[T, T], T]) -> list[T]:
+    """Homogeneous BCH terms ``Z_1, ..., Z_degree`` of ``log(exp(x) exp(y))``.
+
+    Uses Varadarajan's recursion ``Z_1 = x + y``,
+    ``(n+1) Z_{n+1} = 1/2 [x - y, Z_n] + sum_p B_2p/(2p)! sum_{k_1+..+k_2p=n} [Z_k1,[..[Z_k2p, x+y]..]]``,
+    valid in any Lie algebra; ``bracket_fn`` supplies the bracket, so the same recursion serves
+    numeric twists and polynomial maps. ``Z_n`` is homogeneous of degree ``n`` in ``(x, y)``.
+    """
+    if degree < 1:
+        raise ValueError(f"BCH degree must be >= 1, got {degree}")
+    s = x + y
+    dxy = x - y
+    Z: list = [None, s]  # 1-based
+    # T[j][m] = sum_{k1+..+kj=m} [Z_k1, [..., [Z_kj, s]]]
+    Tn: dict[tuple[int, int], object] = {}
+    for n in range(1, degree):
+        # terms needed: T(2p, n) for 2p <= n; update T(j, n) for all j <= n using Z_1..Z_n
+        Tn[(1, n)] = bracket_fn(Z[n], s)
+        for j in range(2, n + 1):
+            acc = None
+            for k in range(1, n - j + 2):
+                if (j - 1, n - k) in Tn:
+                    term = bracket_fn(Z[k], Tn[(j - 1, n - k)])
+                    acc = term if acc is None else acc + term
+            if acc is not None:
+                Tn[(j, n)] = acc
+        znext = 0.5 * bracket_fn(dxy, Z[n])
+        for p in range(1, n // 2 + 1):
+            coeff = float(_BERNOULLI[2 * p]) / factorial(2 * p)
+            if (2 * p, n) in Tn:
+                znext = znext + coeff * Tn[(2 * p, n)]
+        Z.append(znext * (1.0 / (n + 1)))
+    return Z[1:]
+
+
+def bch(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
+    """BCH series of ``Log(Exp(x) Exp(y))`` truncated at total degree ``degree`` in ``(x, y)``.
+
+    Twists ``(..., 6)`` broadcast against each other. The truncation error is
+    ``O(|(x, y)|^(degree+1))``.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    x, y = np.broadcast_arrays(x, y)
+    return sum(bch_series(x, y, degree, bracket))

@@ -1,0 +1,273 @@
+"""pinflex.element: exact d and sigma, their identities and tangent maps, and the anchored cards."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from conftest import central_difference, group_difference
+from pinflex import element as el
+from pinflex import lie
+from pinflex.poly import Poly, basis
+
+D0_CASES = {
+    "straight": np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.0]),
+    "curved": np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.6]),
+    "twisted_oblique": np.array([0.2, 0.03, -0.02, 0.3, -0.5, 0.7]),
+}
+
+
+@pytest.fixture(params=list(D0_CASES))
+def d0(request):
+    return D0_CASES[request.param]
+
+
+# ---------------------------------------------------------------- exact relative log
+
+
+def test_d0_from_reference_poses(rng, d0):
+    Ga0 = lie.exp(rng.normal(size=6))
+    Gb0 = Ga0 @ lie.exp(d0)
+    np.testing.assert_allclose(el.reference_relative_log(Ga0, Gb0), d0, atol=1e-13)
+
+
+def test_d_is_log_of_current_relative_pose(rng, d0):
+    Ga0 = lie.exp(rng.normal(size=6))
+    Gb0 = Ga0 @ lie.exp(d0)
+    qa, qb = 0.1 * rng.normal(size=(2, 6))
+    Ga, Gb = Ga0 @ lie.exp(qa), Gb0 @ lie.exp(qb)
+    np.testing.assert_allclose(el.relative_log(d0, qa, qb), lie.log(lie.inverse(Ga) @ Gb), atol=1e-12)
+    np.testing.assert_allclose(el.relative_log(d0, np.zeros(6), np.zeros(6)), d0, atol=1e-15)
+
+
+def test_rigid_motion_leaves_d_unchanged(rng, d0):
+    # eq:adjoint_identity_d: q_b = A0 q_a (r = 0) is a rigid motion of the element
+    qa = 0.3 * rng.normal(size=(10, 6))
+    qb = el.endpoints_from_chart(d0, qa, np.zeros(6))
+    np.testing.assert_allclose(el.relative_log(d0, qa, qb), np.broadcast_to(d0, (10, 6)), atol=1e-13)
+    np.testing.assert_allclose(lie.exp(d0) @ lie.exp(-qb), lie.exp(-qa) @ lie.exp(d0), atol=1e-13)
+
+
+def test_chart_round_trip_and_jacobian(rng, d0):
+    qa, r = rng.normal(size=(2, 6))
+    qb = el.endpoints_from_chart(d0, qa, r)
+    np.testing.assert_allclose(el.chart_from_endpoints(d0, qa, qb), r, atol=1e-14)
+    T = el.chart_jacobian(d0)
+    fd = central_difference(lambda z: np.r_[z[:6], el.endpoints_from_chart(d0, z[:6], z[6:])], np.r_[qa, r])
+    np.testing.assert_allclose(T, fd, atol=1e-9)
+
+
+def test_relative_log_jacobians_against_finite_differences(rng, d0):
+    qa, qb = 0.2 * rng.normal(size=(2, 6))
+    Ja, Jb = el.relative_log_jacobians(d0, qa, qb)
+    fd = central_difference(lambda q: el.relative_log(d0, q[:6], q[6:]), np.r_[qa, qb])
+    np.testing.assert_allclose(np.concatenate([Ja, Jb], axis=-1), fd, atol=1e-8)
+
+
+def test_relative_log_is_batched(rng, d0):
+    qa, qb = 0.2 * rng.normal(size=(2, 3, 4, 6))
+    d = el.relative_log(d0, qa, qb)
+    Ja, _ = el.relative_log_jacobians(d0, qa, qb)
+    assert d.shape == (3, 4, 6) and Ja.shape == (3, 4, 6, 6)
+    np.testing.assert_allclose(d[1, 2], el.relative_log(d0, qa[1, 2], qb[1, 2]), atol=1e-15)
+
+
+# ---------------------------------------------------------------- strain and potential
+
+
+def test_average_section_stiffness():
+    K0, K1 = np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), np.diag([2.0, 1.0, 1.0, 1.0, 1.0, 0.5])
+
+    def K(s):  # linear in s on [0, 2]
+        t = np.asarray(s)[:, None, None] / 2.0
+        return (1 - t) * K0 + t * K1
+
+    np.testing.assert_allclose(el.average_section_stiffness(K, 0.0, 2.0), 0.5 * (K0 + K1), atol=1e-14)
+    np.testing.assert_allclose(el.average_section_stiffness(K0, 0.0, 1.0), K0)
+    # a non-polynomial field against adaptive quadrature
+    Kc = lambda s: np.cos(np.asarray(s))[:, None, None] * K0  # noqa: E731
+    ref = quad(np.cos, 0.3, 1.1)[0] / 0.8
+    np.testing.assert_allclose(el.average_section_stiffness(Kc, 0.3, 1.1), ref * K0, rtol=1e-12)
+    with pytest.raises(ValueError, match="s_b > s_a"):
+        el.average_section_stiffness(K0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="6x6"):
+        el.average_section_stiffness(np.eye(3), 0.0, 1.0)
+
+
+def test_element_potential_equals_section_integral_and_gradient_is_exact(rng, d0):
+    K = np.diag([1e6, 5e5, 5e5, 2e2, 3e2, 4e2])
+    L = 0.25
+    qa, qb = 0.05 * rng.normal(size=(2, 6))
+    d = el.relative_log(d0, qa, qb)
+    eps = el.element_strain(d0, d, L)
+    # U = 1/2 int eps^T K eps ds with constant strain on the element
+    np.testing.assert_allclose(el.element_potential(d0, qa, qb, K, L), 0.5 * L * eps @ K @ eps, rtol=1e-13)
+    g = el.element_potential_gradient(d0, qa, qb, K, L)
+    fd = central_difference(lambda q: el.element_potential(d0, q[:6], q[6:], K, L), np.r_[qa, qb], eps=1e-7)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-6 * np.abs(g).max())
+    # rigid motions carry no energy
+    qb_rigid = el.endpoints_from_chart(d0, qa, np.zeros(6))
+    assert abs(el.element_potential(d0, qa, qb_rigid, K, L)) < 1e-18 * K.max()
+    with pytest.raises(ValueError, match="positive"):
+        el.element_strain(d0, d, 0.0)
+
+
+# ---------------------------------------------------------------- exact section coordinate
+
+
+def test_sigma_endpoint_identities(rng, d0):
+    qa, qb = 0.2 * rng.normal(size=(2, 6))
+    np.testing.assert_allclose(el.section_coordinate(d0, qa, qb, 0.0), qa, atol=1e-14)
+    np.testing.assert_allclose(el.section_coordinate(d0, qa, qb, 1.0), qb, atol=1e-13)
+
+
+def test_sigma_gives_the_current_section_pose(rng, d0):
+    # G_e = G_a0 Exp(q_a) Exp(lam d) = G_e^0(lam) Exp(sigma) (eq:current_interp, eq:sigma_exact)
+    Ga0 = lie.exp(rng.normal(size=6))
+    qa, qb = 0.2 * rng.normal(size=(2, 6))
+    lam = np.array([0.0, 0.25, 0.5, 0.9, 1.0])
+    d = el.relative_log(d0, qa, qb)
+    G = Ga0 @ lie.exp(qa) @ lie.exp(lam[:, None] * d)
+    G_ref = Ga0 @ lie.exp(lam[:, None] * d0)
+    sigma = el.section_coordinate(d0, qa, qb, lam)
+    np.testing.assert_allclose(G_ref @ lie.exp(sigma), G, atol=1e-13)
+
+
+def test_sigma_rate_against_finite_differences(rng, d0):
+    qa, qb = 0.2 * rng.normal(size=(2, 6))
+    for lam in [0.0, 0.3, 0.75, 1.0]:
+        fd = central_difference(lambda t: el.section_coordinate(d0, qa, qb, t[0]), np.array([lam]))[:, 0]
+        np.testing.assert_allclose(el.section_coordinate_rate(d0, qa, qb, lam), fd, atol=1e-8)
+
+
+def test_sigma_jacobian_and_Y_against_finite_differences_on_the_group(rng, d0):
+    qa, qb = 0.2 * rng.normal(size=(2, 6))
+    Ga0 = lie.exp(rng.normal(size=6))
+    for lam in [0.0, 0.4, 1.0]:
+        Jsig, Y = el.section_coordinate_jacobian(d0, qa, qb, lam)
+        fd = central_difference(lambda q: el.section_coordinate(d0, q[:6], q[6:], lam), np.r_[qa, qb])
+        np.testing.assert_allclose(Jsig, fd, atol=1e-8)
+        # Y_sigma = D_sigma sigma_,q is the body tangent map of the section pose
+        pose = lambda q: Ga0 @ lie.exp(lam * d0) @ lie.exp(el.section_coordinate(d0, q[:6], q[6:], lam))  # noqa: E731
+        np.testing.assert_allclose(Y, group_difference(pose, np.r_[qa, qb]), atol=1e-8)
+        E, D = el.section_operators(el.section_coordinate(d0, qa, qb, lam))
+        np.testing.assert_allclose(Y, D @ Jsig, atol=1e-13)
+        np.testing.assert_allclose(E, lie.Ad(lie.exp(-el.section_coordinate(d0, qa, qb, lam))), atol=1e-14)
+
+
+# ---------------------------------------------------------------- anchored construction
+
+
+def test_structure_constants_reproduce_the_bracket(rng):
+    f = el.se3_structure_constants()
+    x, y = rng.normal(size=(2, 6))
+    np.testing.assert_allclose(np.einsum("cab,a,b->c", f, x, y), lie.bracket(x, y), atol=1e-14)
+
+
+def test_magnus_first_term_is_dexp_minus_a(rng, d0):
+    Om = el.magnus_terms(d0, 3)
+    b = basis(6, 3)
+    assert all(o.basis is b for o in Om)
+    # eq:magnus1: Omega_1 = dexp_{-a} e
+    np.testing.assert_allclose(Om[0].coeffs[:, b.block(1)], lie.dexp(-d0), atol=1e-14)
+    for k, o in enumerate(Om, start=1):
+        assert o.degree_range() == (k, k)
+
+
+def test_magnus_second_term_is_the_double_integral(rng):
+    # eq:magnus2 by nested Gauss-Legendre quadrature of the interaction field
+    a = np.array([0.3, -0.1, 0.2, 0.4, -0.5, 0.6])
+    e = rng.normal(size=6)
+    x, w = np.polynomial.legendre.leggauss(40)
+
+    def b_I(t):
+        return lie.Ad(lie.exp(-t * a)) @ e
+
+    total = np.zeros(6)
+    for t1, w1 in zip(0.5 * (x + 1), 0.5 * w):
+        inner = sum(w2 * t1 * lie.bracket(b_I(t1), b_I(t2 * t1)) for t2, w2 in zip(0.5 * (x + 1), 0.5 * w))
+        total += w1 * inner
+    Omega2 = el.magnus_terms(a, 2)[1]
+    np.testing.assert_allclose(Omega2(e), 0.5 * total, atol=1e-13)
+
+
+def test_increment_series_converges_to_F_d0(rng, d0):
+    F = el.anchored_increment_series(d0, 4)
+    ebar = rng.normal(size=6)
+    ebar /= np.linalg.norm(ebar)
+    hs = np.geomspace(0.1, 0.03, 5)
+    err = np.array([np.linalg.norm(F(h * ebar) - lie.log(lie.exp(-d0) @ lie.exp(d0 + h * ebar))) for h in hs])
+    # O(h^5) at least (a pure-translation anchor has a vanishing degree-5 term in some directions)
+    assert np.all(err <= 0.1 * hs**5)
+    assert err[-1] / err[0] <= (hs[-1] / hs[0]) ** 4.9
+
+
+def test_series_reversion_inverts_F(d0):
+    card = el.build_card(d0, 5)
+    c = Poly.variables(card.increment.basis)
+    roundtrip = card.increment.compose(card.reversion)
+    np.testing.assert_allclose(roundtrip.coeffs, c.coeffs, atol=1e-12)
+
+
+def test_card_truncations_are_consistent(d0):
+    # the degree-N card is the degree-N truncation of the degree-5 card
+    top = el.build_card(d0, 5)
+    for n in (1, 2, 3, 4):
+        low = el.build_card(d0, n)
+        b = low.basis
+        idx = top.basis.index(b.exponents)
+        np.testing.assert_allclose(low.delta_d.coeffs, top.delta_d.coeffs[:, idx], atol=1e-13)
+        np.testing.assert_allclose(low.sigma(0.5).coeffs, top.sigma(0.5).coeffs[:, idx], atol=1e-13)
+
+
+def test_card_rigid_motion_and_endpoint_identities(rng, d0):
+    card = el.build_card(d0, 4)
+    qa = 0.1 * rng.normal(size=(6, 6))
+    z0 = np.concatenate([qa, np.zeros_like(qa)], axis=-1)
+    assert np.abs(card.delta_d(z0)).max() < 1e-15
+    for lam in (0.25, 0.5):
+        np.testing.assert_allclose(card.sigma(lam)(z0), qa @ lie.Ad(lie.exp(-lam * d0)).T, atol=1e-15)
+    z = 0.1 * rng.normal(size=(6, 12))
+    np.testing.assert_allclose(card.sigma(0.0)(z), z[:, :6], atol=1e-15)
+    np.testing.assert_allclose(card.sigma(1.0)(z), el.endpoints_from_chart(d0, z[:, :6], z[:, 6:]), atol=1e-14)
+
+
+def test_sigma_degree_two_formula(d0):
+    # eq:sigma_degree2: sigma^[2] = Pi_2(q_hat + chi_R + 1/2 [q_hat, chi_R])
+    card = el.build_card(d0, 2)
+    lam = 0.4
+    z = Poly.variables(card.basis)
+    qhat = z[:6].transform(lie.Ad(lie.exp(-lam * d0)))
+    chiR = el.anchored_increment_series(lam * d0, 2).compose(card.delta_d * lam)
+    expected = qhat + chiR + 0.5 * el.poly_bracket(qhat, chiR)
+    np.testing.assert_allclose(card.sigma(lam).coeffs, expected.coeffs, atol=1e-15)
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4, 5])
+def test_card_error_order(rng, degree):
+    d0 = D0_CASES["twisted_oblique"]
+    card = el.build_card(d0, degree)
+    zbar = rng.normal(size=12)
+    zbar /= np.linalg.norm(zbar)
+    hs = np.geomspace(0.1, 0.03, 5)
+    z = hs[:, None] * zbar
+    qb = el.endpoints_from_chart(d0, z[:, :6], z[:, 6:])
+    err = np.linalg.norm(card.delta_d(z) - (el.relative_log(d0, z[:, :6], qb) - d0), axis=-1)
+    assert abs(np.polyfit(np.log(hs), np.log(err), 1)[0] - (degree + 1)) < 0.1
+
+
+def test_card_derivative_matches_exact_jacobian_at_the_reference(d0):
+    card = el.build_card(d0, 3)
+    J_card = card.delta_d.jacobian()(np.zeros(12))
+    Ja, Jb = el.relative_log_jacobians(d0, np.zeros(6), np.zeros(6))
+    np.testing.assert_allclose(J_card, np.concatenate([Ja, Jb], axis=-1) @ el.chart_jacobian(d0), atol=1e-13)
+
+
+def test_build_card_rejects_bad_input():
+    with pytest.raises(ValueError, match="finite 6-vector"):
+        el.build_card([0.1, 0.0, np.nan, 0.0, 0.0, 0.0], 3)
+    with pytest.raises(ValueError, match="degree"):
+        el.build_card(np.zeros(6), 9)
+    with pytest.raises(ValueError, match="not below pi"):
+        el.build_card([0.1, 0.0, 0.0, 0.0, 0.0, 3.2], 2)
