@@ -264,7 +264,7 @@ class Poly:
 
     def __truediv__(self, other) -> "Poly":
         if isinstance(other, Poly):
-            raise TypeError("use Poly.reciprocal() for division by a polynomial")
+            raise TypeError("division by a polynomial: compose with the reciprocal series via Poly.power_series")
         other = np.asarray(other, dtype=float)
         return Poly(self.basis, self.coeffs / other[..., None])
 

@@ -244,10 +244,10 @@ def test_exp_log_branches(theta0):
     assert np.abs(E.constant_term() - lie.exp(x.constant_term())).max() < 1e-15
     # the branches agree where both apply
     if theta0 == 0.0:
-        assert np.abs(O.exp_twist(x, "even").coeffs - E.coeffs).max() < 1e-14
-        assert np.abs(O.log_pose(E, "even").coeffs - O.log_pose(E, "series").coeffs).max() < 1e-14
+        assert np.abs(O.exp_twist(x, O.Branch.EVEN).coeffs - E.coeffs).max() < 1e-14
+        assert np.abs(O.log_pose(E, O.Branch.EVEN).coeffs - O.log_pose(E, O.Branch.SERIES).coeffs).max() < 1e-14
     if theta0 >= 1.0:
-        for m in ("even", "trig"):
+        for m in (O.Branch.EVEN, O.Branch.TRIG):
             assert np.abs(O.exp_twist(x, m).coeffs - E.coeffs).max() < 1e-13
             assert np.abs(O.log_pose(E, m).coeffs - x.coeffs).max() < 1e-13
     # Log(Exp(x)) = x coefficient-wise
@@ -291,4 +291,4 @@ def test_exp_nilpotent_inverse():
     E = O.exp_nilpotent(O.hat(x))
     P = O.matmul(E, O.exp_nilpotent(O.hat(-x)))
     assert np.abs(P.coeffs - O.eye(x.basis, 4).coeffs).max() < 1e-14
-    assert np.abs(O.exp_twist(x, "even").coeffs - E.coeffs).max() < 1e-14
+    assert np.abs(O.exp_twist(x, O.Branch.EVEN).coeffs - E.coeffs).max() < 1e-14

@@ -28,6 +28,7 @@ constant rotation the terminating matrix series are used.
 
 from __future__ import annotations
 
+import enum
 from math import comb, factorial
 
 import numpy as np
@@ -36,6 +37,7 @@ from .. import lie
 from ..poly import Poly, basis
 
 __all__ = [
+    "Branch",
     "IDENTITY_ANGLE_TOL",
     "TRIG_MIN_ANGLE",
     "oracle_delta_d",
@@ -386,32 +388,45 @@ def _se3(R: Poly, p: Poly) -> Poly:
     return Poly(R.basis, out)
 
 
-def _auto_method(theta0: float) -> str:
+class Branch(enum.Enum):
+    """How :func:`exp_twist` and :func:`log_pose` treat the constant rotation angle ``theta0``."""
+
+    AUTO = "auto"
+    """``SERIES`` below ``IDENTITY_ANGLE_TOL``, ``EVEN`` below ``TRIG_MIN_ANGLE``, else ``TRIG``."""
+    SERIES = "series"
+    """Terminating matrix series (exact when the constant rotation is the identity)."""
+    EVEN = "even"
+    """Rodrigues / closed-form log with coefficient functions as power series in ``theta^2``."""
+    TRIG = "trig"
+    """Rodrigues / closed-form log with sin, cos, sqrt, atan composed at ``theta0``."""
+
+
+def _auto_method(theta0: float) -> "Branch":
     if theta0 < IDENTITY_ANGLE_TOL:
-        return "series"
-    return "even" if theta0 < TRIG_MIN_ANGLE else "trig"
+        return Branch.SERIES
+    return Branch.EVEN if theta0 < TRIG_MIN_ANGLE else Branch.TRIG
 
 
-def exp_twist(x: Poly, method: str = "auto") -> Poly:
+def exp_twist(x: Poly, method: "Branch" = Branch.AUTO) -> Poly:
     """Group exponential ``Exp(x^)`` of a polynomial twist with a finite constant part.
 
     Parameters
     ----------
     x : Poly
         Twist ``[v; w]``, shape ``(6,)``.
-    method : {"auto", "series", "even", "trig"}
-        ``"series"``: the matrix series ``sum_{k<=degree+1} X^k/k!``, exact when the constant
+    method : Branch
+        ``SERIES``: the matrix series ``sum_{k<=degree+1} X^k/k!``, exact when the constant
         rotation ``w0`` vanishes (the rotation block of ``X`` then has no constant term and
         ``X^k`` has translation block ``w^(k-1) v`` of degree ``>= k-1``).
-        ``"trig"``: Rodrigues, ``R = I + A W + B W^2``, ``V = I + B W + C W^2`` with
+        ``TRIG``: Rodrigues, ``R = I + A W + B W^2``, ``V = I + B W + C W^2`` with
         ``theta = sqrt(w.w)``, ``A = sin(theta)/theta``, ``B = (1 - cos theta)/theta^2``,
         ``C = (theta - sin theta)/theta^3`` built from sqrt, sin, cos and reciprocal; needs
         ``w0 != 0`` and loses accuracy like ``eps theta0^-(k+3)`` at degree ``k`` for small
         ``theta0``.
-        ``"even"``: the same Rodrigues formula with ``A, B, C`` as entire functions of
+        ``EVEN``: the same Rodrigues formula with ``A, B, C`` as entire functions of
         ``s = w.w`` (their alternating power series), free of cancellation; for
         ``theta0 < pi``.
-        ``"auto"``: ``series`` if ``|w0| < IDENTITY_ANGLE_TOL``, ``even`` below
+        ``AUTO``: ``series`` if ``|w0| < IDENTITY_ANGLE_TOL``, ``even`` below
         ``TRIG_MIN_ANGLE``, otherwise ``trig``.
 
     Returns
@@ -421,13 +436,13 @@ def exp_twist(x: Poly, method: str = "auto") -> Poly:
     """
     b = x.basis
     theta0 = float(np.linalg.norm(x.constant_term()[3:]))
-    if method == "auto":
+    if method is Branch.AUTO:
         method = _auto_method(theta0)
-    if method == "series":
+    if method is Branch.SERIES:
         return exp_nilpotent(hat(x), b.degree + 1)
     v, w = x[:3], x[3:]
     s = (w * w).sum()
-    if method == "trig":
+    if method is Branch.TRIG:
         if theta0 == 0.0:
             raise ValueError("the trigonometric Rodrigues branch needs a nonzero constant rotation")
         theta = sqrt(s)
@@ -436,7 +451,7 @@ def exp_twist(x: Poly, method: str = "auto") -> Poly:
         A = sn * it
         B = one_minus_cos(theta) * it * it
         C = (theta - sn) * it * it * it
-    elif method == "even":
+    elif method is Branch.EVEN:
         A, B, C = _even_series(s, _SINC), _even_series(s, _VERS), _even_series(s, _CUBE)
     else:
         raise ValueError(f"unknown Exp method {method!r}")
@@ -448,7 +463,7 @@ def exp_twist(x: Poly, method: str = "auto") -> Poly:
     return _se3(R, _matvec(V, v))
 
 
-def log_pose(M: Poly, method: str = "auto") -> Poly:
+def log_pose(M: Poly, method: "Branch" = Branch.AUTO) -> Poly:
     """Group logarithm ``Log(M)^v`` of a polynomial pose with a finite constant part.
 
     Parameters
@@ -456,19 +471,19 @@ def log_pose(M: Poly, method: str = "auto") -> Poly:
     M : Poly
         ``[[R, p], [0, 1]]``, shape ``(4, 4)``, whose constant term is a rigid transform with
         rotation angle ``theta0`` below pi (principal branch).
-    method : {"auto", "series", "even", "trig"}
-        ``"series"``: ``Log(I + Y) = sum_{k<=degree+1} (-1)^(k+1) Y^k / k`` with ``Y = M - I``,
+    method : Branch
+        ``SERIES``: ``Log(I + Y) = sum_{k<=degree+1} (-1)^(k+1) Y^k / k`` with ``Y = M - I``,
         exact when the constant rotation is the identity (the rotation block of ``Y`` then has
         no constant term, so the powers terminate).
-        ``"trig"``: ``theta = theta0 + atan(t)``, ``t = (c0 s - s0 c) / (c0 c + s0 s)`` with
+        ``TRIG``: ``theta = theta0 + atan(t)``, ``t = (c0 s - s0 c) / (c0 c + s0 s)`` with
         ``c = (tr R - 1)/2``, ``s = |vee(R - R^T)|/2`` and ``c0, s0`` their constant terms;
         ``omega = theta / (2 s) vee(R - R^T)`` and ``v = Vinv p`` with
         ``Vinv = I - W/2 + theta^-2 (1 - theta s / (2 (1 - c))) W^2``, ``W = omega^``; loses
         accuracy like ``eps theta0^-(k+2)`` at degree ``k`` for small ``theta0``.
-        ``"even"``: the same formulas with ``theta^2 = arccos(1 - y)^2``, ``y = 1 - c``, and
+        ``EVEN``: the same formulas with ``theta^2 = arccos(1 - y)^2``, ``y = 1 - c``, and
         ``theta / sin(theta)`` and the ``W^2`` coefficient ``F(theta^2/4) / (4 sinc(theta/2))``
         as power series in ``theta^2`` (free of cancellation; for ``theta0`` up to about 2.2).
-        ``"auto"``: ``series`` below ``IDENTITY_ANGLE_TOL``, ``even`` below ``TRIG_MIN_ANGLE``,
+        ``AUTO``: ``series`` below ``IDENTITY_ANGLE_TOL``, ``even`` below ``TRIG_MIN_ANGLE``,
         otherwise ``trig``.
 
     Returns
@@ -483,9 +498,9 @@ def log_pose(M: Poly, method: str = "auto") -> Poly:
     c0 = float(c.constant_term())
     s0 = 0.5 * float(np.linalg.norm(a.constant_term()))
     theta0 = float(np.arctan2(s0, c0))
-    if method == "auto":
+    if method is Branch.AUTO:
         method = _auto_method(theta0)
-    if method == "series":
+    if method is Branch.SERIES:
         Y = M - np.eye(4)
         K = b.degree + 1
         L = eye(b, 4) * ((-1.0) ** (K + 1) / K)
@@ -496,7 +511,7 @@ def log_pose(M: Poly, method: str = "auto") -> Poly:
         raise ValueError(f"constant rotation angle {theta0} is at pi: the principal logarithm is not unique")
     y = 1.0 - c
     y.coeffs[..., 0] = 2.0 * np.sin(0.5 * theta0) ** 2  # same value, no cancellation
-    if method == "trig":
+    if method is Branch.TRIG:
         s = sqrt((a * a).sum() * 0.25)
         t = (c0 * s - s0 * c) * reciprocal(c0 * c + s0 * s)
         t = t - t.constant_term()  # exactly zero at the reference
@@ -504,7 +519,7 @@ def log_pose(M: Poly, method: str = "auto") -> Poly:
         omega = theta * reciprocal(s * 2.0) * a
         it = reciprocal(theta)
         D = it * it * (1.0 - theta * s * reciprocal(y * 2.0))
-    elif method == "even":
+    elif method is Branch.EVEN:
         u = _even_series(y, _acos2_series(float(y.constant_term()), b.degree))  # theta^2
         omega = reciprocal(_even_series(u, _SINC)) * 0.5 * a
         q = u * 0.25

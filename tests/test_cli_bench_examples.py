@@ -1,0 +1,45 @@
+"""The `pinflex` command, `pinflex bench lie`, and every script in examples/."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pinflex.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_help_and_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert "pinflex" in capsys.readouterr().out
+    parser = build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["verify", "nonsense"])
+
+
+def test_console_script_is_installed():
+    proc = subprocess.run([sys.executable, "-m", "pinflex.cli", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "verify" in proc.stdout and "bench" in proc.stdout
+
+
+def test_bench_lie_contract(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "lie", "--json", str(out), "--n-twists", "20000", "--n-card-points", "2000", "--repeat", "1"]) == 0
+    data = json.loads(out.read_text())
+    for key in ("speedup_exp", "speedup_log", "card_build_s", "card_eval_10k_s"):
+        assert key in data and data[key] > 0
+    assert data["n_twists"] == 20000
+
+
+@pytest.mark.parametrize("script", sorted((ROOT / "examples").glob("*.py")), ids=lambda p: p.name)
+def test_example_runs(script, capsys):
+    runpy.run_path(str(script), run_name="__main__")
+    assert capsys.readouterr().out
