@@ -29,10 +29,13 @@ def _cmd_verify_element(args: argparse.Namespace) -> int:
     summary = data["summary"]
     print(f"pinflex verify element: {data['n_cases']} cases in {result.wall_s:.1f} s")
     print("  paper case slopes:", ", ".join(f"N={n}: {s:.3f}" for n, s in data["paper_case"]["slopes"].items()))
+
     def fmt(v):
         if v["min"] is None:
             return "below round-off"
-        return f"[{v['min']:.3f}, {v['max']:.3f}]" + (f" ({v['below_round_off']} at round-off)" if v["below_round_off"] else "")
+        return f"[{v['min']:.3f}, {v['max']:.3f}]" + (
+            f" ({v['below_round_off']} at round-off)" if v["below_round_off"] else ""
+        )
 
     print("  slope ranges over all cases (lead: parity-resolved leading part; plain: raw error)")
     for q in ("d", "sigma", "d_action", "sigma_action"):

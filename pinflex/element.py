@@ -36,6 +36,7 @@ from .poly import Poly, basis, bilinear
 __all__ = [
     "reference_relative_log",
     "relative_log",
+    "relative_log_increment",
     "relative_log_jacobians",
     "chart_matrix",
     "chart_jacobian",
@@ -96,6 +97,14 @@ def relative_log(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         ``d``; ``delta d = d - d0``.
     """
     return lie.log(lie.exp(-np.asarray(qa)) @ lie.exp(d0) @ lie.exp(qb))
+
+
+def relative_log_increment(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """``delta d = d(q_a, q_b) - d0`` (eq:d_exact), the relative deformation; shape ``(..., 6)``.
+
+    Zero for rigid motions of the element (``q_b = A0 q_a``, eq:adjoint_identity_d).
+    """
+    return relative_log(d0, qa, qb) - np.asarray(d0, dtype=float)
 
 
 def relative_log_jacobians(d0, qa, qb) -> tuple[np.ndarray, np.ndarray]:
@@ -202,19 +211,17 @@ def element_potential(d0, qa, qb, K_bar, length) -> np.ndarray:
     length : float or ndarray (...,)
         Element length ``L_e`` (m).
     """
-    dd = relative_log(d0, qa, qb) - d0
+    dd = relative_log_increment(d0, qa, qb)
     L = np.asarray(length, dtype=float)
     return 0.5 * np.einsum("...i,...ij,...j->...", dd, K_bar, dd) / L
 
 
 def element_potential_gradient(d0, qa, qb, K_bar, length) -> np.ndarray:
     """Gradient of :func:`element_potential` with respect to ``(q_a, q_b)``, shape ``(..., 12)``."""
-    dd = relative_log(d0, qa, qb) - d0
+    dd = relative_log_increment(d0, qa, qb)
     Ja, Jb = relative_log_jacobians(d0, qa, qb)
     f = np.einsum("...ij,...j->...i", K_bar, dd) / np.asarray(length, dtype=float)[..., None]
-    return np.concatenate(
-        [np.einsum("...ji,...j->...i", Ja, f), np.einsum("...ji,...j->...i", Jb, f)], axis=-1
-    )
+    return np.concatenate([np.einsum("...ji,...j->...i", Ja, f), np.einsum("...ji,...j->...i", Jb, f)], axis=-1)
 
 
 # --------------------------------------------------------------------------------------------

@@ -285,9 +285,7 @@ def _log_kernel(H, out, check, tol, branch_tol, status, info):
             g12 = R01 * R02 + R11 * R12 + R21 * R22
             ortho = max(abs(g00), abs(g11), abs(g22), abs(g01), abs(g02), abs(g12))
             row = max(abs(H[i, 3, 0]), abs(H[i, 3, 1]), abs(H[i, 3, 2]), abs(H[i, 3, 3] - 1.0))
-            det = (
-                R00 * (R11 * R22 - R12 * R21) - R01 * (R10 * R22 - R12 * R20) + R02 * (R10 * R21 - R11 * R20)
-            )
+            det = R00 * (R11 * R22 - R12 * R21) - R01 * (R10 * R22 - R12 * R20) + R02 * (R10 * R21 - R11 * R20)
             if ortho > tol or row > tol or det < 0.0:
                 status[i] = _LOG_NOT_RIGID
                 info[i] = max(ortho, row)

@@ -46,9 +46,9 @@ class MonomialBasis:
         self.nvars = int(nvars)
         self.degree = int(degree)
         blocks = [np.zeros((1, nvars), dtype=np.int64)]
-        for k in range(1, degree + 1):
+        for _ in range(degree):
             prev = blocks[-1]
-            # all alpha of degree k as prev + e_i, deduplicated, in reverse-lex order
+            # all alpha of the next degree as prev + e_i, deduplicated, in reverse-lex order
             cand = (prev[:, None, :] + np.eye(nvars, dtype=np.int64)[None, :, :]).reshape(-1, nvars)
             cand = np.unique(cand, axis=0)[::-1]
             blocks.append(cand)
@@ -96,9 +96,7 @@ class MonomialBasis:
             prod = (ea[:, None, :] + eb[None, :, :]).reshape(-1, self.nvars)
             k = self.index(prod) - self.offsets[da + db]
             n_out = int(self.offsets[da + db + 1] - self.offsets[da + db])
-            S = sp.csr_matrix(
-                (np.ones(len(k)), (np.arange(len(k)), k)), shape=(len(k), n_out)
-            )
+            S = sp.csr_matrix((np.ones(len(k)), (np.arange(len(k)), k)), shape=(len(k), n_out))
             self._tables[key] = S
         return self._tables[key]
 
@@ -221,7 +219,7 @@ class Poly:
     def truncate(self, degree: int) -> "Poly":
         """``Pi_{<=degree}``: drop all terms of total degree above ``degree``."""
         c = self.coeffs.copy()
-        c[..., self.basis.offsets[min(degree, self.basis.degree) + 1]:] = 0.0
+        c[..., self.basis.offsets[min(degree, self.basis.degree) + 1] :] = 0.0
         return Poly(self.basis, c)
 
     def constant_term(self) -> np.ndarray:

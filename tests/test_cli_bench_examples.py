@@ -32,7 +32,10 @@ def test_console_script_is_installed():
 
 def test_bench_lie_contract(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["bench", "lie", "--json", str(out), "--n-twists", "20000", "--n-card-points", "2000", "--repeat", "1"]) == 0
+    assert (
+        main(["bench", "lie", "--json", str(out), "--n-twists", "20000", "--n-card-points", "2000", "--repeat", "1"])
+        == 0
+    )
     data = json.loads(out.read_text())
     for key in ("speedup_exp", "speedup_log", "card_build_s", "card_eval_10k_s"):
         assert key in data and data[key] > 0

@@ -39,6 +39,7 @@ def test_d_is_log_of_current_relative_pose(rng, d0):
     Ga, Gb = Ga0 @ lie.exp(qa), Gb0 @ lie.exp(qb)
     np.testing.assert_allclose(el.relative_log(d0, qa, qb), lie.log(lie.inverse(Ga) @ Gb), atol=1e-12)
     np.testing.assert_allclose(el.relative_log(d0, np.zeros(6), np.zeros(6)), d0, atol=1e-15)
+    np.testing.assert_allclose(el.relative_log_increment(d0, qa, qb), el.relative_log(d0, qa, qb) - d0, atol=1e-15)
 
 
 def test_rigid_motion_leaves_d_unchanged(rng, d0):
@@ -271,3 +272,33 @@ def test_build_card_rejects_bad_input():
         el.build_card(np.zeros(6), 9)
     with pytest.raises(ValueError, match="not below pi"):
         el.build_card([0.1, 0.0, 0.0, 0.0, 0.0, 3.2], 2)
+
+
+def test_card_composes_with_nodal_coordinates(rng):
+    # the reduction substitutes x(q): a quadratic map from 3 retained coordinates into z_e
+    d0 = D0_CASES["curved"]
+    card = el.build_card(d0, 4)
+    bq = basis(3, 4)
+    A, B = rng.normal(size=(12, 3)), 0.5 * rng.normal(size=(12, 3, 3))
+    x_lin = Poly.linear(bq, A)
+    q = Poly.variables(bq)
+    x = x_lin + stack_quadratic(q, B)
+    dd_q = card.delta_d.compose(x)
+    assert dd_q.basis is bq and dd_q.shape == (6,)
+    qbar = rng.normal(size=3)
+    hs = np.geomspace(0.02, 0.004, 5)
+    err = [
+        np.linalg.norm(dd_q(h * qbar) - card.delta_d(A @ (h * qbar) + np.einsum("ijk,j,k->i", B, h * qbar, h * qbar)))
+        for h in hs
+    ]
+    assert abs(np.polyfit(np.log(hs), np.log(err), 1)[0] - 5.0) < 0.1
+    # a linear substitution is exact
+    np.testing.assert_allclose(
+        card.delta_d.compose(x_lin)(hs[:, None] * qbar), card.delta_d(hs[:, None] * qbar @ A.T), atol=1e-15
+    )
+
+
+def stack_quadratic(q: Poly, B: np.ndarray) -> Poly:
+    """``x_i = B_ijk q_j q_k`` as a polynomial map."""
+    qq = q[:, None] * q[None, :]
+    return Poly(q.basis, np.einsum("ijk,jkm->im", B, qq.coeffs))

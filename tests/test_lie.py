@@ -101,7 +101,10 @@ def test_jacobians_equal_the_exact_ad_series(rng, angle):
         np.testing.assert_allclose(lie.dexp_inv(-x), np.linalg.inv(exact), atol=1e-13, rtol=0)
         assert np.abs(lie.dexp(-x) - exact).max() <= np.abs(pin.Jexp6(x) - exact).max() + 1e-15
         M = pin.exp6(x)
-        assert np.abs(lie.dexp_inv(-x) - np.linalg.inv(exact)).max() <= np.abs(pin.Jlog6(M) - np.linalg.inv(exact)).max() + 1e-15
+        assert (
+            np.abs(lie.dexp_inv(-x) - np.linalg.inv(exact)).max()
+            <= np.abs(pin.Jlog6(M) - np.linalg.inv(exact)).max() + 1e-15
+        )
 
 
 def test_batched_equals_scalar_calls(rng):

@@ -37,9 +37,7 @@ def test_basis_is_graded_and_complete():
     np.testing.assert_array_equal(b.index(b.exponents), np.arange(b.size))
     for k in range(1, 4):
         blk = b.block(k)
-        np.testing.assert_array_equal(
-            b.exponents[b.pred[blk]] + np.eye(4, dtype=int)[b.var[blk]], b.exponents[blk]
-        )
+        np.testing.assert_array_equal(b.exponents[b.pred[blk]] + np.eye(4, dtype=int)[b.var[blk]], b.exponents[blk])
     with pytest.raises(ValueError):
         b.index(np.array([[4, 0, 0, 0]]))
 
@@ -80,7 +78,7 @@ def test_evaluation_matches_explicit_sum(rng):
     b = basis(3, 4)
     f = random_poly(rng, b)
     z = rng.normal(size=(6, 3))
-    explicit = np.array([sum(c * np.prod(zp ** e) for c, e in zip(f.coeffs, b.exponents)) for zp in z])
+    explicit = np.array([sum(c * np.prod(zp**e) for c, e in zip(f.coeffs, b.exponents)) for zp in z])
     np.testing.assert_allclose(f(z), explicit, rtol=1e-12)
     # chunked evaluation agrees with one block
     np.testing.assert_allclose(f(z, chunk=2), f(z), rtol=1e-14)

@@ -73,7 +73,9 @@ def test_paper_case_slopes(campaign):
         assert abs(s - (int(n) + 1)) < 0.01, (n, s)
 
 
-@pytest.mark.parametrize("key, offset", [("d_slopes", 1), ("sigma_slopes", 1), ("d_action_slopes", 0), ("sigma_action_slopes", 0)])
+@pytest.mark.parametrize(
+    "key, offset", [("d_slopes", 1), ("sigma_slopes", 1), ("d_action_slopes", 0), ("sigma_action_slopes", 0)]
+)
 def test_every_slope_is_the_expected_order(campaign, key, offset):
     data, _, _ = campaign
     for n, slopes in data[key].items():
@@ -115,10 +117,11 @@ def test_mp_reference_parts_match_double_precision_maps(rng):
     qa, qb = z[:, :6], el.endpoints_from_chart(d0, z[:, :6], z[:, 6:])
     even, odd = reference.exact_parity_parts(d0, z)
     np.testing.assert_allclose(even + odd, el.relative_log(d0, qa, qb) - d0, atol=1e-15)
+    np.testing.assert_allclose(reference.exact_values(d0, z), even + odd, atol=1e-17)
     even_m, odd_m = reference.exact_parity_parts(d0, -z)
     np.testing.assert_allclose(even_m, even, atol=1e-17)
     np.testing.assert_allclose(odd_m, -odd, atol=1e-17)
-    np.testing.assert_allclose(reference.exact_sigma(d0, z, 0.3), el.section_coordinate(d0, qa, qb, 0.3), atol=1e-15)
+    np.testing.assert_allclose(reference.exact_values(d0, z, 0.3), el.section_coordinate(d0, qa, qb, 0.3), atol=1e-15)
     e, o = reference.exact_parity_parts(d0, z, 0.3, direction=dz)
     J, _ = el.section_coordinate_jacobian(d0, qa, qb, 0.3)
     np.testing.assert_allclose(e + o, (J @ el.chart_jacobian(d0)) @ dz, atol=1e-13)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,7 +24,13 @@ from .reference import DIGITS, exact_parity_parts
 PAPER_CASE_GEOMETRY = 5
 """Index of the reference geometry whose first direction is the paper-style baseline."""
 
-__all__ = ["ReferenceGeometry", "ElementStudyOptions", "reference_geometries", "run_element_study", "plot_element_study"]
+__all__ = [
+    "ReferenceGeometry",
+    "ElementStudyOptions",
+    "reference_geometries",
+    "run_element_study",
+    "plot_element_study",
+]
 
 
 @dataclass(frozen=True)
@@ -228,7 +234,6 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
     if opts.directions_per_geometry < 1 or opts.n_h < 3 or not (0 < opts.h_min < opts.h_max):
         raise ValueError(f"invalid element study options: {opts}")
     h = np.geomspace(opts.h_max, opts.h_min, opts.n_h)
-    n_h = len(h)
     degrees = list(range(1, opts.max_degree + 1))
     rng = np.random.default_rng(opts.seed)
     geoms = reference_geometries()
@@ -265,13 +270,24 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
         d0 = np.array(g.d0)
         cards = {n: el.build_card(d0, n) for n in degrees}
         sig = {(n, lam): cards[n].sigma(lam) for n in degrees for lam in opts.lambdas}
-        split = {key: _poly_parity_split(p) for key, p in [((n, None), cards[n].delta_d) for n in degrees] + list(sig.items())}
+        split = {
+            key: _poly_parity_split(p)
+            for key, p in [((n, None), cards[n].delta_d) for n in degrees] + list(sig.items())
+        }
         dirs = [_unit(rng, 12) for _ in range(opts.directions_per_geometry)]
         for di, zbar in enumerate(dirs):
             dz = _unit(rng, 12)
             z = h[:, None] * zbar[None, :]
-            case = {"geometry": g.name, "d0": list(g.d0), "direction": zbar.tolist(), "action_direction": dz.tolist(),
-                    "d_slopes": {}, "sigma_slopes": {}, "d_errors": {}, "sigma_errors": {}}
+            case = {
+                "geometry": g.name,
+                "d0": list(g.d0),
+                "direction": zbar.tolist(),
+                "action_direction": dz.tolist(),
+                "d_slopes": {},
+                "sigma_slopes": {},
+                "d_errors": {},
+                "sigma_errors": {},
+            }
             for lam in (None,) + tuple(opts.lambdas):
                 exact = exact_parity_parts(d0, z, lam)
                 exact_act = exact_parity_parts(d0, z, lam, direction=dz)
@@ -309,7 +325,9 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
         for n in degrees:
             endpoint_err = max(endpoint_err, float(np.max(np.abs(cards[n].sigma(0.0)(zs) - zs[:, :6]))))
             endpoint_err = max(endpoint_err, float(np.max(np.abs(cards[n].sigma(1.0)(zs) - qb))))
-        endpoint_err = max(endpoint_err, float(np.max(np.abs(el.section_coordinate(d0, zs[:, :6], qb, 0.0) - zs[:, :6]))))
+        endpoint_err = max(
+            endpoint_err, float(np.max(np.abs(el.section_coordinate(d0, zs[:, :6], qb, 0.0) - zs[:, :6])))
+        )
         endpoint_err = max(endpoint_err, float(np.max(np.abs(el.section_coordinate(d0, zs[:, :6], qb, 1.0) - qb))))
         # independent oracle, coefficient by coefficient, through the top degree
         if opts.oracle:
@@ -318,7 +336,11 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
             pairs += [(sig[(top, lam)], oracle_sigma(d0, lam, top)) for lam in opts.lambdas]
             for card_poly, oracle_poly in pairs:
                 blk, ab, elem = _coefficient_differences(card_poly, oracle_poly)
-                oracle_block, oracle_abs, oracle_elem = max(oracle_block, blk), max(oracle_abs, ab), max(oracle_elem, elem)
+                oracle_block, oracle_abs, oracle_elem = (
+                    max(oracle_block, blk),
+                    max(oracle_abs, ab),
+                    max(oracle_elem, elem),
+                )
 
     return ElementStudyResult(
         h=h,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import mpmath as mp
 import numpy as np
 
-__all__ = ["DIGITS", "mp_exp", "mp_log", "exact_delta_d", "exact_sigma", "exact_parity_parts"]
+__all__ = ["DIGITS", "mp_exp", "mp_log", "exact_values", "exact_parity_parts"]
 
 DIGITS = 40
 
@@ -143,18 +143,9 @@ def exact_parity_parts(
     return even, odd
 
 
-def exact_delta_d(d0: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``d(q_a, A0 q_a + r) - d0`` (eq:d_exact) at chart points ``z`` ``(P, 12)``; returns ``(P, 6)``."""
-    out = np.empty((len(z), 6))
-    with mp.workdps(DIGITS):
-        f = _ExactMaps(d0, None)
-        for i, zi in enumerate(np.asarray(z, dtype=float)):
-            out[i] = [float(c) for c in f([mp.mpf(float(c)) for c in zi])]
-    return out
-
-
-def exact_sigma(d0: np.ndarray, z: np.ndarray, lam: float) -> np.ndarray:
-    """``sigma(lam, q_a, A0 q_a + r)`` (eq:sigma_exact) at chart points ``z`` ``(P, 12)``; ``(P, 6)``."""
+def exact_values(d0: np.ndarray, z: np.ndarray, lam: float | None = None) -> np.ndarray:
+    """``delta d`` (eq:d_exact), or ``sigma(lam)`` (eq:sigma_exact) when ``lam`` is given, at chart
+    points ``z = (q_a, r)`` ``(P, 12)`` with ``q_b = A0 q_a + r``; returns ``(P, 6)``."""
     out = np.empty((len(z), 6))
     with mp.workdps(DIGITS):
         f = _ExactMaps(d0, lam)
