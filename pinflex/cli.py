@@ -9,6 +9,16 @@ import sys
 from pathlib import Path
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def _write_json(data: dict, path: str | None) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -77,16 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = verify.add_parser("element", help="relative-log and section-coordinate convergence campaign")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="PATH", help="write the convergence figure (PNG)")
-    p.add_argument("--directions", type=int, default=4, help="perturbation directions per reference geometry")
+    p.add_argument("--directions", type=_positive_int, default=4, help="perturbation directions per reference geometry")
     p.add_argument("--no-oracle", action="store_true", help="skip the coefficient comparison with the oracle")
     p.set_defaults(func=_cmd_verify_element)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     p = bench.add_parser("lie", help="batched exp/log against Pinocchio loops; card build and evaluation")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
-    p.add_argument("--n-twists", type=int, default=100_000)
-    p.add_argument("--n-card-points", type=int, default=10_000)
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--n-twists", type=_positive_int, default=100_000, help="twists per batched call")
+    p.add_argument("--n-card-points", type=_positive_int, default=10_000, help="points of the card evaluation")
+    p.add_argument("--repeat", type=_positive_int, default=3, help="best of this many timings")
     p.set_defaults(func=_cmd_bench_lie)
     return parser
 

@@ -429,7 +429,7 @@ def _bch_poly(x: Poly, y: Poly, degree: int) -> Poly:
     return _sum(lie.bch_series(x, y, degree, poly_bracket))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ElementCard:
     """Degree-``N`` reference-anchored card of one element (eq:finite_cards).
 

@@ -138,6 +138,20 @@ def _coefficients(theta: np.ndarray, names: str) -> list[np.ndarray]:
     return [_coefficient(theta, *_FUNCS[n]) for n in names.split()]
 
 
+def _twists(x, name: str = "twist") -> np.ndarray:
+    """``x`` as a float array of shape ``(..., 6)`` with finite entries, or a clear error."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 0 or x.shape[-1] != 6:
+        raise ValueError(f"expected {name}s of shape (..., 6), got shape {x.shape}")
+    if np.isfinite(x.sum()):  # fast path: a finite sum has finite terms
+        return x
+    finite = np.isfinite(x).all(axis=-1)
+    if not np.all(finite):
+        idx = np.argwhere(~finite)[0]
+        raise ValueError(f"{name} at batch index {tuple(int(i) for i in idx)} has non-finite entries: {x[tuple(idx)]}")
+    return x
+
+
 # --------------------------------------------------------------------------------------------
 # hat / vee
 # --------------------------------------------------------------------------------------------
@@ -166,7 +180,7 @@ def unskew(S: np.ndarray) -> np.ndarray:
 
 def hat(x: np.ndarray) -> np.ndarray:
     """se(3) hat map ``x = [v; w] (..., 6) -> [[w^, v], [0, 0]] (..., 4, 4)``."""
-    x = np.asarray(x, dtype=float)
+    x = _twists(x)
     out = np.zeros(x.shape[:-1] + (4, 4))
     out[..., :3, :3] = skew(x[..., 3:])
     out[..., :3, 3] = x[..., :3]
@@ -249,9 +263,7 @@ def exp(x: np.ndarray) -> np.ndarray:
     ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3`` (compiled kernel, series below
     ``SERIES_THRESHOLD``). Equal to ``pin.exp6(x).homogeneous`` to round-off.
     """
-    x = np.asarray(x, dtype=float)
-    if x.shape[-1:] != (6,):
-        raise ValueError(f"expected twists of shape (..., 6), got {x.shape}")
+    x = _twists(x)
     lead = x.shape[:-1]
     xf = np.ascontiguousarray(x.reshape(-1, 6))
     out = np.empty((xf.shape[0], 4, 4))
@@ -414,7 +426,7 @@ def Ad(H: np.ndarray) -> np.ndarray:
 
 def ad(x: np.ndarray) -> np.ndarray:
     """Algebra adjoint ``ad_x = [[w^, v^], [0, w^]]`` ``(..., 6, 6)``; equals ``pin.Motion(x).action``."""
-    x = np.asarray(x, dtype=float)
+    x = _twists(x)
     out = np.zeros(x.shape[:-1] + (6, 6))
     W = skew(x[..., 3:])
     out[..., :3, :3] = W
@@ -444,7 +456,7 @@ def dexp(x: np.ndarray) -> np.ndarray:
 
     ``Exp(x + dx) = Exp(dexp_x dx) Exp(x)``; the right Jacobian is ``dexp(-x) = pin.Jexp6(x)``.
     """
-    x = np.asarray(x, dtype=float)
+    x = _twists(x)
     v, w = x[..., :3], x[..., 3:]
     theta = np.linalg.norm(w, axis=-1)
     B, C, Q2, Q3 = _coefficients(theta, "B C Q2 Q3")
@@ -478,7 +490,7 @@ def dexp_inv(x: np.ndarray) -> np.ndarray:
     ``dexp_inv(-x)`` equals ``pin.Jlog6(Exp(x))`` for rotation angles below pi. Raises
     ``ValueError`` where the rotation angle is a nonzero multiple of 2 pi (dexp is singular).
     """
-    x = np.asarray(x, dtype=float)
+    x = _twists(x)
     v, w = x[..., :3], x[..., 3:]
     theta = np.linalg.norm(w, axis=-1)
     k = np.round(theta / (2 * np.pi))

@@ -23,6 +23,9 @@ def test_help_and_version(capsys):
     parser = build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(["verify", "nonsense"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["verify", "element", "--directions", "0"])
+    assert "positive integer" in capsys.readouterr().err
 
 
 def test_console_script_is_installed():

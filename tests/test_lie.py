@@ -154,6 +154,15 @@ def test_log_rejects_non_rigid_and_non_finite():
         lie.log(np.eye(3))
 
 
+def test_bad_twists_are_clear_errors():
+    bad = np.array([[0.0, 0.1, 0.2, 0.3, 0.4, 0.5], [0.0, np.nan, 0.0, 0.0, 0.0, 0.0]])
+    for fn in (lie.exp, lie.hat, lie.ad, lie.dexp, lie.dexp_inv):
+        with pytest.raises(ValueError, match=r"batch index \(1,\) has non-finite"):
+            fn(bad)
+        with pytest.raises(ValueError, match="shape"):
+            fn(np.zeros(5))
+
+
 def test_dexp_inv_singular_at_two_pi_is_a_clear_error():
     with pytest.raises(ValueError, match="singular"):
         lie.dexp_inv(np.array([0.0, 0.0, 0.0, 0.0, 2 * np.pi, 0.0]))
