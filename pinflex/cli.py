@@ -23,7 +23,7 @@ def _write_json(data: dict, path: str | None) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         with open(path, "w") as f:
-            json.dump(data, f, indent=1)
+            json.dump(data, f, indent=1, allow_nan=False)
 
 
 def _cmd_verify_element(args: argparse.Namespace) -> int:

@@ -28,7 +28,6 @@ from typing import Callable
 
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
-from scipy.special import bernoulli
 
 from . import lie
 from .poly import Poly, basis, bilinear
@@ -82,21 +81,46 @@ def reference_relative_log(Ga0: np.ndarray, Gb0: np.ndarray) -> np.ndarray:
     return lie.log(lie.inverse(Ga0) @ np.asarray(Gb0, dtype=float))
 
 
+def _reference(d0) -> np.ndarray:
+    """``d0`` as a float array ``(..., 6)`` inside the principal log chart, or a clear error."""
+    d0 = lie.as_twists(d0, "reference relative log d0")
+    angle = np.linalg.norm(d0[..., 3:], axis=-1)
+    if np.any(angle >= np.pi):
+        raise lie.LogBranchError(
+            f"reference relative log d0 has rotation angle {np.max(angle):.6f} rad >= pi: "
+            "outside the principal log chart of eq:d0"
+        )
+    return d0
+
+
 def relative_log(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """Exact current relative log ``d = Log[Exp(-q_a) Exp(d0) Exp(q_b)]^v`` (eq:d_exact).
+
+    The principal branch is the chart around ``d0`` (paper App. B, chart validity): where the
+    perturbed relative rotation leaves it (``d`` jumps by about 2 pi from ``d0``) a
+    :class:`pinflex.lie.LogBranchError` is raised instead of returning the wrapped value.
 
     Parameters
     ----------
     d0 : ndarray, shape (..., 6)
+        Reference relative log (eq:d0), rotation angle below pi (m, rad).
     qa, qb : ndarray, shape (..., 6)
-        Endpoint perturbations (broadcasting).
+        Endpoint perturbations (broadcasting with ``d0``).
 
     Returns
     -------
     ndarray, shape (..., 6)
-        ``d``; ``delta d = d - d0``.
+        ``d``; ``delta d = d - d0`` (:func:`relative_log_increment`).
     """
-    return lie.log(lie.exp(-np.asarray(qa)) @ lie.exp(d0) @ lie.exp(qb))
+    d0 = _reference(d0)
+    d = lie.log(lie.exp(-lie.as_twists(qa, "endpoint perturbation q_a")) @ lie.exp(d0) @ lie.exp(qb))
+    jump = np.linalg.norm(d[..., 3:] - d0[..., 3:], axis=-1)
+    if np.any(jump > np.pi):
+        raise lie.LogBranchError(
+            f"the relative rotation left the principal log chart around d0 (rotation of d - d0 reaches "
+            f"{np.max(jump):.4f} rad): the endpoint perturbation is too large for this reference element"
+        )
+    return d
 
 
 def relative_log_increment(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -108,13 +132,22 @@ def relative_log_increment(d0: np.ndarray, qa: np.ndarray, qb: np.ndarray) -> np
 
 
 def relative_log_jacobians(d0, qa, qb) -> tuple[np.ndarray, np.ndarray]:
-    """Partial derivatives ``(dd/dq_a, dd/dq_b)`` of :func:`relative_log`, each ``(..., 6, 6)``.
+    """Partial derivatives ``(dd/dq_a, dd/dq_b)`` of :func:`relative_log`.
 
-    With the right Jacobian ``J_r(x) = dexp_{-x}``:
-    ``dd/dq_b = J_r(d)^-1 J_r(q_b)`` and ``dd/dq_a = -J_r(d)^-1 Ad(Exp(-d)) J_r(q_a)``.
+    With the right Jacobian ``J_r(x) = dexp_{-x}``: ``dd/dq_b = J_r(d)^-1 J_r(q_b)`` and
+    ``dd/dq_a = -J_r(d)^-1 Ad(Exp(-d)) J_r(q_a)``. Right-multiply the concatenation by
+    :func:`chart_jacobian` for derivatives in the chart ``(q_a, r)``.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    (ndarray, ndarray), each shape (..., 6, 6)
     """
-    qa = np.asarray(qa, dtype=float)
-    qb = np.asarray(qb, dtype=float)
+    qa = lie.as_twists(qa, "endpoint perturbation q_a")
+    qb = lie.as_twists(qb, "endpoint perturbation q_b")
     d = relative_log(d0, qa, qb)
     Jd_inv = lie.dexp_inv(-d)
     dd_dqb = Jd_inv @ lie.dexp(-qb)
@@ -184,20 +217,42 @@ def average_section_stiffness(
         K = np.asarray(stiffness, dtype=float)
         if K.shape != (6, 6):
             raise ValueError(f"section stiffness must be 6x6, got shape {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise ValueError(f"section stiffness has non-finite entries: {K}")
         return K.copy()
     x, w = np.polynomial.legendre.leggauss(n_gauss)
     s = 0.5 * (s_a + s_b) + 0.5 * (s_b - s_a) * x
     K = np.asarray(stiffness(s), dtype=float)
     if K.shape != (n_gauss, 6, 6):
         raise ValueError(f"stiffness(s) must return shape ({n_gauss}, 6, 6), got {K.shape}")
+    if not np.all(np.isfinite(K)):
+        bad = s[~np.isfinite(K).all(axis=(1, 2))]
+        raise ValueError(f"section stiffness is not finite at s = {bad} (m)")
     return 0.5 * np.einsum("i,ijk->jk", w, K)
 
 
+def _length(length) -> np.ndarray:
+    L = np.asarray(length, dtype=float)
+    if not np.all(np.isfinite(L)) or np.any(L <= 0):
+        raise ValueError(f"element length L_e must be positive and finite (m), got {length}")
+    return L
+
+
 def element_strain(d0, d, length) -> np.ndarray:
-    """Element strain increment ``eps_e = (d - d0) / L_e`` (eq:element_potential), ``(..., 6)``."""
-    if np.any(np.asarray(length) <= 0):
-        raise ValueError(f"element length must be positive, got {length}")
-    return (np.asarray(d) - np.asarray(d0)) / np.asarray(length)[..., None]
+    """Element strain increment ``eps_e = (d - d0) / L_e`` (eq:element_potential).
+
+    Parameters
+    ----------
+    d0, d : ndarray, shape (..., 6)
+    length : float or ndarray, shape (...)
+        Element length ``L_e`` (m).
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+        Constant left-trivialized strain increment on the element (1/m for curvatures).
+    """
+    return (np.asarray(d) - np.asarray(d0)) / _length(length)[..., None]
 
 
 def element_potential(d0, qa, qb, K_bar, length) -> np.ndarray:
@@ -211,22 +266,51 @@ def element_potential(d0, qa, qb, K_bar, length) -> np.ndarray:
     length : float or ndarray (...,)
         Element length ``L_e`` (m).
     """
+    L = _length(length)
     dd = relative_log_increment(d0, qa, qb)
-    L = np.asarray(length, dtype=float)
     return 0.5 * np.einsum("...i,...ij,...j->...", dd, K_bar, dd) / L
 
 
 def element_potential_gradient(d0, qa, qb, K_bar, length) -> np.ndarray:
-    """Gradient of :func:`element_potential` with respect to ``(q_a, q_b)``, shape ``(..., 12)``."""
+    """Gradient of :func:`element_potential` with respect to ``(q_a, q_b)`` (J per unit coordinate).
+
+    ``dU_e/dq = (1/L_e) [dd/dq_a, dd/dq_b]^T K_bar dd`` with :func:`relative_log_jacobians`.
+
+    Returns
+    -------
+    ndarray, shape (..., 12)
+    """
+    L = _length(length)
     dd = relative_log_increment(d0, qa, qb)
     Ja, Jb = relative_log_jacobians(d0, qa, qb)
-    f = np.einsum("...ij,...j->...i", K_bar, dd) / np.asarray(length, dtype=float)[..., None]
+    f = np.einsum("...ij,...j->...i", K_bar, dd) / L[..., None]
     return np.concatenate([np.einsum("...ji,...j->...i", Ja, f), np.einsum("...ji,...j->...i", Jb, f)], axis=-1)
 
 
 # --------------------------------------------------------------------------------------------
 # exact section coordinate
 # --------------------------------------------------------------------------------------------
+
+
+def _section_state(d0, qa, qb, lam):
+    """``(lam[..., None], q_a, d, sigma)`` of eq:sigma_exact with broadcast shapes checked."""
+    d0 = _reference(d0)
+    qa = lie.as_twists(qa, "endpoint perturbation q_a")
+    qb = lie.as_twists(qb, "endpoint perturbation q_b")
+    lam = np.asarray(lam, dtype=float)
+    try:
+        np.broadcast_shapes(lam.shape + (6,), d0.shape, qa.shape, qb.shape)
+    except ValueError:
+        raise ValueError(
+            f"element coordinate lam {lam.shape} does not broadcast with d0 {d0.shape}, "
+            f"q_a {qa.shape}, q_b {qb.shape} (lam has the shape of the leading axes)"
+        ) from None
+    if not np.all(np.isfinite(lam)):
+        raise ValueError(f"element coordinate lam must be finite, got {lam}")
+    lam = lam[..., None]
+    d = relative_log(d0, qa, qb)
+    sigma = lie.log(lie.exp(-lam * d0) @ lie.exp(qa) @ lie.exp(lam * d))
+    return lam, qa, d, sigma
 
 
 def section_coordinate(d0, qa, qb, lam) -> np.ndarray:
@@ -238,53 +322,76 @@ def section_coordinate(d0, qa, qb, lam) -> np.ndarray:
     Parameters
     ----------
     d0, qa, qb : ndarray, shape (..., 6)
-    lam : float or ndarray (...,)
-        Element coordinate ``(s - s_a)/L_e`` in ``[0, 1]``.
+    lam : float or ndarray, shape (...)
+        Element coordinate ``(s - s_a)/L_e``, usually in ``[0, 1]``.
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
     """
-    lam = np.asarray(lam, dtype=float)[..., None]
-    d = relative_log(d0, qa, qb)
-    return lie.log(lie.exp(-lam * d0) @ lie.exp(qa) @ lie.exp(lam * d))
+    return _section_state(d0, qa, qb, lam)[3]
 
 
 def section_coordinate_rate(d0, qa, qb, lam) -> np.ndarray:
-    """``sigma_,lam = J_r(sigma)^-1 (d - Ad(Exp(-lam d)) Ad(Exp(-q_a)) d0)``, shape ``(..., 6)``.
+    """``sigma_,lam = J_r(sigma)^-1 (d - Ad(Exp(-lam d)) Ad(Exp(-q_a)) d0)`` (eq:sigma_operators).
 
-    ``sigma_,s = sigma_,lam / L_e`` is the section interpolation derivative of eq:sigma_operators.
+    ``sigma_,s = sigma_,lam / L_e`` is the section interpolation derivative along the beam.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+    lam : float or ndarray, shape (...)
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
     """
-    lam_ = np.asarray(lam, dtype=float)[..., None]
-    qa = np.asarray(qa, dtype=float)
-    d = relative_log(d0, qa, qb)
-    sigma = lie.log(lie.exp(-lam_ * d0) @ lie.exp(qa) @ lie.exp(lam_ * d))
-    body = d - np.einsum(
-        "...ij,...j->...i", lie.Ad(lie.exp(-lam_ * d)) @ lie.Ad(lie.exp(-qa)), np.broadcast_to(d0, d.shape)
-    )
+    lam, qa, d, sigma = _section_state(d0, qa, qb, lam)
+    transport = lie.Ad(lie.exp(-lam * d)) @ lie.Ad(lie.exp(-qa))
+    body = d - np.einsum("...ij,...j->...i", transport, np.broadcast_to(d0, d.shape))
     return np.einsum("...ij,...j->...i", lie.dexp_inv(-sigma), body)
 
 
 def section_coordinate_jacobian(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray]:
-    """``(sigma_,q, Y_sigma)`` with respect to ``q = (q_a, q_b)``, each ``(..., 6, 12)``.
+    """``(sigma_,q, Y_sigma)`` with respect to ``q = (q_a, q_b)`` (eq:sigma_operators).
 
-    ``Y_sigma = D_sigma sigma_,q`` (eq:sigma_operators) maps endpoint rates to the section body
-    twist relative to the reference interpolation:
-    ``Y_sigma dq = Ad(Exp(-lam d)) J_r(q_a) dq_a + lam J_r(lam d) dd``.
+    ``Y_sigma = D_sigma sigma_,q`` maps endpoint rates to the section body twist relative to the
+    reference interpolation: ``Y_sigma dq = Ad(Exp(-lam d)) J_r(q_a) dq_a + lam J_r(lam d) dd``
+    with ``J_r(x) = dexp_{-x}``; ``Y_sigma(lam=0) = [J_r(q_a), 0]``, ``Y_sigma(lam=1) = [0, J_r(q_b)]``.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+    lam : float or ndarray, shape (...)
+
+    Returns
+    -------
+    (ndarray, ndarray), each shape (..., 6, 12)
     """
-    lam_ = np.asarray(lam, dtype=float)[..., None]
-    qa = np.asarray(qa, dtype=float)
-    qb = np.asarray(qb, dtype=float)
-    d = relative_log(d0, qa, qb)
-    sigma = lie.log(lie.exp(-lam_ * d0) @ lie.exp(qa) @ lie.exp(lam_ * d))
+    lam, qa, d, sigma = _section_state(d0, qa, qb, lam)
     Ja, Jb = relative_log_jacobians(d0, qa, qb)
-    lam2 = lam_[..., None]
-    Jrl = lam2 * lie.dexp(-lam_ * d)
-    Y_a = lie.Ad(lie.exp(-lam_ * d)) @ lie.dexp(-qa) + Jrl @ Ja
+    Jrl = lam[..., None] * lie.dexp(-lam * d)
+    Y_a = lie.Ad(lie.exp(-lam * d)) @ lie.dexp(-qa) + Jrl @ Ja
     Y_b = Jrl @ Jb
-    Y = np.concatenate([Y_a, Y_b], axis=-1)
+    Y = np.concatenate(np.broadcast_arrays(Y_a, Y_b), axis=-1)
     return lie.dexp_inv(-sigma) @ Y, Y
 
 
 def section_operators(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(E_sigma, D_sigma) = (Ad(Exp(-sigma)), dexp_{-sigma})`` (eq:sigma_operators), each ``(..., 6, 6)``."""
-    sigma = np.asarray(sigma, dtype=float)
+    """``(E_sigma, D_sigma) = (Ad(Exp(-sigma)), dexp_{-sigma})`` (eq:sigma_operators).
+
+    ``E_sigma`` transports twists of the reference interpolation frame into the current section
+    frame; ``D_sigma`` is the right Jacobian of ``Exp`` at ``sigma``.
+
+    Parameters
+    ----------
+    sigma : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    (ndarray, ndarray), each shape (..., 6, 6)
+    """
+    sigma = lie.as_twists(sigma, "section coordinate sigma")
     return lie.Ad(lie.exp(-sigma)), lie.dexp(-sigma)
 
 
@@ -354,7 +461,9 @@ def magnus_terms(anchor: np.ndarray, degree: int, *, nodes: int | None = None) -
     """
     a = np.asarray(anchor, dtype=float)
     theta = float(np.linalg.norm(a[3:]))
-    m = nodes if nodes is not None else int(24 + 4 * np.ceil(degree * (theta + 0.1 * np.linalg.norm(a[:3]))))
+    # the integrands are exponentials of frequency up to degree * theta times polynomials of
+    # degree up to 2 * degree in t (the translation part of ad_a is nilpotent)
+    m = nodes if nodes is not None else int(24 + 4 * np.ceil(degree * theta))
     t, Q = _chebyshev_nodes(m)
     b = basis(6, degree)
     # b_I(t_j) = Ad(Exp(-t_j a)) e : shape (nodes, 6)
@@ -364,8 +473,7 @@ def magnus_terms(anchor: np.ndarray, degree: int, *, nodes: int | None = None) -
     def integrate(p: Poly) -> Poly:
         return Poly(b, np.einsum("ij,j...->i...", Q, p.coeffs))
 
-    Bn = bernoulli(degree + 1)
-    Bn[1] = -0.5  # Magnus generator for Y' = A Y uses B_1 = -1/2
+    Bn = lie.bernoulli_numbers(degree + 1)  # B_1 = -1/2: the generator of Y' = A Y
     Omega: list[Poly] = [None, integrate(A)]  # 1-based; values at nodes
     S: dict[tuple[int, int], Poly] = {}
     for n in range(2, degree + 1):
@@ -393,14 +501,8 @@ def anchored_increment_series(anchor: np.ndarray, degree: int) -> Poly:
     With ``a = d0`` this is the exact-reference increment map ``F_{d0}`` (eq:F_d0, eq:F_series):
     its linear part is ``dexp_{-d0}``. Returns a Poly on ``basis(6, degree)``, shape (6,).
     """
-    return _sum(magnus_terms(anchor, degree))
-
-
-def _sum(terms):
-    out = terms[0]
-    for t in terms[1:]:
-        out = out + t
-    return out
+    terms = magnus_terms(anchor, degree)
+    return sum(terms[1:], terms[0])
 
 
 def _series_reversion(F: Poly) -> Poly:
@@ -410,12 +512,7 @@ def _series_reversion(F: Poly) -> Poly:
     ``G_n = -F1^-1 [F(G_1 + .. + G_{n-1}) - c]_n``.
     """
     b = F.basis
-    F1 = F.coeffs[:, b.block(1)]
-    if np.linalg.cond(F1) > 1e12:
-        raise ValueError(
-            f"series reversion: the linear part dexp_-d0 of F_d0 is singular (cond {np.linalg.cond(F1):.3e}); "
-            "the reference rotation is at a multiple of 2 pi"
-        )
+    F1 = F.coeffs[:, b.block(1)]  # dexp_{-d0}: invertible for rotation angles below 2 pi
     F1inv = np.linalg.inv(F1)
     c = Poly.variables(b)
     G = c.transform(F1inv)
@@ -426,7 +523,8 @@ def _series_reversion(F: Poly) -> Poly:
 
 
 def _bch_poly(x: Poly, y: Poly, degree: int) -> Poly:
-    return _sum(lie.bch_series(x, y, degree, poly_bracket))
+    terms = lie.bch_series(x, y, degree, poly_bracket)
+    return sum(terms[1:], terms[0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -486,7 +584,7 @@ class ElementCard:
             z = Poly.variables(self.basis)
             qhat = z[:6].transform(lie.Ad(lie.exp(-a)))
             chiR = anchored_increment_series(a, self.degree).compose(self.delta_d * lam)
-            self._sigma_cache[lam] = _bch_poly(qhat, chiR, self.degree)
+            self._sigma_cache[lam] = _read_only(_bch_poly(qhat, chiR, self.degree))
         return self._sigma_cache[lam]
 
 
@@ -506,11 +604,11 @@ def build_card(d0: np.ndarray, degree: int) -> ElementCard:
     degree : int
         ``1 <= degree <= MAX_CARD_DEGREE``.
     """
-    d0 = np.array(d0, dtype=float).reshape(-1)
+    d0 = np.array(d0, dtype=float)
     if d0.shape != (6,) or not np.all(np.isfinite(d0)):
         raise ValueError(f"d0 must be a finite 6-vector, got {d0!r}")
-    if not (1 <= int(degree) <= MAX_CARD_DEGREE):
-        raise ValueError(f"card degree must be in 1..{MAX_CARD_DEGREE}, got {degree}")
+    if isinstance(degree, bool) or int(degree) != degree or not (1 <= int(degree) <= MAX_CARD_DEGREE):
+        raise ValueError(f"card degree must be an integer in 1..{MAX_CARD_DEGREE}, got {degree!r}")
     if np.linalg.norm(d0[3:]) >= np.pi:
         raise ValueError(
             f"d0 rotation angle {np.linalg.norm(d0[3:]):.6f} rad is not below pi: outside the principal log chart"
@@ -524,4 +622,17 @@ def build_card(d0: np.ndarray, degree: int) -> ElementCard:
     G = _series_reversion(F)
     delta_d = G.compose(chi)
     d0.setflags(write=False)
-    return ElementCard(d0=d0, degree=degree, delta_d=delta_d, chi=chi, increment=F, reversion=G)
+    return ElementCard(
+        d0=d0,
+        degree=degree,
+        delta_d=_read_only(delta_d),
+        chi=_read_only(chi),
+        increment=_read_only(F),
+        reversion=_read_only(G),
+    )
+
+
+def _read_only(p: Poly) -> Poly:
+    """Freeze a card's coefficients: cards are shared descriptions, not work arrays."""
+    p.coeffs.setflags(write=False)
+    return p

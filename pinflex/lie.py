@@ -13,18 +13,21 @@ Conventions (stated once, asserted in ``tests/test_lie.py``; see DESIGN.md secti
   ``Exp(x + dx) = Exp(x) Exp(dexp(-x) dx) + O(dx^2)``; ``dexp_inv(-x)`` equals ``Jlog6(Exp(x))``.
 
 Every function accepts arrays with arbitrary leading batch axes: twists ``(..., 6)``, poses
-``(..., 4, 4)``, operators ``(..., 6, 6)``. Coefficient functions use Taylor series below
-``SERIES_THRESHOLD`` rad so that no closed form is evaluated in its cancellation regime.
+``(..., 4, 4)``, operators ``(..., 6, 6)``; translations in m, rotations in rad. Coefficient
+functions of the rotation angle use their Taylor series below 1 rad, so that no closed form is
+evaluated in its cancellation regime, and every coefficient is accurate to round-off at every
+angle. Bad input (wrong shape, non-finite entries, non-rigid poses, a log at pi) raises a
+``ValueError`` subclass that names the batch index.
 """
 
 from __future__ import annotations
 
-from math import factorial
+from fractions import Fraction
+from math import comb, factorial
 from typing import Callable, TypeVar
 
 import numba
 import numpy as np
-from scipy.special import bernoulli
 
 __all__ = [
     "LogBranchError",
@@ -45,13 +48,26 @@ __all__ = [
     "bch",
     "bch_series",
     "act_point",
+    "bernoulli_numbers",
+    "as_twists",
 ]
 
-SERIES_THRESHOLD = 1.0
-"""Rotation angle (rad) below which coefficient functions use their Taylor series."""
-
+_SERIES_THRESHOLD = 1.0  # rad; compiled into the numba kernels
 _NTERMS = 10
-_BERNOULLI = bernoulli(2 * _NTERMS + 2)
+
+
+def bernoulli_numbers(n: int) -> tuple[float, ...]:
+    """Bernoulli numbers ``B_0 .. B_n`` with ``B_1 = -1/2``, exact (rational arithmetic) then rounded.
+
+    Used by the BCH recursion, the Magnus generator and ``dexp^-1`` (``ad/(e^ad - 1) = sum B_k ad^k / k!``).
+    """
+    B = [Fraction(1)]
+    for m in range(1, n + 1):
+        B.append(-sum(comb(m + 1, k) * B[k] for k in range(m)) / (m + 1))
+    return tuple(float(b) for b in B)
+
+
+_BERNOULLI = bernoulli_numbers(2 * _NTERMS + 2)
 
 
 class LogBranchError(ValueError):
@@ -80,7 +96,7 @@ _C_SER = [(-1) ** k / factorial(2 * k + 3) for k in range(_NTERMS)]  # (t - sin 
 _Q2_SER = [(-1) ** k / factorial(2 * k + 4) for k in range(_NTERMS)]  # (t^2 + 2cos t - 2)/(2t^4)
 _Q3_SER = [(-1) ** k * (k + 1) / factorial(2 * k + 5) for k in range(_NTERMS)]
 # D(t) = (1 - (t/2) cot(t/2)) / t^2 = sum_{n>=1} (-1)^(n+1) B_2n t^(2n-2) / (2n)!
-_D_SER = [(-1) ** (n + 1) * float(_BERNOULLI[2 * n]) / factorial(2 * n) for n in range(1, _NTERMS + 1)]
+_D_SER = [(-1) ** (n + 1) * _BERNOULLI[2 * n] / factorial(2 * n) for n in range(1, _NTERMS + 1)]
 
 
 def _coefficient(
@@ -123,13 +139,13 @@ def _closed_D(t):
 
 
 # (series, closed form, threshold): the closed form free of cancellation (B) switches at 1e-3 rad
-# with a 4-term series (error < t^8/9! ~ 3e-30); the others switch at SERIES_THRESHOLD.
+# with a 4-term series (error < t^8/9! ~ 3e-30); the others switch at _SERIES_THRESHOLD.
 _FUNCS = {
     "B": (_B_SER[:4], _closed_B, 1e-3),  # (1 - cos t) / t^2
-    "C": (_C_SER, _closed_C, SERIES_THRESHOLD),  # (t - sin t) / t^3
-    "Q2": (_Q2_SER, _closed_Q2, SERIES_THRESHOLD),
-    "Q3": (_Q3_SER, _closed_Q3, SERIES_THRESHOLD),
-    "D": (_D_SER, _closed_D, SERIES_THRESHOLD),  # (1 - (t/2) cot(t/2)) / t^2
+    "C": (_C_SER, _closed_C, _SERIES_THRESHOLD),  # (t - sin t) / t^3
+    "Q2": (_Q2_SER, _closed_Q2, _SERIES_THRESHOLD),
+    "Q3": (_Q3_SER, _closed_Q3, _SERIES_THRESHOLD),
+    "D": (_D_SER, _closed_D, _SERIES_THRESHOLD),  # (1 - (t/2) cot(t/2)) / t^2
 }
 
 
@@ -138,18 +154,17 @@ def _coefficients(theta: np.ndarray, names: str) -> list[np.ndarray]:
     return [_coefficient(theta, *_FUNCS[n]) for n in names.split()]
 
 
-def _twists(x, name: str = "twist") -> np.ndarray:
+def as_twists(x, name: str = "twist") -> np.ndarray:
     """``x`` as a float array of shape ``(..., 6)`` with finite entries, or a clear error."""
     x = np.asarray(x, dtype=float)
     if x.ndim == 0 or x.shape[-1] != 6:
         raise ValueError(f"expected {name}s of shape (..., 6), got shape {x.shape}")
-    if np.isfinite(x.sum()):  # fast path: a finite sum has finite terms
+    if np.isfinite(np.vdot(x, x)):  # fast path: finite entries below 1e154 in magnitude
         return x
-    finite = np.isfinite(x).all(axis=-1)
-    if not np.all(finite):
-        idx = np.argwhere(~finite)[0]
-        raise ValueError(f"{name} at batch index {tuple(int(i) for i in idx)} has non-finite entries: {x[tuple(idx)]}")
-    return x
+    bad = ~(np.isfinite(x) & (np.abs(x) < 1e150)).all(axis=-1)
+    i = int(np.flatnonzero(bad)[0])
+    idx = tuple(int(k) for k in np.unravel_index(i, bad.shape))
+    raise ValueError(f"{name} at batch index {idx} has non-finite or overflowing entries: {x.reshape(-1, 6)[i]}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -179,8 +194,18 @@ def unskew(S: np.ndarray) -> np.ndarray:
 
 
 def hat(x: np.ndarray) -> np.ndarray:
-    """se(3) hat map ``x = [v; w] (..., 6) -> [[w^, v], [0, 0]] (..., 4, 4)``."""
-    x = _twists(x)
+    """se(3) hat map ``x = [v; w] -> [[w^, v], [0, 0]]``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 6)
+        Twists, linear part first (m or m/s, rad or rad/s).
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 4)
+    """
+    x = as_twists(x)
     out = np.zeros(x.shape[:-1] + (4, 4))
     out[..., :3, :3] = skew(x[..., 3:])
     out[..., :3, 3] = x[..., :3]
@@ -189,12 +214,8 @@ def hat(x: np.ndarray) -> np.ndarray:
 
 def vee(X: np.ndarray) -> np.ndarray:
     """se(3) vee map ``(..., 4, 4) -> (..., 6)``, inverse of :func:`hat`."""
-    X = np.asarray(X, dtype=float)
+    X = _poses(X)
     return np.concatenate([X[..., :3, 3], unskew(X[..., :3, :3])], axis=-1)
-
-
-def _cross(a, b):
-    return np.cross(a, b)
 
 
 # --------------------------------------------------------------------------------------------
@@ -220,7 +241,7 @@ def _horner(t2, coeffs):
 def _abc_scalar(t2):
     """A = sin t/t, B = (1 - cos t)/t^2, C = (t - sin t)/t^3 of one angle (scalar kernel)."""
     t = np.sqrt(t2)
-    if t < SERIES_THRESHOLD:
+    if t < _SERIES_THRESHOLD:
         return _horner(t2, _A_ARR), _horner(t2, _B_ARR), _horner(t2, _C_ARR)
     st = np.sin(t)
     sh = np.sin(0.5 * t)
@@ -257,13 +278,22 @@ def _exp_kernel(x, out):
 
 
 def exp(x: np.ndarray) -> np.ndarray:
-    """Group exponential ``Exp(x^)`` of twists ``(..., 6)``; returns poses ``(..., 4, 4)``.
+    """Group exponential ``Exp(x^)``: ``R = I + A W + B W^2``, ``p = (I + B W + C W^2) v``.
 
-    ``R = I + A W + B W^2``, ``p = (I + B W + C W^2) v`` with ``W = w^``, ``A = sin t/t``,
-    ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3`` (compiled kernel, series below
-    ``SERIES_THRESHOLD``). Equal to ``pin.exp6(x).homogeneous`` to round-off.
+    ``W = w^``, ``A = sin t/t``, ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3`` with ``t = |w|``
+    (compiled kernel; Taylor series below 1 rad). Equal to ``pin.exp6(x).homogeneous`` to round-off.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 6)
+        Twists ``[v; w]`` (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 4)
+        Homogeneous transforms.
     """
-    x = _twists(x)
+    x = as_twists(x)
     lead = x.shape[:-1]
     xf = np.ascontiguousarray(x.reshape(-1, 6))
     out = np.empty((xf.shape[0], 4, 4))
@@ -313,7 +343,7 @@ def _log_kernel(H, out, check, tol, branch_tol, status, info):
             continue
         if c > -0.9:
             t2 = theta * theta
-            A = _horner(t2, _A_ARR) if theta < SERIES_THRESHOLD else np.sin(theta) / theta
+            A = _horner(t2, _A_ARR) if theta < _SERIES_THRESHOLD else np.sin(theta) / theta
             w1, w2, w3 = s1 / A, s2 / A, s3 / A
         else:  # near pi: axis from the symmetric part (1 - c) a a^T
             S00, S11, S22 = R00 - c, R11 - c, R22 - c
@@ -331,7 +361,7 @@ def _log_kernel(H, out, check, tol, branch_tol, status, info):
                 a1, a2, a3 = -a1, -a2, -a3
             w1, w2, w3 = theta * a1, theta * a2, theta * a3
         t2 = theta * theta
-        if theta < SERIES_THRESHOLD:
+        if theta < _SERIES_THRESHOLD:
             D = _horner(t2, _D_ARR)
         else:
             h = 0.5 * theta
@@ -388,9 +418,17 @@ def log(H: np.ndarray, *, check: bool = True, branch_tol: float = 1e-10, tol: fl
     return out.reshape(lead + (6,))
 
 
-def inverse(H: np.ndarray) -> np.ndarray:
-    """Inverse of poses ``(..., 4, 4)``."""
+def _poses(H) -> np.ndarray:
+    """``H`` as a float array of shape ``(..., 4, 4)``, or a clear error (rigidity is not checked)."""
     H = np.asarray(H, dtype=float)
+    if H.ndim < 2 or H.shape[-2:] != (4, 4):
+        raise NotRigidTransformError(f"expected poses of shape (..., 4, 4), got shape {H.shape}")
+    return H
+
+
+def inverse(H: np.ndarray) -> np.ndarray:
+    """Inverse ``H^-1 = [[R^T, -R^T p], [0, 1]]`` of poses ``(..., 4, 4)``."""
+    H = _poses(H)
     Rt = np.swapaxes(H[..., :3, :3], -1, -2)
     out = np.zeros_like(H)
     out[..., :3, :3] = Rt
@@ -400,8 +438,8 @@ def inverse(H: np.ndarray) -> np.ndarray:
 
 
 def act_point(H: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Apply poses ``(..., 4, 4)`` to points ``(..., 3)``: ``R p + t``."""
-    H = np.asarray(H, dtype=float)
+    """Apply poses ``(..., 4, 4)`` to points ``(..., 3)`` (m): ``R p + t``."""
+    H = _poses(H)
     return np.einsum("...ij,...j->...i", H[..., :3, :3], p) + H[..., :3, 3]
 
 
@@ -414,8 +452,17 @@ def Ad(H: np.ndarray) -> np.ndarray:
     """Group adjoint ``Ad_H = [[R, p^ R], [0, R]]`` ``(..., 6, 6)`` of poses ``(..., 4, 4)``.
 
     ``V_A = Ad(H_AB) V_B`` and ``w_B = Ad(H_AB).T w_A`` (eq:pairing); equals ``pin.SE3(H).action``.
+
+    Parameters
+    ----------
+    H : ndarray, shape (..., 4, 4)
+        Poses ``H_AB`` (translations in m).
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
     """
-    H = np.asarray(H, dtype=float)
+    H = _poses(H)
     R, p = H[..., :3, :3], H[..., :3, 3]
     out = np.zeros(H.shape[:-2] + (6, 6))
     out[..., :3, :3] = R
@@ -425,8 +472,17 @@ def Ad(H: np.ndarray) -> np.ndarray:
 
 
 def ad(x: np.ndarray) -> np.ndarray:
-    """Algebra adjoint ``ad_x = [[w^, v^], [0, w^]]`` ``(..., 6, 6)``; equals ``pin.Motion(x).action``."""
-    x = _twists(x)
+    """Algebra adjoint ``ad_x = [[w^, v^], [0, w^]]``, ``ad_x y = [x, y]``; equals ``pin.Motion(x).action``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
+    """
+    x = as_twists(x)
     out = np.zeros(x.shape[:-1] + (6, 6))
     W = skew(x[..., 3:])
     out[..., :3, :3] = W
@@ -444,19 +500,33 @@ def coad(x: np.ndarray) -> np.ndarray:
 
 
 def bracket(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Lie bracket ``[x, y] = ad_x y`` of twists ``(..., 6)`` (broadcasting)."""
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
+    """Lie bracket ``[x, y] = ad_x y = ([w_x, v_y] + [v_x, w_y], w_x x w_y)`` of twists ``(..., 6)``.
+
+    Broadcasting over leading axes; the bracket of ``hat(x)`` and ``hat(y)`` as matrices.
+    """
+    x = as_twists(x)
+    y = as_twists(y)
     vx, wx, vy, wy = x[..., :3], x[..., 3:], y[..., :3], y[..., 3:]
     return np.concatenate([np.cross(wx, vy) + np.cross(vx, wy), np.cross(wx, wy)], axis=-1)
 
 
 def dexp(x: np.ndarray) -> np.ndarray:
-    """Left Jacobian ``dexp_x = sum_k ad_x^k/(k+1)!`` ``(..., 6, 6)`` of twists ``(..., 6)``.
+    """Left Jacobian ``dexp_x = sum_k ad_x^k/(k+1)! = (e^{ad_x} - 1)/ad_x``.
 
-    ``Exp(x + dx) = Exp(dexp_x dx) Exp(x)``; the right Jacobian is ``dexp(-x) = pin.Jexp6(x)``.
+    ``Exp(x + dx) = Exp(dexp_x dx) Exp(x)``; the right Jacobian ``dexp_{-x} = dexp(-x)`` equals
+    ``pin.Jexp6(x)``, ``Exp(x + dx) = Exp(x) Exp(dexp_{-x} dx)`` (eq:magnus1, eq:sigma_operators).
+    Closed form ``[[J, Q], [0, J]]`` with ``J = I + B W + C W^2`` and the coupling block ``Q`` of
+    Barfoot's SE(3) Jacobian in v-first ordering, coefficients by series below 1 rad.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
     """
-    x = _twists(x)
+    x = as_twists(x)
     v, w = x[..., :3], x[..., 3:]
     theta = np.linalg.norm(w, axis=-1)
     B, C, Q2, Q3 = _coefficients(theta, "B C Q2 Q3")
@@ -485,17 +555,36 @@ def _q_block(Vh, W, W2, C, Q2, Q3):
 
 
 def dexp_inv(x: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`dexp`, ``dexp_x^{-1} = ad_x / (exp(ad_x) - 1)`` ``(..., 6, 6)``.
+    """Inverse of :func:`dexp`, ``dexp_x^{-1} = ad_x / (e^{ad_x} - 1) = sum_k B_k ad_x^k / k!``.
 
-    ``dexp_inv(-x)`` equals ``pin.Jlog6(Exp(x))`` for rotation angles below pi. Raises
-    ``ValueError`` where the rotation angle is a nonzero multiple of 2 pi (dexp is singular).
+    ``dexp_inv(-x)`` is the tangent map of ``Log`` at ``Exp(x)`` (``Log(Exp(x) Exp(e)) = x +
+    dexp_inv(-x) e + O(e^2)``) and equals ``pin.Jlog6(Exp(x))`` for rotation angles below pi.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
+
+    Raises
+    ------
+    ValueError
+        Where the rotation angle is a nonzero multiple of 2 pi (``dexp`` is singular there).
     """
-    x = _twists(x)
+    x = as_twists(x)
     v, w = x[..., :3], x[..., 3:]
     theta = np.linalg.norm(w, axis=-1)
     k = np.round(theta / (2 * np.pi))
-    if np.any((k > 0) & (np.abs(theta - 2 * np.pi * k) < 1e-8)):
-        raise ValueError(f"dexp is singular at rotation angle {np.max(theta):.6f} rad (a multiple of 2 pi)")
+    singular = (k > 0) & (np.abs(theta - 2 * np.pi * k) < 1e-8)
+    if np.any(singular):
+        i = int(np.flatnonzero(singular)[0])
+        idx = tuple(int(k) for k in np.unravel_index(i, singular.shape))
+        raise ValueError(
+            f"dexp is singular at rotation angle {float(theta.reshape(-1)[i]):.10f} rad "
+            f"(batch index {idx}, a nonzero multiple of 2 pi)"
+        )
     C, Q2, Q3, D = _coefficients(theta, "C Q2 Q3 D")
     W, Vh = skew(w), skew(v)
     W2 = W @ W
@@ -523,8 +612,8 @@ def bch_series(x: T, y: T, degree: int, bracket_fn: Callable[[T, T], T]) -> list
     valid in any Lie algebra; ``bracket_fn`` supplies the bracket, so the same recursion serves
     numeric twists and polynomial maps. ``Z_n`` is homogeneous of degree ``n`` in ``(x, y)``.
     """
-    if degree < 1:
-        raise ValueError(f"BCH degree must be >= 1, got {degree}")
+    if int(degree) != degree or degree < 1:
+        raise ValueError(f"BCH degree must be an integer >= 1, got {degree}")
     s = x + y
     dxy = x - y
     Z: list = [None, s]  # 1-based
@@ -543,7 +632,7 @@ def bch_series(x: T, y: T, degree: int, bracket_fn: Callable[[T, T], T]) -> list
                 Tn[(j, n)] = acc
         znext = 0.5 * bracket_fn(dxy, Z[n])
         for p in range(1, n // 2 + 1):
-            coeff = float(_BERNOULLI[2 * p]) / factorial(2 * p)
+            coeff = _BERNOULLI[2 * p] / factorial(2 * p)
             if (2 * p, n) in Tn:
                 znext = znext + coeff * Tn[(2 * p, n)]
         Z.append(znext * (1.0 / (n + 1)))
@@ -556,7 +645,7 @@ def bch(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
     Twists ``(..., 6)`` broadcast against each other. The truncation error is
     ``O(|(x, y)|^(degree+1))``.
     """
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
+    x = as_twists(x)
+    y = as_twists(y)
     x, y = np.broadcast_arrays(x, y)
     return sum(bch_series(x, y, degree, bracket))

@@ -43,6 +43,11 @@ class MonomialBasis:
     def __init__(self, nvars: int, degree: int):
         if nvars < 1 or degree < 0:
             raise ValueError(f"invalid monomial basis: nvars={nvars}, degree={degree}")
+        if nvars * np.log2(degree + 1) > 62:
+            raise ValueError(
+                f"monomial basis with nvars={nvars}, degree={degree} exceeds the int64 exponent keys "
+                "((degree+1)^nvars must stay below 2^62)"
+            )
         self.nvars = int(nvars)
         self.degree = int(degree)
         blocks = [np.zeros((1, nvars), dtype=np.int64)]
@@ -295,18 +300,46 @@ class Poly:
 
     # ---- calculus and evaluation ---------------------------------------------------------
     def derivative(self, i: int) -> "Poly":
-        """Partial derivative with respect to variable ``i`` (degree drops by one)."""
-        src, dst, factor = self.basis.derivative_map(i)
+        """Partial derivative with respect to variable ``i`` (degree drops by one).
+
+        Parameters
+        ----------
+        i : int
+            Variable index, ``0 <= i < nvars``.
+
+        Returns
+        -------
+        Poly
+            Same basis and shape.
+        """
+        if not 0 <= int(i) < self.basis.nvars:
+            raise ValueError(f"variable index {i} outside 0..{self.basis.nvars - 1}")
+        src, dst, factor = self.basis.derivative_map(int(i))
         c = np.zeros_like(self.coeffs)
         c[..., dst] = self.coeffs[..., src] * factor
         return Poly(self.basis, c)
 
     def jacobian(self) -> "Poly":
-        """All partial derivatives, shape ``self.shape + (nvars,)``."""
+        """All partial derivatives as one polynomial map of shape ``self.shape + (nvars,)``.
+
+        Evaluate it at points ``z`` for the Jacobian matrices ``(..., *shape, nvars)``; contract
+        with a direction for the directional action (eq:action_order).
+        """
         return stack([self.derivative(i) for i in range(self.basis.nvars)], axis=-1)
 
     def __call__(self, z: np.ndarray, *, chunk: int | None = None) -> np.ndarray:
-        """Evaluate at points ``z`` of shape ``(..., nvars)``; returns ``(..., *shape)``."""
+        """Evaluate at points, batched.
+
+        Parameters
+        ----------
+        z : ndarray, shape (..., nvars)
+        chunk : int, optional
+            Points per block of the monomial table (default keeps it near 16 MB).
+
+        Returns
+        -------
+        ndarray, shape (..., *self.shape)
+        """
         z = np.asarray(z, dtype=float)
         if z.shape[-1] != self.basis.nvars:
             raise ValueError(f"points have {z.shape[-1]} coordinates, polynomial has {self.basis.nvars} variables")
@@ -321,9 +354,21 @@ class Poly:
         return out.reshape(lead + self.shape)
 
     def compose(self, inner: "Poly") -> "Poly":
-        """Substitute ``z = inner(w)``: returns ``self(inner(w))`` truncated on ``inner.basis``.
+        """Substitute ``z = inner(w)``: returns ``Pi_{<=N}`` of ``self(inner(w))`` on ``inner.basis``.
 
-        ``inner`` has shape ``(nvars,)`` on any basis. The result is exact through the degree of
+        Parameters
+        ----------
+        inner : Poly, shape (nvars,)
+            The substituted map (e.g. nodal coordinates ``x(q)`` of the reduction).
+
+        Returns
+        -------
+        Poly
+            Shape ``self.shape`` on ``inner.basis``.
+
+        Notes
+        -----
+        The result is exact through the degree of
         ``inner.basis`` when ``inner`` has no constant term (the usual case: the reduction's
         ``x(q)``); with a constant term, the truncation of ``self`` at its own degree applies.
         """

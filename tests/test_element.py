@@ -9,7 +9,7 @@ from scipy.integrate import quad
 from conftest import central_difference, group_difference
 from pinflex import element as el
 from pinflex import lie
-from pinflex.poly import Poly, basis
+from pinflex.poly import Poly, basis, bilinear
 
 D0_CASES = {
     "straight": np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.0]),
@@ -152,6 +152,10 @@ def test_sigma_jacobian_and_Y_against_finite_differences_on_the_group(rng, d0):
         # Y_sigma = D_sigma sigma_,q is the body tangent map of the section pose
         pose = lambda q: Ga0 @ lie.exp(lam * d0) @ lie.exp(el.section_coordinate(d0, q[:6], q[6:], lam))  # noqa: E731
         np.testing.assert_allclose(Y, group_difference(pose, np.r_[qa, qb]), atol=1e-8)
+        if lam == 0.0:
+            np.testing.assert_allclose(Y, np.concatenate([lie.dexp(-qa), np.zeros((6, 6))], axis=1), atol=1e-14)
+        if lam == 1.0:
+            np.testing.assert_allclose(Y, np.concatenate([np.zeros((6, 6)), lie.dexp(-qb)], axis=1), atol=1e-13)
         E, D = el.section_operators(el.section_coordinate(d0, qa, qb, lam))
         np.testing.assert_allclose(Y, D @ Jsig, atol=1e-13)
         np.testing.assert_allclose(E, lie.Ad(lie.exp(-el.section_coordinate(d0, qa, qb, lam))), atol=1e-14)
@@ -234,15 +238,85 @@ def test_card_rigid_motion_and_endpoint_identities(rng, d0):
     np.testing.assert_allclose(card.sigma(1.0)(z), el.endpoints_from_chart(d0, z[:, :6], z[:, 6:]), atol=1e-14)
 
 
-def test_sigma_degree_two_formula(d0):
-    # eq:sigma_degree2: sigma^[2] = Pi_2(q_hat + chi_R + 1/2 [q_hat, chi_R])
-    card = el.build_card(d0, 2)
+def test_sigma_degree_two_formula(rng, d0):
+    # eq:sigma_degree2: sigma^[2] = Pi_2(q_hat + chi_R + 1/2 [q_hat, chi_R]), with chi_R through
+    # degree 2 built here independently of the Magnus recursion: Omega_1 = dexp_{-a} e
+    # (eq:magnus1) and Omega_2 as the double integral of eq:magnus2 by Gauss-Legendre quadrature.
     lam = 0.4
+    a = lam * d0
+    card = el.build_card(d0, 2)
+    x, w = np.polynomial.legendre.leggauss(24)
+    t, w = 0.5 * (x + 1.0), 0.5 * w
+    Ad_t = lie.Ad(lie.exp(-t[:, None] * a))  # b_I(t) = Ad(Exp(-t a)) e
+    f = el.se3_structure_constants()
+    # Omega_2[e, e] = 1/2 int_0^1 int_0^t1 [b(t1), b(t2)] dt2 dt1 as a tensor T[c, i, j] e_i e_j
+    T = np.zeros((6, 6, 6))
+    for t1, w1, A1 in zip(t, w, Ad_t):
+        inner_t = t1 * t
+        A2 = lie.Ad(lie.exp(-inner_t[:, None] * a))
+        T += 0.5 * w1 * t1 * np.einsum("k,cab,ai,kbj->cij", w, f, A1, A2)
+    dd1 = card.delta_d.homogeneous(1) * lam
+    dd2 = card.delta_d.homogeneous(2) * lam
+    chiR = (dd1 + dd2).transform(lie.dexp(-a)) + bilinear(dd1, dd1, T)
     z = Poly.variables(card.basis)
-    qhat = z[:6].transform(lie.Ad(lie.exp(-lam * d0)))
-    chiR = el.anchored_increment_series(lam * d0, 2).compose(card.delta_d * lam)
+    qhat = z[:6].transform(lie.Ad(lie.exp(-a)))
     expected = qhat + chiR + 0.5 * el.poly_bracket(qhat, chiR)
-    np.testing.assert_allclose(card.sigma(lam).coeffs, expected.coeffs, atol=1e-15)
+    np.testing.assert_allclose(card.sigma(lam).coeffs, expected.coeffs, atol=1e-14)
+
+
+def test_exact_factorizations(rng, d0):
+    # eq:d_factorized Exp(d) = Exp(d0) Exp(chi), eq:F_inverse F_d0(delta d) = chi, and
+    # eq:sigma_bch sigma = Log(Exp(q_hat) Exp(chi_R(lam d0, lam delta d))), at finite perturbations
+    qa, r = 0.15 * rng.normal(size=(2, 6))
+    A0 = el.chart_matrix(d0)
+    qb = el.endpoints_from_chart(d0, qa, r)
+    d = el.relative_log(d0, qa, qb)
+    chi = lie.log(lie.exp(-A0 @ qa) @ lie.exp(A0 @ qa + r))
+    np.testing.assert_allclose(lie.exp(d), lie.exp(d0) @ lie.exp(chi), atol=1e-13)
+    np.testing.assert_allclose(lie.log(lie.exp(-d0) @ lie.exp(d)), chi, atol=1e-13)
+    for lam in (0.3, 0.8):
+        a, e = lam * d0, lam * (d - d0)
+        chiR = lie.log(lie.exp(-a) @ lie.exp(a + e))
+        qhat = lie.Ad(lie.exp(-a)) @ qa
+        np.testing.assert_allclose(
+            el.section_coordinate(d0, qa, qb, lam), lie.log(lie.exp(qhat) @ lie.exp(chiR)), atol=1e-13
+        )
+
+
+def test_card_chi_converges_to_the_exact_chi(rng, d0):
+    card = el.build_card(d0, 4)
+    zbar = rng.normal(size=12)
+    zbar /= np.linalg.norm(zbar)
+    A0 = el.chart_matrix(d0)
+    hs = np.geomspace(0.2, 0.05, 5)
+    err = []
+    for h in hs:
+        qa, r = h * zbar[:6], h * zbar[6:]
+        exact = lie.log(lie.exp(-A0 @ qa) @ lie.exp(A0 @ qa + r))
+        err.append(np.linalg.norm(card.chi(h * zbar) - exact))
+    err = np.array(err)
+    assert np.all(err < 0.05 * hs**5)  # O(h^5) by the small-small BCH through degree 4
+    assert err[-1] / err[0] < (hs[-1] / hs[0]) ** 4.9
+
+
+def test_degree_six_card_against_the_oracle():
+    from pinflex.verify.oracle import oracle_delta_d
+
+    d0 = D0_CASES["twisted_oblique"]
+    card = el.build_card(d0, 6)
+    oracle = oracle_delta_d(d0, 6)
+    for k in range(7):  # relative to the largest coefficient of each degree (the constant term is zero)
+        s = card.basis.block(k)
+        scale = np.abs(oracle.coeffs[:, s]).max() if k else 1.0
+        assert np.abs(card.delta_d.coeffs[:, s] - oracle.coeffs[:, s]).max() <= 1e-12 * scale, k
+
+
+def test_cards_are_read_only(d0):
+    card = el.build_card(d0, 2)
+    with pytest.raises(ValueError):
+        card.delta_d.coeffs[0, 1] = 1.0
+    with pytest.raises(ValueError):
+        card.sigma(0.5).coeffs[0, 1] = 1.0
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4, 5])
@@ -268,10 +342,39 @@ def test_card_derivative_matches_exact_jacobian_at_the_reference(d0):
 def test_build_card_rejects_bad_input():
     with pytest.raises(ValueError, match="finite 6-vector"):
         el.build_card([0.1, 0.0, np.nan, 0.0, 0.0, 0.0], 3)
+    with pytest.raises(ValueError, match="finite 6-vector"):
+        el.build_card(np.zeros((2, 3)), 3)
     with pytest.raises(ValueError, match="degree"):
         el.build_card(np.zeros(6), 9)
+    with pytest.raises(ValueError, match="integer"):
+        el.build_card(np.zeros(6), 2.5)
     with pytest.raises(ValueError, match="not below pi"):
         el.build_card([0.1, 0.0, 0.0, 0.0, 0.0, 3.2], 2)
+
+
+def test_exact_maps_reject_bad_input():
+    d0 = D0_CASES["curved"]
+    with pytest.raises(lie.LogBranchError, match="d0 has rotation angle"):
+        el.relative_log([0, 0, 0, 0, 0, 3.5], np.zeros(6), np.zeros(6))
+    # a reference near pi whose perturbed rotation crosses it: a clear error, not a 2 pi jump
+    d_near = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
+    el.relative_log(d_near, np.zeros(6), np.array([0, 0, 0, 0, 0, 0.14]))
+    with pytest.raises(lie.LogBranchError, match="left the principal log chart"):
+        el.relative_log(d_near, np.zeros(6), np.array([0, 0, 0, 0, 0, 0.15]))
+    with pytest.raises(ValueError, match="non-finite"):
+        el.relative_log(d0, np.full(6, np.nan), np.zeros(6))
+    with pytest.raises(ValueError, match="shape"):
+        el.relative_log(d0, np.zeros(5), np.zeros(6))
+    with pytest.raises(ValueError, match="does not broadcast"):
+        el.section_coordinate(d0, np.zeros((4, 6)), np.zeros((4, 6)), np.array([0.1, 0.2, 0.3]))
+    K = np.eye(6)
+    for L in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="positive and finite"):
+            el.element_potential(d0, np.zeros(6), np.zeros(6), K, L)
+        with pytest.raises(ValueError, match="positive and finite"):
+            el.element_potential_gradient(d0, np.zeros(6), np.zeros(6), K, L)
+    with pytest.raises(ValueError, match="non-finite"):
+        el.average_section_stiffness(np.full((6, 6), np.nan), 0.0, 1.0)
 
 
 def test_card_composes_with_nodal_coordinates(rng):

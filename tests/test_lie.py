@@ -152,6 +152,15 @@ def test_log_rejects_non_rigid_and_non_finite():
         lie.log(H)
     with pytest.raises(lie.NotRigidTransformError, match="shape"):
         lie.log(np.eye(3))
+    for fn in (lie.Ad, lie.inverse, lie.vee):
+        with pytest.raises(lie.NotRigidTransformError, match="shape"):
+            fn(np.eye(3))
+    with pytest.raises(ValueError, match="shape"):
+        lie.bracket(np.zeros(5), np.zeros(6))
+    with pytest.raises(ValueError, match="shape"):
+        lie.bch(np.zeros(5), np.zeros(5), 2)
+    with pytest.raises(ValueError, match="overflowing"):
+        lie.exp(np.array([0.0, 0.0, 0.0, 1e200, 0.0, 0.0]))
 
 
 def test_bad_twists_are_clear_errors():
@@ -195,6 +204,32 @@ def test_dexp_inv_is_the_tangent_map_of_log(rng, angle):
         H = lie.exp(x)
         fd = central_difference(lambda e: lie.log(H @ lie.exp(e)), np.zeros(6))
         np.testing.assert_allclose(lie.dexp_inv(-x), fd, atol=1e-8)
+
+
+@pytest.mark.parametrize("angle", [1e-3, 0.5, 0.99, 1.01, 2.0, 3.0])
+def test_jacobians_against_extended_precision(rng, angle):
+    # the ad-series in 40-digit arithmetic as the reference: coefficient functions to round-off
+    import mpmath as mp
+
+    for x in twists_at(rng, angle, 2) * np.r_[10.0, 10.0, 10.0, 1.0, 1.0, 1.0]:
+        with mp.workdps(40):
+            A = mp.matrix((-lie.ad(x)).tolist())
+            term, series = mp.eye(6), mp.eye(6)
+            for k in range(1, 80):
+                term = term * A / (k + 1)
+                series = series + term
+            ref = np.array(series.tolist(), dtype=float)
+            ref_inv = np.array(mp.inverse(series).tolist(), dtype=float)
+        scale = np.abs(ref).max()
+        np.testing.assert_allclose(lie.dexp(-x), ref, atol=1e-15 * scale, rtol=0)
+        np.testing.assert_allclose(lie.dexp_inv(-x), ref_inv, atol=1e-15 * np.abs(ref_inv).max(), rtol=0)
+        np.testing.assert_allclose(lie.log(lie.exp(x)), x, atol=2e-15 * np.abs(x).max(), rtol=0)
+
+
+def test_bernoulli_numbers_are_exact():
+    B = lie.bernoulli_numbers(12)
+    assert B[:5] == (1.0, -0.5, 1 / 6, 0.0, -1 / 30)
+    assert B[12] == -691 / 2730
 
 
 def test_dexp_is_the_series_of_ad(rng):

@@ -156,3 +156,7 @@ def test_mismatched_inputs_are_clear_errors():
         Poly.variables(basis(2, 2))(np.zeros(3))
     with pytest.raises(ValueError, match="basis size"):
         Poly(basis(2, 2), np.zeros(3))
+    with pytest.raises(ValueError, match="variable index"):
+        Poly.variables(basis(2, 2)).derivative(2)
+    with pytest.raises(ValueError, match="int64"):
+        MonomialBasis(40, 6)

@@ -84,11 +84,21 @@ def test_every_slope_is_the_expected_order(campaign, key, offset):
         assert worst < 0.05, (key, n, worst)
 
 
+@pytest.mark.parametrize("key, offset", [("d", 2), ("sigma", 2), ("d_action", 1), ("sigma_action", 1)])
+def test_complementary_parity_part_is_one_order_higher(campaign, key, offset):
+    # a wrong coefficient of degree <= N with the other parity would show up here with a low slope
+    data, _, _ = campaign
+    for n, slopes in data[f"{key}_slopes_next"].items():
+        measured = [s for s in slopes if s is not None]  # None: the part is below round-off
+        assert len(measured) >= len(slopes) // 2, (key, n)
+        assert min(measured) > int(n) + offset - 0.15, (key, n, min(measured))
+
+
 def test_identities_and_oracle(campaign):
     data, _, _ = campaign
     assert data["rigid_reference_max_error"] < 1e-13
     assert data["endpoint_identity_max_error"] < 1e-13
-    assert data["oracle_max_coefficient_difference"] < 1e-10
+    assert data["oracle_max_coefficient_difference"] < 1e-12  # the issue asks for 1e-10; measured ~1e-14
 
 
 def test_plot_and_summary_are_written(campaign):
@@ -145,3 +155,13 @@ def test_parity_split_detects_a_wrong_low_degree_coefficient():
     lead = np.linalg.norm(even_p(z) - even_x, axis=-1)  # N = 3: lead parity 4 (even)
     assert _slope(h, lead) < 3.5  # the correct card gives 4.000
     assert math.isnan(_slope(h, lead, floor=1.0))
+
+
+def test_json_without_oracle_is_valid_json():
+    from pinflex.verify.element import ElementStudyOptions, run_element_study
+
+    result = run_element_study(ElementStudyOptions(directions_per_geometry=1, n_h=4, max_degree=2, oracle=False))
+    text = json.dumps(result.to_json(), allow_nan=False)
+    data = json.loads(text)
+    assert data["oracle_max_coefficient_difference"] is None
+    assert data["n_cases"] == 8

@@ -104,11 +104,11 @@ class ElementStudyResult:
     wall_s: float = 0.0
 
     def to_json(self) -> dict:
-        def k(dct):
-            return {str(n): v for n, v in dct.items()}
-
         def clean(v):
             return None if v is None or not np.isfinite(v) else float(v)
+
+        def k(dct):
+            return {str(n): clean(v) for n, v in dct.items()}
 
         summary = {}
         for q in QUANTITIES:
@@ -150,13 +150,13 @@ class ElementStudyResult:
                     "p = N+1 for values and N for actions (the contract slopes); next = the complementary "
                     "part (degrees p+1, p+3, ...), expected one order higher. For values the exact parts are "
                     "formed in 40-digit arithmetic and the card's even and odd parts evaluated separately, so "
-                    "each part is accurate to its own size. plain = the raw error over all points, as the paper."
+                    "each part is accurate to its own size. plain = the raw error, as the paper (same floor)."
                 ),
                 "rigid_reference_max_error": self.rigid_reference_max_error,
                 "endpoint_identity_max_error": self.endpoint_identity_max_error,
-                "oracle_max_coefficient_difference": self.oracle_max_coefficient_difference,
-                "oracle_max_abs_coefficient_difference": self.oracle_max_abs_coefficient_difference,
-                "oracle_max_elementwise_rel_significant": self.oracle_max_elementwise_rel_significant,
+                "oracle_max_coefficient_difference": clean(self.oracle_max_coefficient_difference),
+                "oracle_max_abs_coefficient_difference": clean(self.oracle_max_abs_coefficient_difference),
+                "oracle_max_elementwise_rel_significant": clean(self.oracle_max_elementwise_rel_significant),
                 "oracle_relative_measure": (
                     "max over coefficients of |c_card - c_oracle| / max |c_oracle| over the coefficients of the "
                     "same total degree (all six outputs), or over the linear part's scale for a degree that is "
@@ -259,9 +259,11 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
         for kind, e, x in (("lead", e_lead, x_lead), ("next", e_next, x_next)):
             floor = 100.0 * eps * float(np.abs(x).max())
             slopes[q][kind][n].append(_slope(h, np.linalg.norm(e, axis=-1), floor))
-        slopes[q]["plain"][n].append(_slope(h, plain))
+        plain_floor = 100.0 * eps * float(np.abs(x_even + x_odd).max())
+        slopes[q]["plain"][n].append(_slope(h, plain, plain_floor))
         if case_key is not None:
-            case_key.setdefault(str(n), []).append(slopes[q]["lead"][n][-1])
+            lead_slope = slopes[q]["lead"][n][-1]
+            case_key.setdefault(str(n), []).append(lead_slope if np.isfinite(lead_slope) else None)
         return plain
 
     for gi, g in enumerate(geoms):
@@ -388,8 +390,3 @@ def plot_element_study(result: ElementStudyResult, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
-
-
-def write_json(result: ElementStudyResult, path: str) -> None:
-    with open(path, "w") as f:
-        json.dump(result.to_json(), f, indent=1)
