@@ -10,7 +10,6 @@ comparison with the independent truncated-power-series oracle.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 
