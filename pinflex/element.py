@@ -161,18 +161,49 @@ def relative_log_jacobians(d0, qa, qb) -> tuple[np.ndarray, np.ndarray]:
 
 
 def chart_matrix(d0: np.ndarray) -> np.ndarray:
-    """``A0 = Ad(Exp(-d0))`` ``(..., 6, 6)`` of the endpoint-relative chart (eq:endpoint_relative_chart)."""
-    return lie.Ad(lie.exp(-np.asarray(d0, dtype=float)))
+    """``A0 = Ad(Exp(-d0))`` of the endpoint-relative chart (eq:endpoint_relative_chart).
+
+    ``q_b = A0 q_a`` is the rigid motion of the element that moves end ``a`` by ``q_a``.
+
+    Parameters
+    ----------
+    d0 : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
+    """
+    return lie.Ad(lie.exp(-lie.as_twists(d0, "reference relative log d0")))
 
 
 def endpoints_from_chart(d0, qa, r) -> np.ndarray:
-    """``q_b = A0 q_a + r`` (eq:endpoint_relative_chart); shapes ``(..., 6)``."""
-    return np.einsum("...ij,...j->...i", chart_matrix(d0), qa) + r
+    """``q_b = A0 q_a + r`` (eq:endpoint_relative_chart).
+
+    Parameters
+    ----------
+    d0, qa, r : ndarray, shape (..., 6)
+        Reference relative log, end-``a`` perturbation and relative increment ``r``.
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+        End-``b`` perturbation ``q_b``.
+    """
+    return np.einsum("...ij,...j->...i", chart_matrix(d0), lie.as_twists(qa, "q_a")) + lie.as_twists(r, "r")
 
 
 def chart_from_endpoints(d0, qa, qb) -> np.ndarray:
-    """``r = q_b - A0 q_a`` (eq:endpoint_relative_chart); shapes ``(..., 6)``."""
-    return np.asarray(qb) - np.einsum("...ij,...j->...i", chart_matrix(d0), qa)
+    """``r = q_b - A0 q_a`` (eq:endpoint_relative_chart), the inverse of :func:`endpoints_from_chart`.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+    """
+    return lie.as_twists(qb, "q_b") - np.einsum("...ij,...j->...i", chart_matrix(d0), lie.as_twists(qa, "q_a"))
 
 
 def chart_jacobian(d0) -> np.ndarray:
@@ -567,7 +598,17 @@ class ElementCard:
         return chart_matrix(self.d0)
 
     def d(self, z: np.ndarray) -> np.ndarray:
-        """``d^[N](z) = d0 + delta_d(z)`` at points ``z`` ``(..., 12)``; returns ``(..., 6)``."""
+        """``d^[N](z) = d0 + Pi_{<=N} delta d(z)`` (eq:finite_cards) at chart points, batched.
+
+        Parameters
+        ----------
+        z : ndarray, shape (..., 12)
+            ``(q_a, r)`` in the endpoint-relative chart.
+
+        Returns
+        -------
+        ndarray, shape (..., 6)
+        """
         return self.d0 + self.delta_d(z)
 
     def sigma(self, lam: float) -> Poly:
