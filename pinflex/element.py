@@ -148,11 +148,12 @@ def relative_log_jacobians(d0, qa, qb) -> tuple[np.ndarray, np.ndarray]:
     """
     qa = lie.as_twists(qa, "endpoint perturbation q_a")
     qb = lie.as_twists(qb, "endpoint perturbation q_b")
-    d = relative_log(d0, qa, qb)
+    return _relative_log_jacobians_at(relative_log(d0, qa, qb), qa, qb)
+
+
+def _relative_log_jacobians_at(d, qa, qb):
     Jd_inv = lie.dexp_inv(-d)
-    dd_dqb = Jd_inv @ lie.dexp(-qb)
-    dd_dqa = -Jd_inv @ lie.Ad(lie.exp(-d)) @ lie.dexp(-qa)
-    return dd_dqa, dd_dqb
+    return -Jd_inv @ lie.Ad(lie.exp(-d)) @ lie.dexp(-qa), Jd_inv @ lie.dexp(-qb)
 
 
 # --------------------------------------------------------------------------------------------
@@ -400,7 +401,7 @@ def section_coordinate_jacobian(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray
     (ndarray, ndarray), each shape (..., 6, 12)
     """
     lam, qa, d, sigma = _section_state(d0, qa, qb, lam)
-    Ja, Jb = relative_log_jacobians(d0, qa, qb)
+    Ja, Jb = _relative_log_jacobians_at(d, qa, lie.as_twists(qb))
     Jrl = lam[..., None] * lie.dexp(-lam * d)
     Y_a = lie.Ad(lie.exp(-lam * d)) @ lie.dexp(-qa) + Jrl @ Ja
     Y_b = Jrl @ Jb

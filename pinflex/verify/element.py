@@ -58,7 +58,23 @@ def reference_geometries() -> list[ReferenceGeometry]:
 
 @dataclass(frozen=True)
 class ElementStudyOptions:
-    """Options of the element campaign."""
+    """Options of the element campaign.
+
+    Attributes
+    ----------
+    h_max, h_min, n_h
+        Perturbation scales ``h`` (geometric, the paper's 0.12 to 0.021 by default).
+    directions_per_geometry
+        Random unit chart directions ``zbar`` per reference geometry (each a case).
+    lambdas
+        Element coordinates at which ``sigma`` is checked.
+    max_degree
+        Cards of degrees ``1..max_degree`` are built and checked.
+    seed
+        Seed of the direction generator (the campaign is reproducible).
+    oracle
+        Compare the top-degree cards with the truncated-power-series oracle.
+    """
 
     h_max: float = 0.12
     h_min: float = 0.021
