@@ -1,0 +1,720 @@
+"""Geometrically exact beam components: sections, component-local potential, statics.
+
+Paper Sections 4.1-4.2. A beam component is a chain of ``n`` elements between ``n + 1`` nodes with
+section poses ``G_k`` expressed in the component's root frame ``B`` (eq:component_factor): the
+strain energy depends on relative poses only, so it is invariant under any root pose
+(eq:local_potential_result). Each element uses the exact relative log ``d`` (eq:d_exact) with
+constant strain ``(d - d0)/L_e`` and the element-averaged section stiffness
+(eq:average_section_stiffness, eq:element_potential).
+
+Increments. The state is the array of nodal poses; the solvers move it by right increments
+``G_k <- G_k Exp(Delta_k)`` (the body perturbation of DESIGN.md). Internal forces and tangent
+stiffness are the exact gradient and Hessian of ``Delta -> U(G Exp(Delta))`` at ``Delta = 0``: the
+first-order part of ``d(Delta)`` is ``[-dexp_inv(d), dexp_inv(-d)]`` and the second-order part is
+the degree-2 anchored card with the current ``d`` as anchor (eq:chi_d, eq:F_series,
+eq:d_reversionn), its Magnus term ``Omega_2`` (eq:magnus2) by Gauss quadrature. Everything is
+vectorized over elements.
+
+Sign convention (one for the whole package): the static residual is
+``r(Delta) = dU/dDelta - Q(Delta)`` with ``Q`` the generalized external force; equilibrium is
+``r = 0`` (the negative of the d'Alembert residual eq:reduced_residual at rest). The tangent is
+``dr/dDelta`` = internal stiffness + load stiffness.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import element as el
+from . import lie
+
+__all__ = [
+    "Section",
+    "BeamModel",
+    "beam_from_poses",
+    "straight_beam",
+    "arc_beam",
+    "strain_energy",
+    "element_forces",
+    "internal_force",
+    "tangent_stiffness",
+    "NodalLoad",
+    "load_vector",
+    "load_stiffness",
+    "StaticOptions",
+    "StaticResult",
+    "StaticConvergenceError",
+    "solve_static",
+    "node_positions",
+    "section_twist_map",
+    "element_mass",
+    "mass_matrix",
+    "rigid_body_mass",
+    "Modes",
+    "linear_modes",
+    "BeamInputError",
+]
+
+
+class BeamInputError(ValueError):
+    """Non-physical beam data (the message names the component and element)."""
+
+
+# --------------------------------------------------------------------------------------------
+# sections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Section:
+    """Sectional constitutive data in the section frame (x along the beam axis).
+
+    Attributes
+    ----------
+    stiffness : ndarray, shape (6, 6)
+        ``K`` with the work-conjugate ordering of the strain twist ``[gamma; k]``: axial and two
+        shear strains, torsion and two bending curvatures (N and N m^2 blocks). Symmetric
+        positive definite.
+    mass : ndarray, shape (6, 6)
+        Mass per unit length ``M`` for the section twist ``[v; w]`` at the reference axis:
+        ``[[m I, -m c^], [m c^, J_rho]]`` (kg/m, kg m, kg m), kinetic energy ``1/2 xi^T M xi``.
+    """
+
+    stiffness: np.ndarray
+    mass: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+
+    def __post_init__(self):
+        K = np.array(self.stiffness, dtype=float)
+        M = np.array(self.mass, dtype=float)
+        for name, A in (("stiffness", K), ("mass", M)):
+            if A.shape != (6, 6) or not np.all(np.isfinite(A)):
+                raise BeamInputError(f"section {name} must be a finite 6x6 matrix, got {A!r}")
+            if np.abs(A - A.T).max() > 1e-9 * max(np.abs(A).max(), 1e-300):
+                raise BeamInputError(f"section {name} must be symmetric")
+        ev = np.linalg.eigvalsh(K)
+        if ev.min() <= 1e-14 * max(ev.max(), 1e-300):
+            raise BeamInputError(f"section stiffness must be positive definite, eigenvalues {ev}")
+        evm = np.linalg.eigvalsh(M)
+        if evm.min() < -1e-12 * max(evm.max(), 1e-300):
+            raise BeamInputError(f"section mass must be positive semidefinite, eigenvalues {evm}")
+        K.setflags(write=False)
+        M.setflags(write=False)
+        object.__setattr__(self, "stiffness", K)
+        object.__setattr__(self, "mass", M)
+
+    @classmethod
+    def from_properties(
+        cls,
+        *,
+        E: float,
+        A: float,
+        Iy: float,
+        Iz: float,
+        J: float,
+        G: float | None = None,
+        nu: float | None = None,
+        ky: float = 5.0 / 6.0,
+        kz: float = 5.0 / 6.0,
+        rho: float = 0.0,
+        elastic_centre: tuple[float, float] = (0.0, 0.0),
+        shear_centre: tuple[float, float] = (0.0, 0.0),
+        mass_centre: tuple[float, float] | None = None,
+    ) -> "Section":
+        """Section from engineering data (SI: Pa, m^2, m^4, kg/m^3, m).
+
+        Axial and bending stiffness act at the elastic centre, shear and torsion at the shear
+        centre, translational inertia at the mass centre (default: the elastic centre); offsets
+        ``(y, z)`` in the section plane are moved to the reference axis by the twist adjoint
+        ``[[I, -c^], [0, I]]`` (strain) and its transpose (stress), exactly as twists move.
+        ``Iy, Iz`` are second moments about the section y and z axes, ``J`` the torsion constant.
+        """
+        if G is None:
+            if nu is None:
+                raise BeamInputError("section needs the shear modulus G or the Poisson ratio nu")
+            G = E / (2.0 * (1.0 + nu))
+        vals = {"E": E, "G": G, "A": A, "Iy": Iy, "Iz": Iz, "J": J, "ky": ky, "kz": kz}
+        for k, v in vals.items():
+            if not np.isfinite(v) or v <= 0:
+                raise BeamInputError(f"section property {k} must be positive and finite, got {v}")
+        if rho < 0 or not np.isfinite(rho):
+            raise BeamInputError(f"section density rho must be non-negative, got {rho}")
+
+        def shift(c):
+            T = np.eye(6)
+            T[:3, 3:] = -lie.skew(np.array([0.0, c[0], c[1]]))
+            return T
+
+        Kab = np.diag([E * A, 0.0, 0.0, 0.0, E * Iy, E * Iz])
+        Kst = np.diag([0.0, ky * G * A, kz * G * A, G * J, 0.0, 0.0])
+        Te, Ts = shift(elastic_centre), shift(shear_centre)
+        K = Te.T @ Kab @ Te + Ts.T @ Kst @ Ts
+        mc = elastic_centre if mass_centre is None else mass_centre
+        Tm = shift(mc)
+        Mc = np.diag([rho * A] * 3 + [rho * (Iy + Iz), rho * Iy, rho * Iz])
+        M = Tm.T @ Mc @ Tm
+        return cls(stiffness=K, mass=M)
+
+
+# --------------------------------------------------------------------------------------------
+# beam component (Model)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class BeamModel:
+    """Immutable description of one beam component.
+
+    Attributes
+    ----------
+    name : str
+    reference_poses : ndarray, shape (n+1, 4, 4)
+        Nodal reference section poses ``G0_k`` in the component root frame (m).
+    s : ndarray, shape (n+1,)
+        Material coordinate of the nodes (m).
+    d0 : ndarray, shape (n, 6)
+        Reference relative logs of the elements (eq:d0).
+    lengths : ndarray, shape (n,)
+        Element lengths ``L_e = s_b - s_a`` (m).
+    stiffness : ndarray, shape (n, 6, 6)
+        Element-averaged section stiffness (eq:average_section_stiffness).
+    mass : ndarray, shape (n, 6, 6)
+        Element-averaged section mass per length.
+    """
+
+    name: str
+    reference_poses: np.ndarray
+    s: np.ndarray
+    d0: np.ndarray
+    lengths: np.ndarray
+    stiffness: np.ndarray
+    mass: np.ndarray
+
+    @property
+    def n_elements(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.s)
+
+
+def beam_from_poses(
+    name: str,
+    reference_poses: np.ndarray,
+    section: Section | Callable[[float], Section],
+    s: np.ndarray | None = None,
+    *,
+    n_gauss: int = 4,
+) -> BeamModel:
+    """Beam component from nodal reference poses and a (possibly varying) section.
+
+    Parameters
+    ----------
+    name : str
+        Component name, used in every error message.
+    reference_poses : ndarray, shape (n+1, 4, 4)
+        Reference section poses at the nodes; consecutive poses must differ by a rotation below pi.
+    section : Section or callable ``s -> Section``
+    s : ndarray, shape (n+1,), optional
+        Material coordinates of the nodes (m); default: cumulative element lengths ``|d0|_v``
+        along the reference interpolation (arc length of the exponential interpolation).
+    n_gauss : int
+        Gauss points per element for the section averages.
+    """
+    G0 = np.array(reference_poses, dtype=float)
+    if G0.ndim != 3 or G0.shape[1:] != (4, 4) or len(G0) < 2:
+        raise BeamInputError(f"beam {name!r}: reference poses must have shape (n+1, 4, 4) with n >= 1, got {G0.shape}")
+    try:
+        d0 = lie.log(lie.inverse(G0[:-1]) @ G0[1:])
+    except ValueError as exc:
+        raise BeamInputError(f"beam {name!r}: invalid reference poses: {exc}") from None
+    chord = np.linalg.norm(d0[:, :3], axis=-1)
+    if s is None:
+        s = np.concatenate([[0.0], np.cumsum(chord)])
+    s = np.asarray(s, dtype=float)
+    if s.shape != (len(G0),):
+        raise BeamInputError(f"beam {name!r}: s must have one value per node ({len(G0)}), got shape {s.shape}")
+    L = np.diff(s)
+    bad = np.flatnonzero(~(L > 0))
+    if bad.size:
+        raise BeamInputError(f"beam {name!r}: element {bad[0]} has non-positive length {L[bad[0]]:.3e} m")
+    K = np.empty((len(L), 6, 6))
+    M = np.empty((len(L), 6, 6))
+    if isinstance(section, Section):
+        K[:], M[:] = section.stiffness, section.mass
+    else:
+        x, w = np.polynomial.legendre.leggauss(n_gauss)
+        for e in range(len(L)):  # model construction, not a hot path
+            pts = s[e] + 0.5 * (x + 1.0) * L[e]
+            try:
+                secs = [section(float(p)) for p in pts]
+            except BeamInputError as exc:
+                raise BeamInputError(f"beam {name!r}, element {e}: {exc}") from None
+            K[e] = 0.5 * sum(wi * sec.stiffness for wi, sec in zip(w, secs))
+            M[e] = 0.5 * sum(wi * sec.mass for wi, sec in zip(w, secs))
+    for arr in (G0, s, d0, L, K, M):
+        arr.setflags(write=False)
+    return BeamModel(name=name, reference_poses=G0, s=s, d0=d0, lengths=L, stiffness=K, mass=M)
+
+
+def straight_beam(
+    name: str, length: float, n_elements: int, section: Section | Callable[[float], Section], *, twist: float = 0.0
+) -> BeamModel:
+    """Straight beam along the root x axis, optionally pre-twisted by ``twist`` rad over its length."""
+    if not length > 0:
+        raise BeamInputError(f"beam {name!r}: length must be positive, got {length}")
+    if n_elements < 1:
+        raise BeamInputError(f"beam {name!r}: needs at least one element, got {n_elements}")
+    s = np.linspace(0.0, length, n_elements + 1)
+    x = np.zeros((n_elements + 1, 6))
+    x[:, 0] = s
+    x[:, 3] = twist * s / length
+    return beam_from_poses(name, lie.exp(x), section, s)
+
+
+def arc_beam(
+    name: str, radius: float, angle: float, n_elements: int, section: Section | Callable[[float], Section]
+) -> BeamModel:
+    """Circular arc in the root x-y plane, starting at the origin tangent to x, centre at (0, R, 0)."""
+    if not radius > 0 or not angle > 0:
+        raise BeamInputError(f"beam {name!r}: radius and angle must be positive, got {radius}, {angle}")
+    s = np.linspace(0.0, radius * angle, n_elements + 1)
+    x = np.zeros((n_elements + 1, 6))
+    x[:, 0] = s
+    x[:, 5] = s / radius  # constant curvature about z: Exp of a constant strain is the exact arc
+    return beam_from_poses(name, lie.exp(x), section, s)
+
+
+def node_positions(poses: np.ndarray) -> np.ndarray:
+    """Positions ``(n+1, 3)`` of nodal poses ``(n+1, 4, 4)`` (m)."""
+    return np.asarray(poses)[..., :3, 3]
+
+
+# --------------------------------------------------------------------------------------------
+# potential, internal force, tangent stiffness
+# --------------------------------------------------------------------------------------------
+
+_XQ, _WQ = np.polynomial.legendre.leggauss(8)
+_TQ, _WQ = 0.5 * (_XQ + 1.0), 0.5 * _WQ
+
+
+def _relative_logs(model: BeamModel, poses: np.ndarray) -> np.ndarray:
+    poses = np.asarray(poses, dtype=float)
+    if poses.shape != (model.n_nodes, 4, 4):
+        raise BeamInputError(f"beam {model.name!r}: expected {model.n_nodes} nodal poses, got shape {poses.shape}")
+    try:
+        d = lie.log(lie.inverse(poses[:-1]) @ poses[1:])
+    except ValueError as exc:
+        raise BeamInputError(f"beam {model.name!r}: invalid nodal poses: {exc}") from None
+    jump = np.linalg.norm(d[:, 3:] - model.d0[:, 3:], axis=-1)
+    if np.any(jump > np.pi):
+        e = int(np.argmax(jump))
+        raise BeamInputError(
+            f"beam {model.name!r}, element {e}: relative rotation left the log chart around its reference "
+            f"({jump[e]:.3f} rad from d0); refine the mesh"
+        )
+    return d
+
+
+def strain_energy(model: BeamModel, poses: np.ndarray) -> float:
+    """Strain energy ``U = sum_e 1/(2 L_e) dd_e^T K_e dd_e`` (eq:element_potential), J.
+
+    Depends on relative nodal poses only (eq:local_potential_result).
+    """
+    dd = _relative_logs(model, poses) - model.d0
+    return float(0.5 * np.einsum("ei,eij,ej,e->", dd, model.stiffness, dd, 1.0 / model.lengths))
+
+
+def element_forces(model: BeamModel, d: np.ndarray):
+    """Per-element first-order data: ``(J_a, J_b, g)`` with ``g = K (d - d0) / L`` ``(n, 6)``.
+
+    ``J_a = -dexp_inv(d)``, ``J_b = dexp_inv(-d)`` are the derivatives of ``d`` with respect to
+    right increments of the end poses (eq:d_exact differentiated at zero increment).
+    """
+    g = np.einsum("eij,ej->ei", model.stiffness, d - model.d0) / model.lengths[:, None]
+    return -lie.dexp_inv(d), lie.dexp_inv(-d), g
+
+
+def internal_force(model: BeamModel, poses: np.ndarray) -> np.ndarray:
+    """Gradient of the strain energy with respect to nodal right increments, shape ``(n+1, 6)`` (N, N m)."""
+    d = _relative_logs(model, poses)
+    Ja, Jb, g = element_forces(model, d)
+    f = np.zeros((model.n_nodes, 6))
+    f[:-1] += np.einsum("eji,ej->ei", Ja, g)
+    f[1:] += np.einsum("eji,ej->ei", Jb, g)
+    return f
+
+
+def _geometric_blocks(d: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Hessian of ``g . d2(Delta)`` for each element, ``(n, 12, 12)``.
+
+    ``d2`` is the degree-2 part of ``Log(Exp(-x) Exp(d) Exp(y))`` in ``Delta = (x, y)``:
+    ``d2 = -1/2 F1^-1 [A0 x, r] - F1^-1 Omega_2(F1^-1 r, F1^-1 r)`` with ``r = y - A0 x``,
+    ``A0 = Ad(Exp(-d))``, ``F1 = dexp_{-d}`` and ``Omega_2`` of eq:magnus2 (Gauss quadrature).
+    """
+    n = len(d)
+    f = el.se3_structure_constants()
+    F1inv = lie.dexp_inv(-d)
+    h = np.einsum("eji,ej->ei", F1inv, g)  # F1^-T g
+    S = np.einsum("ec,cij->eij", h, f)  # h . [u, v] = u^T S v
+    A0 = lie.Ad(lie.exp(-d))
+    # Omega_2: h . Omega_2(e, e) = e^T W e, W = 1/2 int_0^1 int_0^t1 A(t1)^T S A(t2) dt2 dt1
+    t1 = _TQ
+    A1 = lie.Ad(lie.exp(-t1[None, :, None] * d[:, None, :]))  # (n, q, 6, 6)
+    t2 = t1[:, None] * _TQ[None, :]
+    A2 = lie.Ad(lie.exp(-t2[None, :, :, None] * d[:, None, None, :]))  # (n, q, q, 6, 6)
+    B = np.einsum("j,eqjab->eqab", _WQ, A2)  # sum_j w_j A(t1 tau_j)
+    W = 0.5 * np.einsum("q,q,eqai,eab,eqbj->eij", _WQ, t1, A1, S, B)
+    # Delta = (x, y): P Delta = A0 x, R Delta = y - A0 x
+    eye = np.broadcast_to(np.eye(6), (n, 6, 6))
+    P = np.concatenate([A0, np.zeros((n, 6, 6))], axis=-1)
+    R = np.concatenate([-A0, eye], axis=-1)
+    E = F1inv @ R  # e = F1^-1 r
+    Q = -0.5 * np.swapaxes(P, -1, -2) @ S @ R - np.swapaxes(E, -1, -2) @ W @ E
+    return Q + np.swapaxes(Q, -1, -2)
+
+
+def tangent_stiffness(model: BeamModel, poses: np.ndarray, *, element_blocks: bool = False):
+    """Hessian of the strain energy with respect to nodal right increments.
+
+    ``H_e = J^T K J / L_e + d^2(g . d2)`` per element (material and geometric parts), assembled
+    into a sparse symmetric matrix of size ``6(n+1)``; exact at any configuration.
+
+    Parameters
+    ----------
+    element_blocks : bool
+        Return the ``(n, 12, 12)`` element matrices instead of the assembled matrix.
+    """
+    d = _relative_logs(model, poses)
+    Ja, Jb, g = element_forces(model, d)
+    J = np.concatenate([Ja, Jb], axis=-1)
+    H = np.einsum("eki,ekl,elj,e->eij", J, model.stiffness, J, 1.0 / model.lengths) + _geometric_blocks(d, g)
+    if element_blocks:
+        return H
+    return _assemble(H, model.n_nodes)
+
+
+def _assemble(blocks: np.ndarray, n_nodes: int) -> sp.csr_matrix:
+    """Assemble element matrices ``(n, 12, 12)`` of consecutive node pairs into ``(6N, 6N)``."""
+    n = len(blocks)
+    dof = (6 * np.arange(n))[:, None] + np.arange(12)[None, :]  # (n, 12)
+    rows = np.broadcast_to(dof[:, :, None], (n, 12, 12)).reshape(-1)
+    cols = np.broadcast_to(dof[:, None, :], (n, 12, 12)).reshape(-1)
+    return sp.csr_matrix((blocks.reshape(-1), (rows, cols)), shape=(6 * n_nodes, 6 * n_nodes))
+
+
+# --------------------------------------------------------------------------------------------
+# inertia
+# --------------------------------------------------------------------------------------------
+
+_XM, _WM = np.polynomial.legendre.leggauss(4)
+_LM, _WM = 0.5 * (_XM + 1.0), 0.5 * _WM
+
+
+def section_twist_map(d: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """``Y(lam)`` with ``xi(lam) = Y(lam) [V_a; V_b]``, shape ``(n, q, 6, 12)`` (eq:section_twist_reduced).
+
+    The section twist inside an element from the nodal body twists ``V_a, V_b`` (fixed root):
+    ``G(lam) = G_a Exp(lam d)`` gives ``xi = Ad(Exp(-lam d)) V_a + lam dexp_{-lam d} d_dot`` with
+    ``d_dot = -dexp_inv(d) V_a + dexp_inv(-d) V_b``; this is ``Y_sigma`` of eq:sigma_operators
+    anchored at the current configuration.
+
+    Parameters
+    ----------
+    d : ndarray, shape (n, 6)
+        Current relative logs.
+    lam : ndarray, shape (q,)
+        Element coordinates.
+    """
+    x = lam[None, :, None] * d[:, None, :]  # (n, q, 6)
+    Ja, Jb = -lie.dexp_inv(d), lie.dexp_inv(-d)
+    Jr = lam[None, :, None, None] * lie.dexp(-x)
+    Ya = lie.Ad(lie.exp(-x)) + Jr @ Ja[:, None]
+    Yb = Jr @ Jb[:, None]
+    return np.concatenate([Ya, Yb], axis=-1)
+
+
+def element_mass(model: BeamModel, poses: np.ndarray) -> np.ndarray:
+    """Consistent element mass matrices ``L_e int_0^1 Y^T M Y dlam`` ``(n, 12, 12)`` for nodal body twists.
+
+    Kinetic energy ``T = 1/2 V^T M(G) V`` with ``V`` the stacked nodal body twists (eq:lag_density,
+    eq:reduced_inertia); 4-point Gauss quadrature along each element.
+    """
+    d = _relative_logs(model, poses)
+    Y = section_twist_map(d, _LM)
+    return np.einsum("q,e,eqki,ekl,eqlj->eij", _WM, model.lengths, Y, model.mass, Y)
+
+
+def mass_matrix(model: BeamModel, poses: np.ndarray) -> sp.csr_matrix:
+    """Assembled mass matrix ``(6(n+1), 6(n+1))`` for nodal body twists (kg, kg m, kg m^2 blocks)."""
+    return _assemble(element_mass(model, poses), model.n_nodes)
+
+
+def rigid_body_mass(model: BeamModel, poses: np.ndarray | None = None) -> np.ndarray:
+    """6x6 spatial inertia of the component moving rigidly with its root frame.
+
+    With root twist ``V_B`` the nodal body twists are ``V_k = Ad(G_k^-1) V_B``; the result is
+    ``T^T M T`` in Pinocchio's ``Inertia.matrix()`` convention (linear part first, root frame).
+    """
+    poses = np.asarray(model.reference_poses if poses is None else poses)
+    T = lie.Ad(lie.inverse(poses)).reshape(-1, 6)  # (6(n+1), 6)
+    return T.T @ (mass_matrix(model, poses) @ T)
+
+
+@dataclass
+class Modes:
+    """Linear modes about a configuration: ``K phi = omega^2 M phi`` on the free nodes."""
+
+    frequencies_hz: np.ndarray
+    shapes: np.ndarray  # (n_modes, n+1, 6) nodal increments
+
+
+def linear_modes(
+    model: BeamModel, poses: np.ndarray | None = None, *, n_modes: int = 6, fixed_nodes: Sequence[int] = (0,)
+) -> Modes:
+    """Natural frequencies (Hz) and mode shapes about ``poses`` (default: the reference state).
+
+    Uses the exact tangent stiffness and the consistent mass matrix (dense generalized
+    symmetric eigenproblem on the free degrees of freedom).
+    """
+    import scipy.linalg as sla
+
+    poses = np.asarray(model.reference_poses if poses is None else poses)
+    N = model.n_nodes
+    mask = np.ones((N, 6), dtype=bool)
+    for k in fixed_nodes:
+        _check_node(model, k)
+        mask[k] = False
+    free = np.flatnonzero(mask.reshape(-1))
+    K = tangent_stiffness(model, poses).toarray()[np.ix_(free, free)]
+    M = mass_matrix(model, poses).toarray()[np.ix_(free, free)]
+    if np.linalg.eigvalsh(M).min() <= 0:
+        raise BeamInputError(f"beam {model.name!r}: the mass matrix is singular (a section without mass?)")
+    n_modes = min(n_modes, len(free))
+    w2, phi = sla.eigh(0.5 * (K + K.T), 0.5 * (M + M.T), subset_by_index=[0, n_modes - 1])
+    shapes = np.zeros((n_modes, N * 6))
+    shapes[:, free] = phi.T
+    return Modes(frequencies_hz=np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi), shapes=shapes.reshape(n_modes, N, 6))
+
+
+# --------------------------------------------------------------------------------------------
+# loads
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NodalLoad:
+    """A point wrench at a node (N, N m).
+
+    Attributes
+    ----------
+    node : int
+    force, moment : array_like, shape (3,)
+        In the component root frame when ``follower`` is false (dead load, fixed direction);
+        in the node's section frame when ``follower`` is true (turns with the section).
+    follower : bool
+    """
+
+    node: int
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    follower: bool = False
+
+
+def _load_body_wrench(load: NodalLoad, pose: np.ndarray) -> np.ndarray:
+    w = np.concatenate([np.asarray(load.force, dtype=float), np.asarray(load.moment, dtype=float)])
+    if load.follower:
+        return w
+    R = pose[:3, :3]
+    return np.concatenate([R.T @ w[:3], R.T @ w[3:]])
+
+
+def load_vector(model: BeamModel, poses: np.ndarray, loads: Sequence[NodalLoad], scale: float = 1.0) -> np.ndarray:
+    """Generalized external force on nodal right increments, ``(n+1, 6)``: the body wrench."""
+    Q = np.zeros((model.n_nodes, 6))
+    for load in loads:
+        _check_node(model, load.node)
+        Q[load.node] += scale * _load_body_wrench(load, poses[load.node])
+    return Q
+
+
+def load_stiffness(
+    model: BeamModel, poses: np.ndarray, loads: Sequence[NodalLoad], scale: float = 1.0
+) -> sp.csr_matrix:
+    """``-dQ/dDelta`` of :func:`load_vector` at zero increment, sparse ``(6(n+1), 6(n+1))``.
+
+    With ``Q(Delta) = dexp_{-Delta}^T w_b(Delta)`` and the body wrench ``w_b`` of the load:
+    follower ``-dQ/dDelta = 1/2 ad^T(.) w``; dead loads add the rotation of ``w_b`` with the section.
+    """
+    N = model.n_nodes
+    blocks = np.zeros((N, 6, 6))
+    for load in loads:
+        w = scale * _load_body_wrench(load, poses[load.node])
+        fh, mh = lie.skew(w[:3]), lie.skew(w[3:])
+        P = np.zeros((6, 6))  # ad_Delta^T w = P Delta
+        P[:3, 3:] = fh
+        P[3:, :3] = fh
+        P[3:, 3:] = mh
+        K = 0.5 * P
+        if not load.follower:  # w_b(Delta) = w_b + [f x w; m x w]: dQ/dDelta gains [[0, f^], [0, m^]]
+            K[:3, 3:] -= fh
+            K[3:, 3:] -= mh
+        blocks[load.node] += K
+    idx = (6 * np.arange(N))[:, None] + np.arange(6)[None, :]
+    rows = np.broadcast_to(idx[:, :, None], (N, 6, 6)).reshape(-1)
+    cols = np.broadcast_to(idx[:, None, :], (N, 6, 6)).reshape(-1)
+    return sp.csr_matrix((blocks.reshape(-1), (rows, cols)), shape=(6 * N, 6 * N))
+
+
+def _check_node(model: BeamModel, node: int) -> None:
+    if not 0 <= int(node) < model.n_nodes:
+        raise BeamInputError(f"beam {model.name!r}: load at node {node}, but nodes are 0..{model.n_nodes - 1}")
+
+
+# --------------------------------------------------------------------------------------------
+# static solver
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StaticOptions:
+    """Newton solver with adaptive load stepping.
+
+    Attributes
+    ----------
+    initial_steps : int
+        The load is applied in this many equal increments to start with.
+    max_iterations : int
+        Newton iterations per load step before the step is halved.
+    tolerance : float
+        Convergence when the residual norm is below ``tolerance`` times the larger of the
+        external force (the norm of the full load vector, or 1 when it vanishes) and the internal
+        force ...
+    increment_tolerance : float
+        ... or when the largest Newton increment is below this fraction of the beam length (m)
+        or rad: with quadratic convergence the remaining error is then of its square.
+    divergence_factor : float
+        A step is abandoned (and retried at half size) when the residual exceeds this multiple
+        of its initial value.
+    min_step : float
+        Smallest load-factor increment before giving up.
+    fixed_nodes : tuple of int
+        Clamped nodes (all six increments fixed); default the root node 0.
+    """
+
+    initial_steps: int = 1
+    max_iterations: int = 20
+    tolerance: float = 1e-10
+    increment_tolerance: float = 1e-10
+    divergence_factor: float = 1e8
+    min_step: float = 1e-4
+    fixed_nodes: tuple[int, ...] = (0,)
+
+
+@dataclass
+class StaticResult:
+    """Equilibrium poses and the solver history."""
+
+    poses: np.ndarray
+    load_factor: float
+    steps: int
+    iterations: int
+    residual_norm: float
+
+
+class StaticConvergenceError(RuntimeError):
+    """The Newton solver stopped before the full load; carries the last converged state."""
+
+    def __init__(self, message: str, result: StaticResult):
+        super().__init__(message)
+        self.result = result
+
+
+def _residual_and_tangent(model, poses, loads, lam, free):
+    f_int = internal_force(model, poses).reshape(-1)
+    r = f_int - load_vector(model, poses, loads, lam).reshape(-1)
+    K = tangent_stiffness(model, poses) + load_stiffness(model, poses, loads, lam)
+    return r[free], K[free][:, free], float(np.linalg.norm(f_int[free]))
+
+
+def solve_static(
+    model: BeamModel,
+    loads: Sequence[NodalLoad],
+    options: StaticOptions = StaticOptions(),
+    initial_poses: np.ndarray | None = None,
+) -> StaticResult:
+    """Static equilibrium under ``loads`` by Newton's method on the nodal poses.
+
+    Each iteration solves ``K Delta = -r`` for the free nodes and updates ``G_k <- G_k Exp(Delta_k)``
+    (quadratic convergence: ``K`` is the exact derivative of ``r`` in these increments). The
+    load factor goes from 0 to 1 in steps that halve on failure and grow after easy steps.
+
+    Raises
+    ------
+    StaticConvergenceError
+        When the step falls below ``options.min_step``; ``.result`` holds the last converged
+        state and its load factor.
+    """
+    poses = np.array(model.reference_poses if initial_poses is None else initial_poses, dtype=float)
+    N = model.n_nodes
+    for k in options.fixed_nodes:
+        _check_node(model, k)
+    mask = np.ones((N, 6), dtype=bool)
+    mask[list(options.fixed_nodes)] = False
+    free = np.flatnonzero(mask.reshape(-1))
+    f_ref = np.linalg.norm(load_vector(model, poses, loads)) or 1.0
+    length_scale = float(model.s[-1] - model.s[0])
+    lam, step = 0.0, 1.0 / max(1, options.initial_steps)
+    steps = iterations = 0
+    rnorm = 0.0
+    while lam < 1.0 - 1e-15:
+        target = min(1.0, lam + step)
+        trial = poses.copy()
+        converged = False
+        r, K, _ = _residual_and_tangent(model, trial, loads, target, free)
+        r0 = rnorm = float(np.linalg.norm(r))
+        for _ in range(options.max_iterations):
+            try:
+                dx = spla.spsolve(K.tocsc(), -r)
+            except RuntimeError:
+                break
+            if not np.all(np.isfinite(dx)):
+                break
+            iterations += 1
+            delta = np.zeros((N, 6))
+            delta.reshape(-1)[free] = dx
+            try:
+                trial = trial @ lie.exp(delta)
+                r, K, f_int = _residual_and_tangent(model, trial, loads, target, free)
+            except (BeamInputError, ValueError):
+                break
+            rnorm = float(np.linalg.norm(r))
+            # relative to the external and internal force levels; a Newton increment below the
+            # increment tolerance also ends it (the remaining error is of its square)
+            if (
+                rnorm < options.tolerance * max(f_ref, f_int)
+                or np.abs(dx).max() < options.increment_tolerance * length_scale
+            ):
+                converged = True
+                break
+            if rnorm > options.divergence_factor * max(r0, f_ref):
+                break  # diverging: retry with a smaller load step
+        if converged:
+            poses, lam = trial, target
+            steps += 1
+            step = min(1.5 * step, 1.0)
+        else:
+            step *= 0.5
+            if step < options.min_step:
+                result = StaticResult(poses, lam, steps, iterations, rnorm)
+                raise StaticConvergenceError(
+                    f"beam {model.name!r}: Newton did not converge beyond load factor {lam:.6f} "
+                    f"(step fell below {options.min_step:g}; last residual {rnorm:.3e})",
+                    result,
+                )
+    return StaticResult(poses, lam, steps, iterations, rnorm)

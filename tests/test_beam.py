@@ -1,0 +1,296 @@
+"""pinflex.beam: sections, exact potential derivatives, loads, statics, inertia and modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from pinflex import beam, lie
+
+ALU = dict(E=70e9, nu=0.33, rho=2700.0)
+B_W, H_T = 0.03, 0.006
+
+
+def alu_section() -> beam.Section:
+    A = B_W * H_T
+    a, c = B_W / 2, H_T / 2
+    J = a * c**3 * (16 / 3 - 3.36 * c / a * (1 - c**4 / (12 * a**4)))
+    return beam.Section.from_properties(A=A, Iy=B_W * H_T**3 / 12, Iz=H_T * B_W**3 / 12, J=J, **ALU)
+
+
+def perturbed(model, rng, scale=0.05):
+    return model.reference_poses @ lie.exp(scale * rng.normal(size=(model.n_nodes, 6)))
+
+
+# ---------------------------------------------------------------- sections
+
+
+def test_section_from_properties_and_offsets():
+    sec = alu_section()
+    K, M = sec.stiffness, sec.mass
+    E, G = 70e9, 70e9 / (2 * 1.33)
+    A = B_W * H_T
+    np.testing.assert_allclose(
+        np.diag(K)[[0, 1, 2, 4, 5]], [E * A, 5 / 6 * G * A, 5 / 6 * G * A, E * B_W * H_T**3 / 12, E * H_T * B_W**3 / 12]
+    )
+    np.testing.assert_allclose(M[:3, :3], 2700 * A * np.eye(3))
+    # an elastic-centre offset c couples axial strain and bending: K = T^T K_c T, T = [[I, -c^], [0, I]]
+    off = beam.Section.from_properties(E=1.0, G=1.0, A=2.0, Iy=3.0, Iz=4.0, J=5.0, elastic_centre=(0.1, 0.2), rho=1.0)
+    strain = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # unit curvature about y at the reference axis
+    # axial strain at the centre (0, 0.1, 0.2): gamma_x - (c x k)_x = -(c_y k_z - c_z k_y) = 0.2
+    assert np.isclose((K_axial := off.stiffness @ strain)[0], 1.0 * 2.0 * 0.2)
+    assert K_axial[4] > 3.0  # parallel-axis stiffening
+    # mass centre offset gives the parallel-axis theorem
+    np.testing.assert_allclose(off.mass[3:, 3:][0, 0], 7.0 + 2.0 * (0.1**2 + 0.2**2))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(E=-1.0, nu=0.3, A=1, Iy=1, Iz=1, J=1), "E must be positive"),
+        (dict(E=1.0, A=1, Iy=1, Iz=1, J=1), "G or the Poisson ratio"),
+        (dict(E=1.0, nu=0.3, A=0.0, Iy=1, Iz=1, J=1), "A must be positive"),
+    ],
+)
+def test_bad_section_data_is_a_clear_error(kwargs, match):
+    with pytest.raises(beam.BeamInputError, match=match):
+        beam.Section.from_properties(**kwargs)
+
+
+def test_singular_or_negative_section_matrices_are_rejected():
+    with pytest.raises(beam.BeamInputError, match="positive definite"):
+        beam.Section(np.diag([1.0, 1.0, 1.0, 0.0, 1.0, 1.0]))
+    with pytest.raises(beam.BeamInputError, match="positive definite"):
+        beam.Section(np.diag([1.0, 1.0, 1.0, -1.0, 1.0, 1.0]))
+    with pytest.raises(beam.BeamInputError, match="symmetric"):
+        K = np.eye(6)
+        K[0, 1] = 0.5
+        beam.Section(K)
+
+
+def test_bad_geometry_names_component_and_element():
+    sec = alu_section()
+    with pytest.raises(beam.BeamInputError, match="'wing'.*element 1 has non-positive length"):
+        beam.beam_from_poses("wing", lie.exp(np.zeros((3, 6))), sec, s=np.array([0.0, 1.0, 1.0]))
+    with pytest.raises(beam.BeamInputError, match="length must be positive"):
+        beam.straight_beam("w", 0.0, 4, sec)
+
+
+# ---------------------------------------------------------------- potential and its derivatives
+
+
+@pytest.fixture(params=["straight", "arc", "twisted"])
+def model(request):
+    sec = alu_section()
+    if request.param == "straight":
+        return beam.straight_beam("s", 1.0, 4, sec)
+    if request.param == "arc":
+        return beam.arc_beam("a", 0.8, 1.2, 4, sec)
+    return beam.straight_beam("t", 1.0, 4, sec, twist=1.0)
+
+
+def _energy_of_increments(model, poses):
+    return lambda D: beam.strain_energy(model, poses @ lie.exp(D.reshape(model.n_nodes, 6)))
+
+
+def test_internal_force_is_the_gradient_on_the_group(model, rng):
+    P = perturbed(model, rng)
+    U = _energy_of_increments(model, P)
+    n = 6 * model.n_nodes
+    eps = 1e-6
+    fd = np.array([(U(eps * e) - U(-eps * e)) / (2 * eps) for e in np.eye(n)])
+    f = beam.internal_force(model, P).reshape(-1)
+    np.testing.assert_allclose(f, fd, atol=1e-7 * np.abs(f).max())
+
+
+def test_tangent_stiffness_is_the_hessian_on_the_group(model, rng):
+    P = perturbed(model, rng)
+    n = 6 * model.n_nodes
+    f = lambda D: beam.internal_force(model, P @ lie.exp(D.reshape(model.n_nodes, 6))).reshape(-1)  # noqa: E731
+    # d/dDelta of the gradient of U(G Exp(Delta)) at 0: central differences of
+    # g(Delta) = dexp_{-Delta}^T f(G Exp(Delta)), the gradient in the fixed increment chart
+    eps = 1e-6
+    H_fd = np.zeros((n, n))
+    for j, e in enumerate(np.eye(n)):
+        gp = np.einsum("kji,kj->ki", lie.dexp(-(eps * e).reshape(-1, 6)), f(eps * e).reshape(-1, 6)).reshape(-1)
+        gm = np.einsum("kji,kj->ki", lie.dexp(-(-eps * e).reshape(-1, 6)), f(-eps * e).reshape(-1, 6)).reshape(-1)
+        H_fd[:, j] = (gp - gm) / (2 * eps)
+    H = beam.tangent_stiffness(model, P).toarray()
+    scale = np.abs(H).max()
+    np.testing.assert_allclose(H, H_fd, atol=1e-6 * scale)
+    np.testing.assert_allclose(H, H.T, atol=1e-9 * scale)
+    # the geometric part matters: dropping it fails at a stressed configuration
+    d = beam._relative_logs(model, P)
+    Ja, Jb, g = beam.element_forces(model, d)
+    assert np.abs(beam._assemble(beam._geometric_blocks(d, g), model.n_nodes).toarray()).max() > 1e-4 * scale
+
+
+def test_strain_energy_is_root_invariant(model, rng):
+    # eq:local_potential_result: G = B Gbar leaves U unchanged for any root pose B
+    P = perturbed(model, rng)
+    U = beam.strain_energy(model, P)
+    for _ in range(3):
+        B = lie.exp(rng.normal(size=6))
+        assert beam.strain_energy(model, B @ P) == pytest.approx(U, rel=1e-11)
+        np.testing.assert_allclose(beam.internal_force(model, B @ P), beam.internal_force(model, P), atol=1e-9 * U)
+    assert beam.strain_energy(model, model.reference_poses) == 0.0
+    # a rigid motion of the whole component carries no energy
+    assert beam.strain_energy(model, lie.exp(rng.normal(size=6)) @ model.reference_poses) < 1e-20
+
+
+# ---------------------------------------------------------------- loads
+
+
+@pytest.mark.parametrize("follower", [False, True])
+def test_load_stiffness_is_minus_the_derivative_of_the_load_vector(rng, follower):
+    m = beam.arc_beam("a", 1.0, 0.7, 3, alu_section())
+    P = perturbed(m, rng, 0.2)
+    loads = [
+        beam.NodalLoad(3, force=(1.0, -2.0, 0.5), moment=(0.3, 0.1, -0.4), follower=follower),
+        beam.NodalLoad(1, force=(0, 0, 2.0), follower=follower),
+    ]
+    n = 6 * m.n_nodes
+
+    def Q(D):
+        q = beam.load_vector(m, P @ lie.exp(D.reshape(-1, 6)), loads)
+        return np.einsum("kji,kj->ki", lie.dexp(-D.reshape(-1, 6)), q).reshape(-1)
+
+    eps = 1e-6
+    fd = np.stack([(Q(eps * e) - Q(-eps * e)) / (2 * eps) for e in np.eye(n)], axis=1)
+    np.testing.assert_allclose(beam.load_stiffness(m, P, loads).toarray(), -fd, atol=1e-8)
+
+
+def test_dead_force_stiffness_is_the_hessian_of_its_potential(rng):
+    m = beam.straight_beam("s", 1.0, 2, alu_section())
+    P = perturbed(m, rng, 0.3)
+    F = np.array([0.4, -1.0, 2.0])
+    load = [beam.NodalLoad(2, force=tuple(F))]
+    V = lambda D: -F @ (P[2] @ lie.exp(D))[:3, 3]  # noqa: E731
+    eps = 1e-4
+    H = np.zeros((6, 6))
+    for i, ei in enumerate(np.eye(6) * eps):
+        for j, ej in enumerate(np.eye(6) * eps):
+            H[i, j] = (V(ei + ej) - V(ei - ej) - V(-ei + ej) + V(-ei - ej)) / (4 * eps**2)
+    np.testing.assert_allclose(beam.load_stiffness(m, P, load).toarray()[12:, 12:], H, atol=1e-7)
+
+
+def test_load_at_a_missing_node_is_a_clear_error():
+    m = beam.straight_beam("wing", 1.0, 2, alu_section())
+    with pytest.raises(beam.BeamInputError, match="'wing': load at node 5"):
+        beam.load_vector(m, m.reference_poses, [beam.NodalLoad(5, force=(1, 0, 0))])
+
+
+# ---------------------------------------------------------------- statics against closed forms
+
+
+def elastica_tip(k: float) -> tuple[float, float]:
+    """Inextensible elastica, dead tip load normal to the undeformed axis: (w/L, u/L) by shooting."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import brentq
+
+    def shoot(c):
+        sol = solve_ivp(
+            lambda s, y: [y[1], -k * np.cos(y[0]), np.cos(y[0]), np.sin(y[0])],
+            (0, 1),
+            [0, c, 0, 0],
+            rtol=1e-12,
+            atol=1e-13,
+        )
+        return sol
+
+    c = brentq(lambda c: shoot(c).y[1, -1], 0.0, k, xtol=1e-14)
+    y = shoot(c).y[:, -1]
+    return y[3], 1.0 - y[2]
+
+
+def test_small_load_matches_linear_timoshenko_cantilever():
+    sec = alu_section()
+    m = beam.straight_beam("c", 1.0, 8, sec)
+    P = 0.05
+    r = beam.solve_static(m, [beam.NodalLoad(8, force=(0.0, 0.0, P))])
+    EI, kGA = sec.stiffness[4, 4], sec.stiffness[2, 2]
+    # linear limit of the constant-strain element = the one-point Timoshenko element, whose tip
+    # deflection under a tip load is known in closed form: PL^3/3EI + PL/kGA - PL^3/(12 EI n^2)
+    w_lin = P / (3 * EI) + P / kGA - P / (12 * EI * 8**2)
+    assert r.poses[-1, 2, 3] == pytest.approx(w_lin, rel=1e-5)  # geometric nonlinearity ~ (w/L)^2 ~ 1e-7
+
+
+@pytest.mark.parametrize("k", [1.0, 5.0])
+def test_large_deflection_elastica(k):
+    w_ref, u_ref = elastica_tip(k)
+    m = beam.straight_beam("c", 1.0, 32, beam.Section(np.diag([1e7, 1e7, 1e7, 1.0, 1.0, 1.0])))
+    r = beam.solve_static(m, [beam.NodalLoad(32, force=(0.0, k, 0.0))], beam.StaticOptions(initial_steps=4))
+    tip = r.poses[-1, :3, 3]
+    assert abs(tip[1] - w_ref) / w_ref < 5e-4
+    assert abs((1 - tip[0]) - u_ref) / u_ref < 5e-4
+
+
+def test_end_moment_rolls_the_cantilever_into_a_circle():
+    m = beam.straight_beam("c", 1.0, 8, beam.Section(np.diag([1e7, 1e7, 1e7, 1.0, 1.0, 1.0])))
+    r = beam.solve_static(m, [beam.NodalLoad(8, moment=(0.0, 0.0, 2 * np.pi))], beam.StaticOptions(initial_steps=8))
+    assert np.linalg.norm(r.poses[-1, :3, 3]) < 1e-9
+    np.testing.assert_allclose(r.poses[-1, :3, :3], np.eye(3), atol=1e-9)
+
+
+def test_non_convergence_reports_the_load_level():
+    m = beam.straight_beam("c", 1.0, 4, beam.Section(np.diag([1e7, 1e7, 1e7, 1.0, 1.0, 1.0])))
+    opts = beam.StaticOptions(max_iterations=1, min_step=0.2)
+    with pytest.raises(beam.StaticConvergenceError, match="did not converge beyond load factor") as exc:
+        beam.solve_static(m, [beam.NodalLoad(4, force=(0.0, 50.0, 0.0))], opts)
+    assert 0.0 <= exc.value.result.load_factor < 1.0
+
+
+# ---------------------------------------------------------------- inertia and modes
+
+
+def test_section_twist_map_against_finite_differences(rng):
+    m = beam.arc_beam("a", 1.0, 0.8, 2, alu_section())
+    P = perturbed(m, rng, 0.1)
+    V = rng.normal(size=(m.n_nodes, 6))
+    lam = np.array([0.0, 0.3, 1.0])
+    d = beam._relative_logs(m, P)
+    Y = beam.section_twist_map(d, lam)
+    eps = 1e-6
+    for e in range(2):
+        for q, l in enumerate(lam):
+            pose = lambda t: (
+                P[e]
+                @ lie.exp(t * V[e])
+                @ lie.exp(l * lie.log(lie.inverse(P[e] @ lie.exp(t * V[e])) @ P[e + 1] @ lie.exp(t * V[e + 1])))
+            )  # noqa: E731
+            G0 = pose(0.0)
+            xi_fd = (lie.log(lie.inverse(G0) @ pose(eps)) - lie.log(lie.inverse(G0) @ pose(-eps))) / (2 * eps)
+            np.testing.assert_allclose(Y[e, q] @ np.r_[V[e], V[e + 1]], xi_fd, atol=1e-8)
+
+
+def test_rigid_limit_mass_equals_pinocchio_inertia():
+    L = 1.0
+    sec = alu_section()
+    m = beam.straight_beam("c", L, 15, sec)
+    rho, A = 2700.0, B_W * H_T
+    mass = rho * A * L
+    I_com = np.diag(
+        [rho * L * (sec.mass[4, 4] + sec.mass[5, 5]) / rho, mass * (L**2 + H_T**2) / 12, mass * (L**2 + B_W**2) / 12]
+    )
+    ref = pin.Inertia(mass, np.array([L / 2, 0.0, 0.0]), I_com).matrix()
+    np.testing.assert_allclose(beam.rigid_body_mass(m), ref, atol=1e-12 * np.abs(ref).max())
+    # and for a curved, perturbed component: the rigid mass is that of the deformed shape
+    arc = beam.arc_beam("a", 0.5, 1.0, 6, sec)
+    M_arc = beam.rigid_body_mass(arc)
+    assert M_arc[0, 0] == pytest.approx(rho * A * 0.5, rel=1e-12)
+    np.testing.assert_allclose(M_arc, M_arc.T, atol=1e-14)
+
+
+def test_table1_frequencies_match_the_paper_and_euler_bernoulli():
+    sec = alu_section()
+    f15 = beam.linear_modes(beam.straight_beam("c", 1.0, 15, sec), n_modes=8)
+    thickness = [f for f, s in zip(f15.frequencies_hz, f15.shapes) if np.abs(s[:, 2]).max() > np.abs(s[:, 1]).max()]
+    np.testing.assert_allclose(thickness[:3], [4.939, 31.108, 87.813], atol=1.5e-3)  # paper, 15 elements
+    # Euler-Bernoulli: f_i = (beta_i L)^2 / (2 pi L^2) sqrt(EI / (rho A))
+    EI, rhoA = sec.stiffness[4, 4], sec.mass[0, 0]
+    beta = np.array([1.8751040687, 4.6940911330, 7.8547574382])
+    f_eb = beta**2 / (2 * np.pi) * np.sqrt(EI / rhoA)
+    f60 = beam.linear_modes(beam.straight_beam("c", 1.0, 60, sec), n_modes=8)
+    thick60 = [f for f, s in zip(f60.frequencies_hz, f60.shapes) if np.abs(s[:, 2]).max() > np.abs(s[:, 1]).max()]
+    np.testing.assert_allclose(thick60[:3], f_eb, rtol=2e-3)
