@@ -58,6 +58,12 @@ __all__ = [
     "Modes",
     "linear_modes",
     "BeamInputError",
+    "section_momenta",
+    "kinetic_energy",
+    "DynamicOptions",
+    "DynamicResult",
+    "DynamicsDivergenceError",
+    "simulate_dynamics",
 ]
 
 
@@ -369,7 +375,8 @@ def _geometric_blocks(d: np.ndarray, g: np.ndarray) -> np.ndarray:
     t2 = t1[:, None] * _TQ[None, :]
     A2 = lie.Ad(lie.exp(-t2[None, :, :, None] * d[:, None, None, :]))  # (n, q, q, 6, 6)
     B = np.einsum("j,eqjab->eqab", _WQ, A2)  # sum_j w_j A(t1 tau_j)
-    W = 0.5 * np.einsum("q,q,eqai,eab,eqbj->eij", _WQ, t1, A1, S, B)
+    A1t = np.swapaxes(A1, -1, -2) * (0.5 * _WQ * t1)[None, :, None, None]
+    W = (A1t @ (S[:, None] @ B)).sum(axis=1)
     # Delta = (x, y): P Delta = A0 x, R Delta = y - A0 x
     eye = np.broadcast_to(np.eye(6), (n, 6, 6))
     P = np.concatenate([A0, np.zeros((n, 6, 6))], axis=-1)
@@ -393,7 +400,8 @@ def tangent_stiffness(model: BeamModel, poses: np.ndarray, *, element_blocks: bo
     d = _relative_logs(model, poses)
     Ja, Jb, g = element_forces(model, d)
     J = np.concatenate([Ja, Jb], axis=-1)
-    H = np.einsum("eki,ekl,elj,e->eij", J, model.stiffness, J, 1.0 / model.lengths) + _geometric_blocks(d, g)
+    KJ = model.stiffness @ J / model.lengths[:, None, None]
+    H = np.swapaxes(J, -1, -2) @ KJ + _geometric_blocks(d, g)
     if element_blocks:
         return H
     return _assemble(H, model.n_nodes)
@@ -447,7 +455,9 @@ def element_mass(model: BeamModel, poses: np.ndarray) -> np.ndarray:
     """
     d = _relative_logs(model, poses)
     Y = section_twist_map(d, _LM)
-    return np.einsum("q,e,eqki,ekl,eqlj->eij", _WM, model.lengths, Y, model.mass, Y)
+    MY = model.mass[:, None] @ Y
+    Yt = np.swapaxes(Y, -1, -2) * (_WM[None, :] * model.lengths[:, None])[:, :, None, None]
+    return (Yt @ MY).sum(axis=1)
 
 
 def mass_matrix(model: BeamModel, poses: np.ndarray) -> sp.csr_matrix:
@@ -500,6 +510,35 @@ def linear_modes(
     shapes = np.zeros((n_modes, N * 6))
     shapes[:, free] = phi.T
     return Modes(frequencies_hz=np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi), shapes=shapes.reshape(n_modes, N, 6))
+
+
+def section_momenta(model: BeamModel, poses: np.ndarray, velocities: np.ndarray):
+    """Section twists and momenta at the quadrature points: ``(Y, xi, mu)``.
+
+    ``xi = Y V`` (eq:section_twist_reduced) and ``mu = M xi`` (eq:lag_density) with ``Y`` of
+    shape ``(n, q, 6, 12)``, ``xi, mu`` of shape ``(n, q, 6)``.
+    """
+    d = _relative_logs(model, poses)
+    Y = section_twist_map(d, _LM)
+    Ve = np.concatenate([velocities[:-1], velocities[1:]], axis=-1)  # (n, 12)
+    xi = np.einsum("eqij,ej->eqi", Y, Ve)
+    mu = np.einsum("eij,eqj->eqi", model.mass, xi)
+    return Y, xi, mu
+
+
+def kinetic_energy(model: BeamModel, poses: np.ndarray, velocities: np.ndarray) -> float:
+    """``T = 1/2 int xi^T M xi ds`` (eq:lag_density), J; ``velocities`` are nodal body twists ``(n+1, 6)``."""
+    _, xi, mu = section_momenta(model, poses, velocities)
+    return float(0.5 * np.einsum("q,e,eqi,eqi->", _WM, model.lengths, xi, mu))
+
+
+def _pull_back(model: BeamModel, Y: np.ndarray, density: np.ndarray) -> np.ndarray:
+    """``int Y^T w ds`` of a section wrench density ``(n, q, 6)`` onto the nodes ``(n+1, 6)``."""
+    fe = np.einsum("eqji,eqj->ei", Y * (_WM[None, :] * model.lengths[:, None])[:, :, None, None], density)
+    out = np.zeros((model.n_nodes, 6))
+    out[:-1] += fe[:, :6]
+    out[1:] += fe[:, 6:]
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -718,3 +757,236 @@ def solve_static(
                     result,
                 )
     return StaticResult(poses, lam, steps, iterations, rnorm)
+
+
+# --------------------------------------------------------------------------------------------
+# dynamics
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DynamicOptions:
+    """Implicit Lie-group midpoint integrator (second order, symmetric, no numerical damping).
+
+    Attributes
+    ----------
+    dt : float
+        Time step (s).
+    t_end : float
+        End time (s).
+    tolerance : float
+        Relative tolerance of the step equations (residual over the inertial and internal force levels).
+    increment_tolerance : float
+        ... or the step ends when the displacement update ``dt |dV|`` is below this fraction of
+        the beam length.
+    max_iterations : int
+        Newton iterations of a step before the run stops with a diagnosis.
+    fixed_nodes : tuple of int
+        Clamped nodes.
+    record_every : int
+        Keep every k-th state in the result.
+    """
+
+    dt: float = 1e-3
+    t_end: float = 1.0
+    tolerance: float = 1e-9
+    increment_tolerance: float = 1e-13
+    max_iterations: int = 60
+    fixed_nodes: tuple[int, ...] = (0,)
+    record_every: int = 1
+
+
+@dataclass
+class DynamicResult:
+    """Time histories: ``t (m,)``, ``poses (m, n+1, 4, 4)``, ``velocities (m, n+1, 6)``, energies (J)."""
+
+    t: np.ndarray
+    poses: np.ndarray
+    velocities: np.ndarray
+    kinetic: np.ndarray
+    strain: np.ndarray
+    external_work: np.ndarray
+    iterations: int
+
+
+class DynamicsDivergenceError(RuntimeError):
+    """A time step could not be solved; ``.result`` holds everything computed before it."""
+
+    def __init__(self, message: str, result: DynamicResult):
+        super().__init__(message)
+        self.result = result
+
+
+_XS, _WS = np.polynomial.legendre.leggauss(4)
+_SS, _WS = 0.5 * (_XS + 1.0), 0.5 * _WS
+
+
+def _path_average_jacobian(model: BeamModel, G: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """``int_0^1 [J_a, J_b](G Exp(s step)) ds`` per element ``(n, 6, 12)`` (4-point Gauss).
+
+    Along the path ``G(s) = G Exp(s step)`` the right-increment derivative is ``step``, so
+    ``d(1) - d(0) = (int J ds) step``: paired with ``K (dd_n + dd_{n+1}) / 2L`` this is a discrete
+    gradient of the strain energy (``U_{n+1} - U_n`` = force . step, to quadrature accuracy).
+    """
+    out = np.zeros((model.n_elements, 6, 12))
+    for s_k, w_k in zip(_SS, _WS):
+        d = _relative_logs(model, G @ lie.exp(s_k * step))
+        out += w_k * np.concatenate([-lie.dexp_inv(d), lie.dexp_inv(-d)], axis=-1)
+    return out
+
+
+def _rank_one_correction(Y: np.ndarray, Ve: np.ndarray, xi_bar: np.ndarray) -> np.ndarray:
+    """``(xi_bar - Y V) V^T / |V|^2`` per element and quadrature point (zero where ``V`` vanishes).
+
+    Makes the discrete inertial force do exactly the work ``xi_bar . (mu_{n+1} - mu_n)`` =
+    ``T_{n+1} - T_n`` on the step; the correction is of second order in the step.
+    """
+    v2 = np.einsum("ei,ei->e", Ve, Ve)
+    safe = np.where(v2 > 0, v2, 1.0)
+    defect = xi_bar - np.einsum("eqij,ej->eqi", Y, Ve)
+    corr = defect[..., :, None] * Ve[:, None, None, :] / safe[:, None, None, None]
+    corr[v2 == 0] = 0.0
+    return corr
+
+
+def simulate_dynamics(
+    model: BeamModel,
+    load_history: Callable[[float], Sequence[NodalLoad]],
+    options: DynamicOptions = DynamicOptions(),
+    initial_poses: np.ndarray | None = None,
+    initial_velocities: np.ndarray | None = None,
+) -> DynamicResult:
+    """Full-order nonlinear dynamics of a beam with a fixed root (eq:EP, eq:reduced_inertia).
+
+    Scheme (energy-conserving midpoint on the Lie group): with ``V_m = (V_n + V_{n+1})/2``,
+    ``G_{n+1} = G_n Exp(h V_m)`` and ``G_m = G_n Exp(h V_m / 2)``, the step solves the d'Alembert
+    residual (eq:reduced_residual, in the sign convention of :func:`solve_static`)
+
+        ``int Y_hat^T [(mu_{n+1} - mu_n)/h - ad_{xi_bar}^T mu_bar] ds + f_U - Q(G_m, t_m) = 0``
+
+    the discrete form of ``R_T = int Y^T (ad*_xi mu - mu_dot) ds`` (eq:reduced_inertia), with
+    section momenta ``mu = M Y(G) V`` at the quadrature points, ``xi_bar`` the mean of the section
+    twists, ``mu_bar = M xi_bar``, ``Y_hat = Y(G_m)`` corrected so that ``Y_hat V_m = xi_bar``,
+    and ``f_U`` the discrete gradient of the strain energy (:func:`_path_average_jacobian`). The
+    step then conserves ``T + U`` exactly up to the external work ``Q . h V_m`` and quadrature
+    round-off (the convective term does no work), which keeps stiff axial and shear modes stable
+    where the plain midpoint rule is not; it is second-order accurate and time-symmetric (no
+    numerical damping). Modified Newton iterations use ``M(G_m)/h + (h/4) K_T(G_m)``, refactored
+    when the residual contracts by less than a factor 4.
+
+    Raises
+    ------
+    DynamicsDivergenceError
+        When a step does not converge or the state becomes invalid; carries the states so far.
+    """
+    h, N = float(options.dt), model.n_nodes
+    if not h > 0 or not options.t_end > 0:
+        raise BeamInputError(f"beam {model.name!r}: dt and t_end must be positive, got {options.dt}, {options.t_end}")
+    G = np.array(model.reference_poses if initial_poses is None else initial_poses, dtype=float)
+    V = np.zeros((N, 6)) if initial_velocities is None else np.array(initial_velocities, dtype=float)
+    mask = np.ones((N, 6), dtype=bool)
+    for k in options.fixed_nodes:
+        _check_node(model, k)
+        mask[k] = False
+    V[~mask] = 0.0
+    free = np.flatnonzero(mask.reshape(-1))
+    n_steps = int(round(options.t_end / h))
+    length_scale = float(model.s[-1] - model.s[0])
+    rec_t, rec_G, rec_V, rec_T, rec_U, rec_W = [], [], [], [], [], []
+    work = 0.0
+    iterations = 0
+
+    def record(t, G, V):
+        rec_t.append(t)
+        rec_G.append(G.copy())
+        rec_V.append(V.copy())
+        rec_T.append(kinetic_energy(model, G, V))
+        rec_U.append(strain_energy(model, G))
+        rec_W.append(work)
+
+    def result():
+        return DynamicResult(
+            t=np.array(rec_t),
+            poses=np.array(rec_G),
+            velocities=np.array(rec_V),
+            kinetic=np.array(rec_T),
+            strain=np.array(rec_U),
+            external_work=np.array(rec_W),
+            iterations=iterations,
+        )
+
+    record(0.0, G, V)
+    solve = None  # factorized iteration matrix, kept across steps while it contracts well
+    _, xi_n, mu_n = section_momenta(model, G, V)
+    dd_n = _relative_logs(model, G) - model.d0
+    for step in range(n_steps):
+        t_m = (step + 0.5) * h
+        loads = load_history(t_m)
+        V_new = V.copy()
+        converged = small_update = False
+        r_prev = r_best = np.inf
+        for _ in range(options.max_iterations + 1):
+            Vm = 0.5 * (V + V_new)
+            try:
+                G_new = G @ lie.exp(h * Vm)
+                Gm = G @ lie.exp(0.5 * h * Vm)
+                _, xi_new, mu_new = section_momenta(model, G_new, V_new)
+                Ym, _, _ = section_momenta(model, Gm, Vm)
+                dd_new = _relative_logs(model, G_new) - model.d0
+                J_avf = _path_average_jacobian(model, G, h * Vm)
+            except (BeamInputError, ValueError) as exc:
+                raise DynamicsDivergenceError(
+                    f"beam {model.name!r}: invalid state in step {step} (t = {t_m:.6f} s): {exc}", result()
+                ) from None
+            # kinetic part: section-averaged twist xi_bar, and Y_hat with Y_hat V_m = xi_bar exactly
+            if not (np.all(np.isfinite(xi_new)) and np.all(np.isfinite(mu_new))):
+                break
+            xi_bar = 0.5 * (xi_n + xi_new)
+            mu_bar = np.einsum("eij,eqj->eqi", model.mass, xi_bar)
+            Ve = np.concatenate([Vm[:-1], Vm[1:]], axis=-1)  # (n, 12)
+            Y_hat = Ym + _rank_one_correction(Ym, Ve, xi_bar)
+            inertial = (mu_new - mu_n) / h - np.einsum("eqji,eqj->eqi", lie.ad(xi_bar), mu_bar)
+            # potential part: discrete gradient, J_avf^T K (dd_n + dd_new) / (2 L)
+            g_avg = np.einsum("eij,ej->ei", model.stiffness, 0.5 * (dd_n + dd_new)) / model.lengths[:, None]
+            fe = np.einsum("eji,ej->ei", J_avf, g_avg)
+            f_int = np.zeros((N, 6))
+            f_int[:-1] += fe[:, :6]
+            f_int[1:] += fe[:, 6:]
+            Q = load_vector(model, Gm, loads)
+            r_full = _pull_back(model, Y_hat, inertial) + f_int - Q
+            r = r_full.reshape(-1)[free]
+            scale = max(
+                np.linalg.norm(f_int.reshape(-1)[free]), np.linalg.norm(Q), np.linalg.norm((mu_new - mu_n) / h), 1e-300
+            )
+            if not np.all(np.isfinite(r)):
+                break
+            rnorm = float(np.linalg.norm(r))
+            if rnorm > 1e6 * r_best:
+                break  # the iteration diverges
+            r_best = min(r_best, rnorm)
+            if rnorm <= options.tolerance * scale or small_update:
+                converged = True
+                break
+            if solve is None or rnorm > 0.25 * r_prev:  # (re)factor when the contraction is slow
+                A = mass_matrix(model, Gm) / h + 0.25 * h * (
+                    tangent_stiffness(model, Gm) + load_stiffness(model, Gm, loads)
+                )
+                solve = spla.factorized(A[free][:, free].tocsc())
+            r_prev = rnorm
+            dV = np.zeros((N, 6))
+            dV.reshape(-1)[free] = solve(-r)
+            V_new = V_new + dV
+            iterations += 1
+            # a step update at round-off ends the iteration (the remaining error is of its square)
+            small_update = h * np.abs(dV).max() < options.increment_tolerance * length_scale
+        if not converged:
+            raise DynamicsDivergenceError(
+                f"beam {model.name!r}: time step {step} (t = {t_m:.6f} s) did not converge in "
+                f"{options.max_iterations} iterations; reduce dt or check the loads",
+                result(),
+            )
+        work += float(np.sum(Q * (h * Vm)))  # external work of the step: Q(G_m) . h V_m
+        G, V, xi_n, mu_n, dd_n = G_new, V_new, xi_new, mu_new, dd_new
+        if (step + 1) % options.record_every == 0 or step == n_steps - 1:
+            record((step + 1) * h, G, V)
+    return result()

@@ -294,3 +294,77 @@ def test_table1_frequencies_match_the_paper_and_euler_bernoulli():
     f60 = beam.linear_modes(beam.straight_beam("c", 1.0, 60, sec), n_modes=8)
     thick60 = [f for f, s in zip(f60.frequencies_hz, f60.shapes) if np.abs(s[:, 2]).max() > np.abs(s[:, 1]).max()]
     np.testing.assert_allclose(thick60[:3], f_eb, rtol=2e-3)
+
+
+# ---------------------------------------------------------------- dynamics
+
+
+@pytest.fixture(scope="module")
+def released_cantilever():
+    """A 6-element aluminium cantilever released from a static tip deflection of 0.2 L."""
+    sec = alu_section()
+    m = beam.straight_beam("c", 1.0, 6, sec)
+    F = 0.2 * 3 * sec.stiffness[4, 4]
+    static = beam.solve_static(m, [beam.NodalLoad(6, force=(0.0, 0.0, F))], beam.StaticOptions(initial_steps=2))
+    return m, static.poses
+
+
+def test_free_vibration_conserves_energy(released_cantilever):
+    m, P0 = released_cantilever
+    res = beam.simulate_dynamics(m, lambda t: [], beam.DynamicOptions(dt=2e-3, t_end=0.2), initial_poses=P0)
+    E = res.kinetic + res.strain
+    assert res.kinetic[0] == 0.0 and res.kinetic.max() > 0.5 * E[0]  # the energy does change hands
+    assert np.abs(E - E[0]).max() < 1e-8 * E[0]
+
+
+def first_thickness_mode(m):
+    modes = beam.linear_modes(m, n_modes=4)
+    k = next(i for i, s in enumerate(modes.shapes) if np.abs(s[:, 2]).max() > np.abs(s[:, 1]).max())
+    return modes.frequencies_hz[k], modes.shapes[k] / modes.shapes[k][-1, 2]
+
+
+def test_time_integration_is_second_order():
+    # a finite-amplitude first-mode vibration: every excited mode is resolved by the steps
+    m = beam.straight_beam("c", 1.0, 6, alu_section())
+    f1, shape = first_thickness_mode(m)
+    P0 = m.reference_poses @ lie.exp(2e-3 * shape)
+    tips = []
+    for n in (100, 200, 400):
+        dt = 1.0 / (f1 * n)
+        # at 0.3 periods (not an extremum, where the phase error would enter quadratically)
+        res = beam.simulate_dynamics(m, lambda t: [], beam.DynamicOptions(dt=dt, t_end=0.3 / f1), initial_poses=P0)
+        tips.append(res.poses[-1, -1, 2, 3])
+    e1, e2 = abs(tips[0] - tips[1]), abs(tips[1] - tips[2])
+    assert 3.9 < e1 / e2 < 4.1  # successive differences fall by 4: order 2
+
+
+def test_small_amplitude_period_matches_the_first_mode():
+    sec = alu_section()
+    m = beam.straight_beam("c", 1.0, 6, sec)
+    f1, shape = first_thickness_mode(m)
+    P0 = m.reference_poses @ lie.exp(1e-4 * shape)  # tip deflection 1e-4 m
+    T1 = 1.0 / f1
+    res = beam.simulate_dynamics(m, lambda t: [], beam.DynamicOptions(dt=T1 / 200, t_end=1.05 * T1), initial_poses=P0)
+    w = res.poses[:, -1, 2, 3]
+    # the first maximum after a full period: a quadratic fit around it gives the period
+    i = int(np.argmax(w[150:])) + 150
+    a, b, _ = np.polyfit(res.t[i - 2 : i + 3], w[i - 2 : i + 3], 2)
+    period = -b / (2 * a)
+    assert period == pytest.approx(T1, rel=2e-4)  # (omega dt)^2 / 24 ~ 4e-5 of phase error
+
+
+def test_forced_response_work_balance(released_cantilever):
+    m, _ = released_cantilever
+    F = lambda t: [beam.NodalLoad(6, force=(0.0, 0.0, 2.0 * np.sin(30.0 * t)))]  # noqa: E731
+    res = beam.simulate_dynamics(m, F, beam.DynamicOptions(dt=2e-3, t_end=0.1))
+    E = res.kinetic + res.strain
+    np.testing.assert_allclose(E - E[0], res.external_work, atol=1e-9 * np.abs(res.external_work).max())
+
+
+def test_divergence_stops_with_the_states_so_far(released_cantilever):
+    m, P0 = released_cantilever
+    with pytest.raises(beam.DynamicsDivergenceError, match="did not converge") as exc:
+        beam.simulate_dynamics(
+            m, lambda t: [], beam.DynamicOptions(dt=2e-3, t_end=0.02, max_iterations=1), initial_poses=P0
+        )
+    assert len(exc.value.result.t) >= 1 and exc.value.result.poses.shape[1:] == (7, 4, 4)
