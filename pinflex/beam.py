@@ -44,6 +44,9 @@ __all__ = [
     "internal_force",
     "tangent_stiffness",
     "NodalLoad",
+    "SectionLoad",
+    "DistributedLoad",
+    "Gravity",
     "load_vector",
     "load_stiffness",
     "StaticOptions",
@@ -305,8 +308,13 @@ def node_positions(poses: np.ndarray) -> np.ndarray:
 # potential, internal force, tangent stiffness
 # --------------------------------------------------------------------------------------------
 
-_XQ, _WQ = np.polynomial.legendre.leggauss(8)
+# Gauss-Legendre nodes of the Omega_2 double integral: 6 x 6 points reproduce it to round-off
+# (1e-15) for element rotations up to about 1 rad
+_XQ, _WQ = np.polynomial.legendre.leggauss(6)
 _TQ, _WQ = 0.5 * (_XQ + 1.0), 0.5 * _WQ
+
+
+_CHUNK = 256  # elements per vectorized block: keeps the working set in cache (linear scaling)
 
 
 def _relative_logs(model: BeamModel, poses: np.ndarray) -> np.ndarray:
@@ -349,10 +357,15 @@ def element_forces(model: BeamModel, d: np.ndarray):
 def internal_force(model: BeamModel, poses: np.ndarray) -> np.ndarray:
     """Gradient of the strain energy with respect to nodal right increments, shape ``(n+1, 6)`` (N, N m)."""
     d = _relative_logs(model, poses)
-    Ja, Jb, g = element_forces(model, d)
+    fa, fb = np.empty((model.n_elements, 6)), np.empty((model.n_elements, 6))
+    for a in range(0, model.n_elements, _CHUNK):
+        sl = slice(a, a + _CHUNK)
+        g = np.einsum("eij,ej->ei", model.stiffness[sl], d[sl] - model.d0[sl]) / model.lengths[sl, None]
+        fa[sl] = -np.einsum("eji,ej->ei", lie.dexp_inv(d[sl]), g)
+        fb[sl] = np.einsum("eji,ej->ei", lie.dexp_inv(-d[sl]), g)
     f = np.zeros((model.n_nodes, 6))
-    f[:-1] += np.einsum("eji,ej->ei", Ja, g)
-    f[1:] += np.einsum("eji,ej->ei", Jb, g)
+    f[:-1] += fa
+    f[1:] += fb
     return f
 
 
@@ -372,9 +385,9 @@ def _geometric_blocks(d: np.ndarray, g: np.ndarray) -> np.ndarray:
     # Omega_2: h . Omega_2(e, e) = e^T W e, W = 1/2 int_0^1 int_0^t1 A(t1)^T S A(t2) dt2 dt1
     t1 = _TQ
     A1 = lie.Ad(lie.exp(-t1[None, :, None] * d[:, None, :]))  # (n, q, 6, 6)
-    t2 = t1[:, None] * _TQ[None, :]
-    A2 = lie.Ad(lie.exp(-t2[None, :, :, None] * d[:, None, None, :]))  # (n, q, q, 6, 6)
-    B = np.einsum("j,eqjab->eqab", _WQ, A2)  # sum_j w_j A(t1 tau_j)
+    B = np.zeros_like(A1)  # sum_j w_j A(t1 tau_j), accumulated to keep memory linear in n
+    for tau, w in zip(_TQ, _WQ):
+        B += w * lie.Ad(lie.exp(-(tau * t1)[None, :, None] * d[:, None, :]))
     A1t = np.swapaxes(A1, -1, -2) * (0.5 * _WQ * t1)[None, :, None, None]
     W = (A1t @ (S[:, None] @ B)).sum(axis=1)
     # Delta = (x, y): P Delta = A0 x, R Delta = y - A0 x
@@ -390,7 +403,7 @@ def tangent_stiffness(model: BeamModel, poses: np.ndarray, *, element_blocks: bo
     """Hessian of the strain energy with respect to nodal right increments.
 
     ``H_e = J^T K J / L_e + d^2(g . d2)`` per element (material and geometric parts), assembled
-    into a sparse symmetric matrix of size ``6(n+1)``; exact at any configuration.
+    into a sparse symmetric block-tridiagonal matrix of size ``6(n+1)``; exact at any configuration.
 
     Parameters
     ----------
@@ -398,22 +411,44 @@ def tangent_stiffness(model: BeamModel, poses: np.ndarray, *, element_blocks: bo
         Return the ``(n, 12, 12)`` element matrices instead of the assembled matrix.
     """
     d = _relative_logs(model, poses)
-    Ja, Jb, g = element_forces(model, d)
-    J = np.concatenate([Ja, Jb], axis=-1)
-    KJ = model.stiffness @ J / model.lengths[:, None, None]
-    H = np.swapaxes(J, -1, -2) @ KJ + _geometric_blocks(d, g)
+    H = np.empty((model.n_elements, 12, 12))
+    for a in range(0, model.n_elements, _CHUNK):
+        sl = slice(a, a + _CHUNK)
+        g = np.einsum("eij,ej->ei", model.stiffness[sl], d[sl] - model.d0[sl]) / model.lengths[sl, None]
+        J = np.concatenate([-lie.dexp_inv(d[sl]), lie.dexp_inv(-d[sl])], axis=-1)
+        KJ = model.stiffness[sl] @ J / model.lengths[sl, None, None]
+        H[sl] = np.swapaxes(J, -1, -2) @ KJ + _geometric_blocks(d[sl], g)
     if element_blocks:
         return H
     return _assemble(H, model.n_nodes)
 
 
 def _assemble(blocks: np.ndarray, n_nodes: int) -> sp.csr_matrix:
-    """Assemble element matrices ``(n, 12, 12)`` of consecutive node pairs into ``(6N, 6N)``."""
+    """Assemble element matrices ``(n, 12, 12)`` of consecutive node pairs into ``(6N, 6N)``.
+
+    Built directly in block-sparse-row form (block tridiagonal), so assembly is linear in ``n``.
+    """
     n = len(blocks)
-    dof = (6 * np.arange(n))[:, None] + np.arange(12)[None, :]  # (n, 12)
-    rows = np.broadcast_to(dof[:, :, None], (n, 12, 12)).reshape(-1)
-    cols = np.broadcast_to(dof[:, None, :], (n, 12, 12)).reshape(-1)
-    return sp.csr_matrix((blocks.reshape(-1), (rows, cols)), shape=(6 * n_nodes, 6 * n_nodes))
+    aa, ab, ba, bb = blocks[:, :6, :6], blocks[:, :6, 6:], blocks[:, 6:, :6], blocks[:, 6:, 6:]
+    diag = np.zeros((n_nodes, 6, 6))
+    diag[:-1] += aa
+    diag[1:] += bb
+    # block row i holds (i, i-1), (i, i), (i, i+1) where they exist
+    data = np.empty((3 * n_nodes - 2, 6, 6))
+    indices = np.empty(3 * n_nodes - 2, dtype=np.int64)
+    counts = np.full(n_nodes, 3)
+    counts[0] = counts[-1] = 2
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    start = indptr[:-1]
+    rows = np.arange(n_nodes)
+    # lower blocks (rows 1..N-1): element i-1, block (b, a)
+    lo = start[1:]
+    data[lo], indices[lo] = ba, rows[:-1]
+    dg = start + (rows > 0)
+    data[dg], indices[dg] = diag, rows
+    up = dg[:-1] + 1
+    data[up], indices[up] = ab, rows[1:]
+    return sp.bsr_matrix((data, indices, indptr), shape=(6 * n_nodes, 6 * n_nodes)).tocsr()
 
 
 # --------------------------------------------------------------------------------------------
@@ -436,12 +471,13 @@ def section_twist_map(d: np.ndarray, lam: np.ndarray) -> np.ndarray:
     ----------
     d : ndarray, shape (n, 6)
         Current relative logs.
-    lam : ndarray, shape (q,)
-        Element coordinates.
+    lam : ndarray, shape (q,) or (n, q)
+        Element coordinates (shared by all elements, or per element).
     """
-    x = lam[None, :, None] * d[:, None, :]  # (n, q, 6)
+    lam = np.broadcast_to(np.asarray(lam, dtype=float), (len(d), np.shape(lam)[-1]))
+    x = lam[:, :, None] * d[:, None, :]  # (n, q, 6)
     Ja, Jb = -lie.dexp_inv(d), lie.dexp_inv(-d)
-    Jr = lam[None, :, None, None] * lie.dexp(-x)
+    Jr = lam[:, :, None, None] * lie.dexp(-x)
     Ya = lie.Ad(lie.exp(-x)) + Jr @ Ja[:, None]
     Yb = Jr @ Jb[:, None]
     return np.concatenate([Ya, Yb], axis=-1)
@@ -573,41 +609,177 @@ def _load_body_wrench(load: NodalLoad, pose: np.ndarray) -> np.ndarray:
     return np.concatenate([R.T @ w[:3], R.T @ w[3:]])
 
 
-def load_vector(model: BeamModel, poses: np.ndarray, loads: Sequence[NodalLoad], scale: float = 1.0) -> np.ndarray:
-    """Generalized external force on nodal right increments, ``(n+1, 6)``: the body wrench."""
+@dataclass(frozen=True)
+class SectionLoad:
+    """A point wrench at any material point: section ``s`` (m) and offset in the section frame (m).
+
+    ``force`` and ``moment`` (N, N m) are in the root frame (dead) or in the section frame
+    (``follower``); the force acts at the offset point ``G(s) offset``.
+    """
+
+    s: float
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    follower: bool = False
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class DistributedLoad:
+    """Force and moment per unit length (N/m, N m/m) over ``[s_start, s_end]`` (default: the whole beam)."""
+
+    force_density: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    moment_density: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    follower: bool = False
+    s_start: float | None = None
+    s_end: float | None = None
+
+
+@dataclass(frozen=True)
+class Gravity:
+    """Uniform gravitational acceleration in the root frame (m/s^2), acting at each section's mass centre."""
+
+    acceleration: tuple[float, float, float] = (0.0, 0.0, -9.81)
+
+
+Load = NodalLoad | SectionLoad | DistributedLoad | Gravity
+
+
+def _section_samples(model: BeamModel, loads: Sequence) -> tuple:
+    """Point wrenches inside elements: ``(element, lam, offset, force, moment, follower)`` arrays."""
+    el_, lam_, off_, f_, m_, fol_ = [], [], [], [], [], []
+    x, w = np.polynomial.legendre.leggauss(4)
+    for load in loads:
+        if isinstance(load, SectionLoad):
+            if not (model.s[0] <= load.s <= model.s[-1]):
+                raise BeamInputError(
+                    f"beam {model.name!r}: load at s = {load.s} m outside [{model.s[0]}, {model.s[-1]}]"
+                )
+            e = int(np.clip(np.searchsorted(model.s, load.s, side="right") - 1, 0, model.n_elements - 1))
+            el_.append(e)
+            lam_.append((load.s - model.s[e]) / model.lengths[e])
+            off_.append(load.offset)
+            f_.append(load.force)
+            m_.append(load.moment)
+            fol_.append(load.follower)
+        elif isinstance(load, (DistributedLoad, Gravity)):
+            if isinstance(load, Gravity):
+                a, b = model.s[0], model.s[-1]
+                mass = model.mass[:, 0, 0]
+                centre = lie.unskew(model.mass[:, 3:, :3]) / np.where(mass > 0, mass, 1.0)[:, None]
+            else:
+                a = model.s[0] if load.s_start is None else load.s_start
+                b = model.s[-1] if load.s_end is None else load.s_end
+                if not (model.s[0] <= a < b <= model.s[-1]):
+                    raise BeamInputError(
+                        f"beam {model.name!r}: distributed load range [{a}, {b}] m is not inside the beam"
+                    )
+            for e in range(model.n_elements):  # load description, not a hot path
+                lo, hi = max(a, model.s[e]), min(b, model.s[e + 1])
+                if hi <= lo:
+                    continue
+                pts = lo + 0.5 * (x + 1.0) * (hi - lo)
+                wts = 0.5 * w * (hi - lo)
+                for p, wt in zip(pts, wts):
+                    el_.append(e)
+                    lam_.append((p - model.s[e]) / model.lengths[e])
+                    if isinstance(load, Gravity):
+                        off_.append(tuple(centre[e]))
+                        f_.append(tuple(wt * model.mass[e, 0, 0] * np.asarray(load.acceleration, dtype=float)))
+                        m_.append((0.0, 0.0, 0.0))
+                        fol_.append(False)
+                    else:
+                        off_.append((0.0, 0.0, 0.0))
+                        f_.append(tuple(wt * np.asarray(load.force_density, dtype=float)))
+                        m_.append(tuple(wt * np.asarray(load.moment_density, dtype=float)))
+                        fol_.append(load.follower)
+        elif not isinstance(load, NodalLoad):
+            raise BeamInputError(f"beam {model.name!r}: unknown load type {type(load).__name__}")
+    return (
+        np.array(el_, dtype=int),
+        np.array(lam_, dtype=float),
+        np.array(off_, dtype=float).reshape(-1, 3),
+        np.array(f_, dtype=float).reshape(-1, 3),
+        np.array(m_, dtype=float).reshape(-1, 3),
+        np.array(fol_, dtype=bool),
+    )
+
+
+def _sample_wrenches(model, poses, samples, scale):
+    """Body wrenches at the section reference points and the maps ``Y`` of the samples."""
+    e, lam, off, f, m, fol = samples
+    d = _relative_logs(model, poses)[e]
+    G = poses[e] @ lie.exp(lam[:, None] * d)
+    R = G[:, :3, :3]
+    fb = np.where(fol[:, None], f, np.einsum("kji,kj->ki", R, f)) * scale
+    mb = np.where(fol[:, None], m, np.einsum("kji,kj->ki", R, m)) * scale
+    wrench = np.concatenate([fb, mb + np.cross(off, fb)], axis=-1)
+    Y = section_twist_map(d, lam[:, None])  # (k, 1, 6, 12) per sample
+    return wrench, Y[:, 0] if len(e) else np.zeros((0, 6, 12))
+
+
+def load_vector(model: BeamModel, poses: np.ndarray, loads: Sequence, scale: float = 1.0) -> np.ndarray:
+    """Generalized external force on nodal right increments, ``(n+1, 6)`` (N, N m).
+
+    Nodal loads contribute their body wrench; loads inside elements contribute ``Y(lam)^T w``
+    (eq:section_twist_reduced transposed: the virtual work of the section wrench).
+    """
     Q = np.zeros((model.n_nodes, 6))
     for load in loads:
-        _check_node(model, load.node)
-        Q[load.node] += scale * _load_body_wrench(load, poses[load.node])
+        if isinstance(load, NodalLoad):
+            _check_node(model, load.node)
+            Q[load.node] += scale * _load_body_wrench(load, poses[load.node])
+    samples = _section_samples(model, loads)
+    if len(samples[0]):
+        w, Y = _sample_wrenches(model, poses, samples, scale)
+        qe = np.einsum("kji,kj->ki", Y, w)
+        np.add.at(Q, samples[0], qe[:, :6])
+        np.add.at(Q, samples[0] + 1, qe[:, 6:])
     return Q
 
 
-def load_stiffness(
-    model: BeamModel, poses: np.ndarray, loads: Sequence[NodalLoad], scale: float = 1.0
-) -> sp.csr_matrix:
+def _wrench_stiffness(w: np.ndarray, follower: np.ndarray) -> np.ndarray:
+    """``-dQ/dDelta`` of body wrenches ``(k, 6)`` at their own section increment, ``(k, 6, 6)``."""
+    fh, mh = lie.skew(w[:, :3]), lie.skew(w[:, 3:])
+    K = np.zeros((len(w), 6, 6))
+    K[:, :3, 3:] = 0.5 * fh
+    K[:, 3:, :3] = 0.5 * fh
+    K[:, 3:, 3:] = 0.5 * mh
+    dead = ~np.asarray(follower, dtype=bool)
+    K[dead, :3, 3:] -= fh[dead]
+    K[dead, 3:, 3:] -= mh[dead]
+    return K
+
+
+def load_stiffness(model: BeamModel, poses: np.ndarray, loads: Sequence, scale: float = 1.0) -> sp.csr_matrix:
     """``-dQ/dDelta`` of :func:`load_vector` at zero increment, sparse ``(6(n+1), 6(n+1))``.
 
     With ``Q(Delta) = dexp_{-Delta}^T w_b(Delta)`` and the body wrench ``w_b`` of the load:
-    follower ``-dQ/dDelta = 1/2 ad^T(.) w``; dead loads add the rotation of ``w_b`` with the section.
+    follower ``-dQ/dDelta = 1/2 ad^T(.) w``; dead loads add the rotation of ``w_b`` with the
+    section. Exact for nodal loads; for loads inside elements the wrench part is mapped by
+    ``Y^T (.) Y`` and the variation of ``Y`` itself is left out (the Newton iteration still
+    converges, linearly in that term).
     """
     N = model.n_nodes
+    nodal = [ld for ld in loads if isinstance(ld, NodalLoad)]
     blocks = np.zeros((N, 6, 6))
-    for load in loads:
-        w = scale * _load_body_wrench(load, poses[load.node])
-        fh, mh = lie.skew(w[:3]), lie.skew(w[3:])
-        P = np.zeros((6, 6))  # ad_Delta^T w = P Delta
-        P[:3, 3:] = fh
-        P[3:, :3] = fh
-        P[3:, 3:] = mh
-        K = 0.5 * P
-        if not load.follower:  # w_b(Delta) = w_b + [f x w; m x w]: dQ/dDelta gains [[0, f^], [0, m^]]
-            K[:3, 3:] -= fh
-            K[3:, 3:] -= mh
-        blocks[load.node] += K
+    if nodal:
+        w = np.stack([scale * _load_body_wrench(ld, poses[ld.node]) for ld in nodal])
+        Kn = _wrench_stiffness(w, np.array([ld.follower for ld in nodal]))
+        np.add.at(blocks, np.array([ld.node for ld in nodal]), Kn)
     idx = (6 * np.arange(N))[:, None] + np.arange(6)[None, :]
-    rows = np.broadcast_to(idx[:, :, None], (N, 6, 6)).reshape(-1)
-    cols = np.broadcast_to(idx[:, None, :], (N, 6, 6)).reshape(-1)
-    return sp.csr_matrix((blocks.reshape(-1), (rows, cols)), shape=(6 * N, 6 * N))
+    rows = [np.broadcast_to(idx[:, :, None], (N, 6, 6)).reshape(-1)]
+    cols = [np.broadcast_to(idx[:, None, :], (N, 6, 6)).reshape(-1)]
+    vals = [blocks.reshape(-1)]
+    samples = _section_samples(model, loads)
+    if len(samples[0]):
+        w, Y = _sample_wrenches(model, poses, samples, scale)
+        Ke = np.swapaxes(Y, -1, -2) @ _wrench_stiffness(w, samples[5]) @ Y  # (k, 12, 12)
+        dof = (6 * samples[0])[:, None] + np.arange(12)[None, :]
+        rows.append(np.broadcast_to(dof[:, :, None], Ke.shape).reshape(-1))
+        cols.append(np.broadcast_to(dof[:, None, :], Ke.shape).reshape(-1))
+        vals.append(Ke.reshape(-1))
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * N, 6 * N))
 
 
 def _check_node(model: BeamModel, node: int) -> None:

@@ -89,3 +89,91 @@ def bench_lie(options: LieBenchOptions = LieBenchOptions()) -> dict:
         "machine": platform.machine(),
         "python": platform.python_version(),
     }
+
+
+@dataclass(frozen=True)
+class BeamBenchOptions:
+    """Sizes of the beam assembly benchmark."""
+
+    n_elements: int = 1000
+    scaling_elements: tuple[int, ...] = (250, 500, 1000, 2000, 4000)
+    repeat: int = 3
+    seed: int = 11
+
+
+def bench_beam(options: BeamBenchOptions = BeamBenchOptions()) -> dict:
+    """Internal force plus tangent stiffness of a beam: vectorized against a per-element loop.
+
+    The loop calls the same per-element formulas (:func:`pinflex.beam.element_forces`, the
+    geometric blocks and the assembly) one element at a time, as code without batching would.
+    ``scaling_exponent`` is the log-log slope of the vectorized cost over ``scaling_elements``.
+    Returns ``assembly_speedup``, ``scaling_exponent`` and the raw timings.
+    """
+    import scipy.sparse as sp
+
+    from . import beam
+
+    o = options
+    rng = np.random.default_rng(o.seed)
+    sec = beam.Section.from_properties(E=70e9, nu=0.33, A=1.8e-4, Iy=5.4e-10, Iz=1.35e-8, J=2e-9, rho=2700.0)
+
+    def state(n):
+        m = beam.arc_beam("bench", 10.0, 2.0, n, sec)
+        return m, m.reference_poses @ lie.exp(1e-3 * rng.normal(size=(m.n_nodes, 6)))
+
+    def vectorized(m, P):
+        return beam.internal_force(m, P), beam.tangent_stiffness(m, P)
+
+    def loop(m, P):
+        f = np.zeros((m.n_nodes, 6))
+        rows, cols, vals = [], [], []
+        for e in range(m.n_elements):
+            d = lie.log(lie.inverse(P[e]) @ P[e + 1])[None]
+            sub = beam.BeamModel(
+                name=m.name,
+                reference_poses=m.reference_poses[e : e + 2],
+                s=m.s[e : e + 2],
+                d0=m.d0[e : e + 1],
+                lengths=m.lengths[e : e + 1],
+                stiffness=m.stiffness[e : e + 1],
+                mass=m.mass[e : e + 1],
+            )
+            Ja, Jb, g = beam.element_forces(sub, d)
+            f[e] += Ja[0].T @ g[0]
+            f[e + 1] += Jb[0].T @ g[0]
+            J = np.concatenate([Ja[0], Jb[0]], axis=-1)
+            H = J.T @ sub.stiffness[0] @ J / sub.lengths[0] + beam._geometric_blocks(d, g)[0]
+            dof = 6 * e + np.arange(12)
+            rows.append(np.repeat(dof, 12))
+            cols.append(np.tile(dof, 12))
+            vals.append(H.reshape(-1))
+        K = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * m.n_nodes,) * 2
+        )
+        return f, K
+
+    m, P = state(o.n_elements)
+    fv, Kv = vectorized(m, P)
+    fl, Kl = loop(m, P)
+    agree = float(max(np.abs(fv - fl).max() / np.abs(fv).max(), abs(Kv - Kl).max() / abs(Kv).max()))
+    t_vec = _best(lambda: vectorized(m, P), o.repeat)
+    t_loop = _best(lambda: loop(m, P), 1)
+    sizes, times = [], []
+    for n in o.scaling_elements:
+        mn, Pn = state(n)
+        vectorized(mn, Pn)
+        sizes.append(n)
+        times.append(_best(lambda: vectorized(mn, Pn), o.repeat))
+    slope = float(np.polyfit(np.log(sizes), np.log(times), 1)[0])
+    return {
+        "assembly_speedup": t_loop / t_vec,
+        "scaling_exponent": slope,
+        "n_elements": o.n_elements,
+        "vectorized_s": t_vec,
+        "loop_s": t_loop,
+        "loop_vs_vectorized_max_rel_difference": agree,
+        "scaling_elements": sizes,
+        "scaling_s": times,
+        "numpy_version": np.__version__,
+        "machine": platform.machine(),
+    }

@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -63,6 +65,48 @@ def _cmd_verify_element(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify_beam(args: argparse.Namespace) -> int:
+    from .verify.beam import BeamStudyOptions, plot_beam_study, run_beam_study
+
+    data = run_beam_study(BeamStudyOptions(), progress=lambda msg: print(f"[verify beam] {msg}", file=sys.stderr))
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_beam_study(data, args.plot)
+    hist = data.pop("_histories")
+    data["tip_histories"] = {k: np.asarray(v).tolist() for k, v in hist.items()}
+    _write_json(data, args.json)
+    print(f"pinflex verify beam ({data['wall_s']:.0f} s)")
+    for r in data["elastica"]:
+        print(
+            f"  elastica k={r['k']:<4g} w/L {r['w_over_L']:.6f} (ref {r['w_ref']:.6f})  u/L {r['u_over_L']:.6f} (ref {r['u_ref']:.6f})"
+        )
+    print(f"  end_moment_circle_error  {data['end_moment_circle_error']:.2e}")
+    b, b8 = data["bend45"], data["bend45_8"]
+    print(
+        f"  bend45 ({b['elements']} el)  radial {b['radial']:.3f}  tangential {b['tangential']:.3f}  out of plane {b['out_of_plane']:.3f}"
+    )
+    print(
+        f"  bend45_8          radial {b8['radial']:.3f}  tangential {b8['tangential']:.3f}  out of plane {b8['out_of_plane']:.3f}"
+    )
+    fr = data["frequencies_hz"]
+    print(f"  frequencies 15 el {np.round(fr['15'], 3).tolist()}  converged {np.round(fr['converged'], 3).tolist()} Hz")
+    print(f"  energy_drift {data['energy_drift']:.2e}   rigid_limit_rel_error {data['rigid_limit_rel_error']:.2e}")
+    print("  mesh_convergence " + ", ".join(f"{k}: {v:.2e}" for k, v in data["mesh_convergence"].items()))
+    return 0
+
+
+def _cmd_bench_beam(args: argparse.Namespace) -> int:
+    from .bench import BeamBenchOptions, bench_beam
+
+    data = bench_beam(BeamBenchOptions(n_elements=args.n_elements, repeat=args.repeat))
+    _write_json(data, args.json)
+    print(
+        f"pinflex bench beam: assembly_speedup {data['assembly_speedup']:.1f}x ({data['n_elements']} elements, "
+        f"vectorized vs per-element loop), scaling_exponent {data['scaling_exponent']:.3f}"
+    )
+    return 0
+
+
 def _cmd_bench_lie(args: argparse.Namespace) -> int:
     from .bench import LieBenchOptions, bench_lie
 
@@ -91,7 +135,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-oracle", action="store_true", help="skip the coefficient comparison with the oracle")
     p.set_defaults(func=_cmd_verify_element)
 
+    p = verify.add_parser("beam", help="full-order beam statics and dynamics against closed forms (several minutes)")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
+    p.set_defaults(func=_cmd_verify_beam)
+
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
+    p = bench.add_parser("beam", help="internal force and tangent stiffness: vectorized against a loop; scaling")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--n-elements", type=_positive_int, default=1000)
+    p.add_argument("--repeat", type=_positive_int, default=3)
+    p.set_defaults(func=_cmd_bench_beam)
     p = bench.add_parser("lie", help="batched exp/log against Pinocchio loops; card build and evaluation")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--n-twists", type=_positive_int, default=100_000, help="twists per batched call")

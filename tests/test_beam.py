@@ -368,3 +368,61 @@ def test_divergence_stops_with_the_states_so_far(released_cantilever):
             m, lambda t: [], beam.DynamicOptions(dt=2e-3, t_end=0.02, max_iterations=1), initial_poses=P0
         )
     assert len(exc.value.result.t) >= 1 and exc.value.result.poses.shape[1:] == (7, 4, 4)
+
+
+# ---------------------------------------------------------------- loads inside elements
+
+
+def _point_potential(m, P, s, force, offset):
+    """-f . X of a dead force at material point (s, offset), with X from the exact interpolation."""
+    e = int(np.clip(np.searchsorted(m.s, s, side="right") - 1, 0, m.n_elements - 1))
+    lam = (s - m.s[e]) / m.lengths[e]
+
+    def V(D):
+        Q = P @ lie.exp(D.reshape(-1, 6))
+        d = lie.log(lie.inverse(Q[e]) @ Q[e + 1])
+        return -force @ lie.act_point(Q[e] @ lie.exp(lam * d), np.asarray(offset))
+
+    return V
+
+
+def test_section_load_is_the_virtual_work_of_the_point_force(rng):
+    m = beam.arc_beam("a", 1.0, 0.9, 3, alu_section())
+    P = perturbed(m, rng, 0.1)
+    f, off, s = np.array([0.3, -1.0, 2.0]), (0.0, 0.01, -0.02), 0.47
+    load = [beam.SectionLoad(s, force=tuple(f), offset=off)]
+    V = _point_potential(m, P, s, f, off)
+    eps = 1e-6
+    grad = np.array([(V(eps * e) - V(-eps * e)) / (2 * eps) for e in np.eye(6 * m.n_nodes)])
+    np.testing.assert_allclose(beam.load_vector(m, P, load).reshape(-1), -grad, atol=1e-8)
+    # at a node the section load equals the nodal load
+    at_node = [beam.SectionLoad(float(m.s[2]), force=tuple(f))]
+    np.testing.assert_allclose(
+        beam.load_vector(m, P, at_node), beam.load_vector(m, P, [beam.NodalLoad(2, force=tuple(f))]), atol=1e-12
+    )
+
+
+def test_uniform_load_and_gravity_against_closed_form():
+    sec = alu_section()
+    n = 32
+    m = beam.straight_beam("c", 1.0, n, sec)
+    q = -0.02  # N/m along z: linear regime
+    r = beam.solve_static(m, [beam.DistributedLoad(force_density=(0.0, 0.0, q))])
+    EI, kGA = sec.stiffness[4, 4], sec.stiffness[2, 2]
+    w = q / (8 * EI) + q / (2 * kGA)  # Timoshenko cantilever, uniform load
+    assert r.poses[-1, 2, 3] == pytest.approx(w, rel=2e-3)  # O(h^2) of the constant-strain mesh
+    g = q / sec.mass[0, 0]
+    rg = beam.solve_static(m, [beam.Gravity(acceleration=(0.0, 0.0, g))])
+    np.testing.assert_allclose(rg.poses, r.poses, atol=1e-12)
+    # total generalized force of gravity on a free body is the weight
+    Q = beam.load_vector(m, m.reference_poses, [beam.Gravity()])
+    total = sum(lie.Ad(lie.inverse(P)).T @ Qk for P, Qk in zip(m.reference_poses, Q))
+    np.testing.assert_allclose(total[:3], [0.0, 0.0, -9.81 * sec.mass[0, 0]], rtol=1e-12)
+
+
+def test_load_outside_the_beam_is_a_clear_error():
+    m = beam.straight_beam("wing", 1.0, 2, alu_section())
+    with pytest.raises(beam.BeamInputError, match="'wing': load at s = 1.5"):
+        beam.load_vector(m, m.reference_poses, [beam.SectionLoad(1.5, force=(1, 0, 0))])
+    with pytest.raises(beam.BeamInputError, match="not inside the beam"):
+        beam.load_vector(m, m.reference_poses, [beam.DistributedLoad(s_start=0.5, s_end=2.0)])

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pinflex.cli import build_parser, main
@@ -49,3 +50,13 @@ def test_bench_lie_contract(tmp_path):
 def test_example_runs(script, capsys):
     runpy.run_path(str(script), run_name="__main__")
     assert capsys.readouterr().out
+
+
+def test_bench_beam_contract(tmp_path):
+    from pinflex.bench import BeamBenchOptions, bench_beam
+
+    data = bench_beam(BeamBenchOptions(n_elements=60, scaling_elements=(30, 60, 120), repeat=1))
+    for key in ("assembly_speedup", "scaling_exponent"):
+        assert key in data and np.isfinite(data[key])
+    assert data["loop_vs_vectorized_max_rel_difference"] < 1e-12  # the loop runs the same formulas
+    assert data["assembly_speedup"] > 1.0
