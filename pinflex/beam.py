@@ -428,7 +428,6 @@ def _assemble(blocks: np.ndarray, n_nodes: int) -> sp.csr_matrix:
 
     Built directly in block-sparse-row form (block tridiagonal), so assembly is linear in ``n``.
     """
-    n = len(blocks)
     aa, ab, ba, bb = blocks[:, :6, :6], blocks[:, :6, 6:], blocks[:, 6:, :6], blocks[:, 6:, 6:]
     diag = np.zeros((n_nodes, 6, 6))
     diag[:-1] += aa
