@@ -54,6 +54,8 @@ __all__ = [
     "StaticConvergenceError",
     "solve_static",
     "node_positions",
+    "nodal_coordinates",
+    "poses_from_coordinates",
     "section_twist_map",
     "element_mass",
     "mass_matrix",
@@ -297,6 +299,16 @@ def arc_beam(
     x[:, 0] = s
     x[:, 5] = s / radius  # constant curvature about z: Exp of a constant strain is the exact arc
     return beam_from_poses(name, lie.exp(x), section, s)
+
+
+def nodal_coordinates(model: BeamModel, poses: np.ndarray) -> np.ndarray:
+    """Nodal coordinates ``q_k = Log(G0_k^-1 G_k)`` ``(n+1, 6)`` of poses ``G_k = G0_k Exp(q_k)`` (eq:endpoint_poses)."""
+    return lie.log(lie.inverse(model.reference_poses) @ np.asarray(poses, dtype=float))
+
+
+def poses_from_coordinates(model: BeamModel, q: np.ndarray) -> np.ndarray:
+    """Nodal poses ``G_k = G0_k Exp(q_k)`` ``(n+1, 4, 4)`` from nodal coordinates ``(n+1, 6)``."""
+    return model.reference_poses @ lie.exp(q)
 
 
 def node_positions(poses: np.ndarray) -> np.ndarray:

@@ -426,3 +426,15 @@ def test_load_outside_the_beam_is_a_clear_error():
         beam.load_vector(m, m.reference_poses, [beam.SectionLoad(1.5, force=(1, 0, 0))])
     with pytest.raises(beam.BeamInputError, match="not inside the beam"):
         beam.load_vector(m, m.reference_poses, [beam.DistributedLoad(s_start=0.5, s_end=2.0)])
+
+
+def test_nodal_coordinates_round_trip_and_element_relative_logs(rng):
+    m = beam.arc_beam("a", 1.0, 0.9, 3, alu_section())
+    q = 0.1 * rng.normal(size=(m.n_nodes, 6))
+    P = beam.poses_from_coordinates(m, q)
+    np.testing.assert_allclose(beam.nodal_coordinates(m, P), q, atol=1e-14)
+    # the element relative logs of the beam are eq:d_exact of the element module
+    from pinflex import element as el
+
+    d = beam._relative_logs(m, P)
+    np.testing.assert_allclose(d, el.relative_log(m.d0, q[:-1], q[1:]), atol=1e-13)
