@@ -438,3 +438,15 @@ def test_nodal_coordinates_round_trip_and_element_relative_logs(rng):
 
     d = beam._relative_logs(m, P)
     np.testing.assert_allclose(d, el.relative_log(m.d0, q[:-1], q[1:]), atol=1e-13)
+
+
+def test_section_twist_map_is_Y_sigma_anchored_at_the_current_state(rng):
+    from pinflex import element as el
+
+    d = np.array([[0.2, 0.01, -0.02, 0.3, -0.4, 0.2], [0.25, 0.0, 0.0, 0.0, 0.0, 0.5]])
+    lam = np.array([0.0, 0.3, 0.8, 1.0])
+    Y = beam.section_twist_map(d, lam)
+    for e in range(2):
+        for q, l in enumerate(lam):
+            _, Y_sigma = el.section_coordinate_jacobian(d[e], np.zeros(6), np.zeros(6), l)
+            np.testing.assert_allclose(Y[e, q], Y_sigma, atol=1e-14)
