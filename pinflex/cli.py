@@ -95,6 +95,21 @@ def _cmd_verify_beam(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify_manifold(args: argparse.Namespace) -> int:
+    from .verify.manifold import run_manifold_study
+
+    data = run_manifold_study()
+    _write_json(data, args.json)
+    ex = data["exact_condensation"]
+    print(f"pinflex verify manifold ({data['wall_s']:.1f} s, {data['fixture']})")
+    print(f"  c2 {data['c2']:.2e}  c3 {data['c3']:.2e}  denominators {np.array(data['closure_denominators'])}")
+    print(f"  potential_consistency_max_rel {data['potential_consistency_max_rel']:.2e}")
+    print(
+        f"  distance to exact condensation: slopes H2 {ex['slopes']['H2']:.2f} (expected 3), H2+H3 {ex['slopes']['H2+H3']:.2f} (expected at least 4)"
+    )
+    return 0
+
+
 def _cmd_bench_beam(args: argparse.Namespace) -> int:
     from .bench import BeamBenchOptions, bench_beam
 
@@ -139,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
     p.set_defaults(func=_cmd_verify_beam)
+
+    p = verify.add_parser("manifold", help="static-manifold closure and potential consistency (paper Sec. 7.2)")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.set_defaults(func=_cmd_verify_manifold)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     p = bench.add_parser("beam", help="internal force and tangent stiffness: vectorized against a loop; scaling")

@@ -1,0 +1,342 @@
+"""Nonlinear static condensation of beam components: bases, static manifold, reduced potential.
+
+Paper Section 4.3 and Appendix C. The full structural coordinates of a clamped beam are the
+nodal coordinates of its free nodes, ``x = (q_1, ..., q_n)`` with ``G_k = G0_k Exp(q_k)``
+(eq:endpoint_poses). With retained and condensed bases ``x = Phi q + Psi y`` (eq:master_slave)
+and ``Psi^T K Phi = 0`` (eq:linear_decoupling), the static manifold ``y = h(q) = h_2 + h_3 + ...``
+solves ``g_y(q, h(q)) = Psi^T grad U(Phi q + Psi h(q)) = 0`` (eq:static_manifold_eq) degree by
+degree through the homological equations ``K_yy h_n = -[g_y(q, h_<n)]_n`` (eq:homological).
+
+Everything is a truncated polynomial map in the retained coordinates ``q``: the element cards
+``delta d^[5]`` (eq:finite_cards) are composed with the element chart coordinates
+``z_e(q) = (q_a, q_b - A0 q_a)`` of ``x(q)``, so the reduced potential and the condensed force
+come out as exact Taylor polynomials through the degree the cards support (Appendix C: ``d``
+through degree 3 for the fourth-order ``H_2`` potential, through degree 5 for the sixth-order
+``H_2 + H_3`` potential).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import beam as bm
+from . import element as el
+from .poly import Poly, basis
+
+__all__ = [
+    "CondensedBasisKind",
+    "ReductionBases",
+    "ReductionError",
+    "full_stiffness",
+    "reduction_bases",
+    "StaticManifold",
+    "static_manifold",
+    "reduced_potential",
+    "condensed_force",
+    "closure",
+    "potential_consistency",
+]
+
+CARD_DEGREE = 5
+"""Degree of the element cards: complete reduced potentials through degree 6 (eq:U6)."""
+
+
+class ReductionError(ValueError):
+    """A reduction that cannot be built as requested (singular K_yy, failed decoupling, ...)."""
+
+
+class CondensedBasisKind(enum.Enum):
+    """How the condensed basis ``Psi`` is chosen (all are made K-orthogonal to ``Phi``)."""
+
+    MODAL_DERIVATIVES = "modal_derivatives"
+    """Static modal derivatives ``K^-1 [grad U]_2(phi_i, phi_j)`` of the retained modes, then further
+    modes to the requested count: the directions the quadratic manifold needs."""
+    MODES = "modes"
+    """The next linear modes after the retained ones."""
+    COMPLEMENT = "complement"
+    """The whole K-orthogonal complement of ``Phi``: exact static condensation."""
+
+
+@dataclass(frozen=True)
+class ReductionBases:
+    """Retained and condensed bases on the free nodal coordinates ``x`` (length ``6 n``).
+
+    Attributes
+    ----------
+    phi : ndarray, shape (6n, m)
+        Retained basis (mass-normalized linear modes).
+    psi : ndarray, shape (6n, p)
+        Condensed basis, ``psi.T @ K @ phi = 0``.
+    K : ndarray, shape (6n, 6n)
+        ``grad^2 U(0)`` (eq:linear_decoupling).
+    M : ndarray, shape (6n, 6n)
+        Mass matrix at the reference.
+    kind : CondensedBasisKind
+    frequencies_hz : ndarray, shape (m,)
+        Frequencies of the retained modes.
+    """
+
+    phi: np.ndarray
+    psi: np.ndarray
+    K: np.ndarray
+    M: np.ndarray
+    kind: CondensedBasisKind
+    frequencies_hz: np.ndarray
+
+    @property
+    def K_yy(self) -> np.ndarray:
+        """``Psi^T K Psi`` (eq:Kyy)."""
+        return self.psi.T @ self.K @ self.psi
+
+
+def _free(model: bm.BeamModel) -> np.ndarray:
+    return np.arange(6, 6 * model.n_nodes)  # node 0 clamped
+
+
+def full_stiffness(model: bm.BeamModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, M)`` at the reference on the free nodal coordinates (node 0 clamped)."""
+    free = _free(model)
+    K = bm.tangent_stiffness(model, model.reference_poses).toarray()[np.ix_(free, free)]
+    M = bm.mass_matrix(model, model.reference_poses).toarray()[np.ix_(free, free)]
+    return 0.5 * (K + K.T), 0.5 * (M + M.T)
+
+
+def reduction_bases(
+    model: bm.BeamModel,
+    retained_modes: int | list[int] = 3,
+    condensed: int = 15,
+    kind: CondensedBasisKind = CondensedBasisKind.MODAL_DERIVATIVES,
+    *,
+    thickness_bending: bool = True,
+) -> ReductionBases:
+    """Retained modes ``Phi`` and a condensed basis ``Psi`` with ``Psi^T K Phi = 0``.
+
+    Parameters
+    ----------
+    retained_modes : int or list of int
+        Number of retained modes (the lowest bending modes in the section z direction when
+        ``thickness_bending``), or explicit mode indices.
+    condensed : int
+        Number of condensed directions (ignored for ``COMPLEMENT``).
+    kind : CondensedBasisKind
+    """
+    import scipy.linalg as sla
+
+    K, M = full_stiffness(model)
+    nx = K.shape[0]
+    w2, V = sla.eigh(K, M)
+    if isinstance(retained_modes, int):
+        if thickness_bending:
+            z = np.abs(V.reshape(model.n_elements, 6, -1)[:, 2, :]).max(axis=0)
+            y = np.abs(V.reshape(model.n_elements, 6, -1)[:, 1, :]).max(axis=0)
+            candidates = [i for i in range(nx) if z[i] > y[i] and z[i] > 1e-6 * np.abs(V[:, i]).max()]
+        else:
+            candidates = list(range(nx))
+        idx = candidates[:retained_modes]
+    else:
+        idx = list(retained_modes)
+    if not idx:
+        raise ReductionError(f"beam {model.name!r}: no retained mode selected")
+    phi = V[:, idx]
+    freqs = np.sqrt(np.maximum(w2[idx], 0.0)) / (2 * np.pi)
+    # K-orthogonal projector onto the complement of Phi
+    Kp = K @ phi
+    proj = np.eye(nx) - phi @ np.linalg.solve(phi.T @ Kp, Kp.T)
+    if kind is CondensedBasisKind.COMPLEMENT:
+        C = np.delete(V, idx, axis=1)
+    elif kind is CondensedBasisKind.MODES:
+        rest = [i for i in range(nx) if i not in idx]
+        C = V[:, rest[:condensed]]
+    else:
+        g2 = _quadratic_force(model, phi)  # (nx, m, m) symmetric
+        m = len(idx)
+        dirs = [np.linalg.solve(K, g2[:, i, j]) for i in range(m) for j in range(i, m)]
+        rest = [i for i in range(nx) if i not in idx]
+        C = np.column_stack(dirs + [V[:, i] for i in rest])
+    C = proj @ C
+    # orthonormalize in the K inner product, dropping dependent directions
+    Q, R = np.linalg.qr(C)
+    keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+    C = Q[:, keep]
+    if kind is not CondensedBasisKind.COMPLEMENT:
+        C = C[:, :condensed]
+    Kc = C.T @ K @ C
+    ev, U = np.linalg.eigh(0.5 * (Kc + Kc.T))
+    if ev.min() <= 1e-12 * ev.max():
+        raise ReductionError(f"beam {model.name!r}: K_yy is singular on the condensed subspace (eigenvalues {ev[:3]})")
+    psi = C @ U
+    decoupling = np.abs(psi.T @ K @ phi).max() / np.abs(K).max()
+    if decoupling > 1e-10:
+        raise ReductionError(f"beam {model.name!r}: failed decoupling, |Psi^T K Phi| / |K| = {decoupling:.2e}")
+    return ReductionBases(phi=phi, psi=psi, K=K, M=M, kind=kind, frequencies_hz=freqs)
+
+
+# --------------------------------------------------------------------------------------------
+# polynomial pullback of the element cards
+# --------------------------------------------------------------------------------------------
+
+
+def _cards(model: bm.BeamModel) -> list[el.ElementCard]:
+    """Degree-5 cards of the elements, built once per distinct reference ``d0``."""
+    cache: dict[tuple, el.ElementCard] = {}
+    out = []
+    for d0 in model.d0:
+        key = tuple(np.round(d0, 14))
+        if key not in cache:
+            cache[key] = el.build_card(d0, CARD_DEGREE)
+        out.append(cache[key])
+    return out
+
+
+def _element_charts(model: bm.BeamModel, x: Poly) -> list[Poly]:
+    """``z_e = (q_a, q_b - A0 q_a)`` of each element as polynomials, from ``x`` of shape ``(6n,)``."""
+    full = Poly(x.basis, np.concatenate([np.zeros((6, x.basis.size)), x.coeffs]))  # node 0 clamped
+    out = []
+    for e in range(model.n_elements):
+        qa, qb = full[6 * e : 6 * e + 6], full[6 * e + 6 : 6 * e + 12]
+        r = qb - qa.transform(el.chart_matrix(model.d0[e]))
+        out.append(Poly(x.basis, np.concatenate([qa.coeffs, r.coeffs])))
+    return out
+
+
+def _pullback(model: bm.BeamModel, x: Poly, with_gradient: bool):
+    """Reduced potential ``U(x(q))`` and, optionally, ``grad_x U(x(q))`` as polynomials in ``q``."""
+    cards = _cards(model)
+    zs = _element_charts(model, x)
+    U = Poly.zeros(x.basis)
+    grad = Poly.zeros(x.basis, (6 * model.n_nodes,)) if with_gradient else None
+    for e, (card, z) in enumerate(zip(cards, zs)):  # per element: polynomial algebra, not a hot path
+        dd = card.delta_d.compose(z).truncate(CARD_DEGREE)
+        Kd = dd.transform(model.stiffness[e] / model.lengths[e])
+        U = U + 0.5 * (dd * Kd).sum()
+        if with_gradient:
+            Jz = card.delta_d.jacobian().compose(z).truncate(CARD_DEGREE - 1)  # (6, 12)
+            gz = (Jz * Kd[:, None]).sum(axis=0)  # d U_e / d z_e, shape (12,)
+            A0 = el.chart_matrix(model.d0[e])
+            # z = (q_a, q_b - A0 q_a): dU/dq_a = g_a - A0^T g_r, dU/dq_b = g_r
+            ga = gz[:6] - gz[6:].transform(A0.T)
+            gc = grad.coeffs.copy()
+            gc[6 * e : 6 * e + 6] += ga.coeffs
+            gc[6 * e + 6 : 6 * e + 12] += gz[6:].coeffs
+            grad = Poly(x.basis, gc)
+    if with_gradient:
+        grad = Poly(x.basis, grad.coeffs[6:])  # free coordinates only
+    return U, grad
+
+
+# --------------------------------------------------------------------------------------------
+# static manifold
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class StaticManifold:
+    """``y = h(q) = h_2 + ... + h_N`` (eq:h_expansion) with its bases.
+
+    Attributes
+    ----------
+    bases : ReductionBases
+    terms : list of Poly
+        ``[h_2, ..., h_N]``, homogeneous, on ``basis(m, 6)``, shape ``(p,)``.
+    residual_norms, denominators : list of float
+        Numerator and denominator of the closure ``c_n`` (eq:closure_metric) for each term.
+    """
+
+    bases: ReductionBases
+    terms: list
+    residual_norms: list
+    denominators: list
+
+    @property
+    def degree(self) -> int:
+        return 1 + len(self.terms)
+
+    def h(self, upto: int | None = None) -> Poly:
+        """``sum_{n<=upto} h_n``."""
+        b = self.terms[0].basis
+        out = Poly.zeros(b, (self.bases.psi.shape[1],))
+        for n, t in enumerate(self.terms, start=2):
+            if upto is None or n <= upto:
+                out = out + t
+        return out
+
+    def x(self, upto: int | None = None) -> Poly:
+        """``X(q) = Phi q + Psi h(q)`` (eq:manifold_tangent) on ``basis(m, 6)``."""
+        b = self.terms[0].basis
+        return Poly.linear(b, self.bases.phi) + self.h(upto).transform(self.bases.psi)
+
+    @property
+    def closures(self) -> list[float]:
+        """``c_n`` of eq:closure_metric for ``n = 2..N``."""
+        return [r / d for r, d in zip(self.residual_norms, self.denominators)]
+
+
+def condensed_force(model: bm.BeamModel, bases: ReductionBases, y: Poly) -> Poly:
+    """``g_y(q, y) = Psi^T grad U(Phi q + Psi y)`` (eq:static_manifold_eq) as a polynomial in ``q``."""
+    x = Poly.linear(y.basis, bases.phi) + y.transform(bases.psi)
+    _, grad = _pullback(model, x, with_gradient=True)
+    return grad.transform(bases.psi.T)
+
+
+def static_manifold(model: bm.BeamModel, bases: ReductionBases, degree: int = 3) -> StaticManifold:
+    """Solve the homological equations ``K_yy h_n = -[g_y(q, h_<n)]_n`` for ``n = 2..degree``.
+
+    With ``Psi^T K Phi = 0`` the linear term ``h_1`` vanishes (eq:linear_decoupling). Each
+    ``h_n`` is checked by the closure ``c_n`` (eq:closure_metric).
+    """
+    if not 2 <= degree <= 3:
+        raise ReductionError(f"static manifold degree must be 2 or 3 with degree-{CARD_DEGREE} cards, got {degree}")
+    m, p = bases.phi.shape[1], bases.psi.shape[1]
+    b = basis(m, 6)
+    Kyy_inv = np.linalg.inv(bases.K_yy)
+    h = Poly.zeros(b, (p,))
+    terms, numerators, denominators = [], [], []
+    eps = np.finfo(float).eps
+    for n in range(2, degree + 1):
+        g_prev = condensed_force(model, bases, h).homogeneous(n)
+        hn = -g_prev.transform(Kyy_inv)
+        h = h + hn
+        g_new = condensed_force(model, bases, h).homogeneous(n)
+        numerators.append(float(np.linalg.norm(g_new.coeffs)))
+        denominators.append(
+            float(max(np.linalg.norm(hn.transform(bases.K_yy).coeffs), np.linalg.norm(g_prev.coeffs), eps))
+        )
+        terms.append(hn)
+    return StaticManifold(bases=bases, terms=terms, residual_norms=numerators, denominators=denominators)
+
+
+def reduced_potential(model: bm.BeamModel, x: Poly, degree: int) -> Poly:
+    """``Pi_{<=degree} U(x(q))`` (eq:Um) for a polynomial chart ``x(q)`` of the free coordinates."""
+    U, _ = _pullback(model, x, with_gradient=False)
+    return U.truncate(degree)
+
+
+def closure(manifold: StaticManifold) -> dict:
+    """``c_n`` and their denominators (eq:closure_metric)."""
+    return {"c": manifold.closures, "denominators": manifold.denominators}
+
+
+def potential_consistency(model: bm.BeamModel, manifold: StaticManifold) -> float:
+    """``max |Pi_<=4 U_{H2+H3} - U_{H2}| / max |U_{H2}|`` over coefficients (eq:potential_consistency)."""
+    U2 = reduced_potential(model, manifold.x(upto=2), 4)
+    U23 = reduced_potential(model, manifold.x(upto=3), 6).truncate(4)
+    return float(np.abs(U23.coeffs - U2.coeffs).max() / np.abs(U2.coeffs).max())
+
+
+def _quadratic_force(model: bm.BeamModel, phi: np.ndarray) -> np.ndarray:
+    """``[grad U]_2`` along the retained modes: ``g2[:, i, j]`` with ``[grad U(phi q)]_2 = sum g2_ij q_i q_j``."""
+    m = phi.shape[1]
+    b = basis(m, 2)
+    _, grad = _pullback(model, Poly.linear(b, phi), with_gradient=True)
+    g = grad.coeffs[:, b.block(2)]
+    out = np.zeros((phi.shape[0], m, m))
+    for k, e in enumerate(b.exponents[b.block(2)]):
+        i, j = np.flatnonzero(e)[0], np.flatnonzero(e)[-1]
+        if i == j:
+            out[:, i, i] = g[:, k]
+        else:
+            out[:, i, j] = out[:, j, i] = 0.5 * g[:, k]
+    return out

@@ -1,0 +1,90 @@
+"""pinflex.reduction: bases, homological equations, closure, potential consistency (issue 4, part 1)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pinflex import beam
+from pinflex import reduction as rd
+from pinflex.poly import Poly, basis
+from pinflex.verify.beam import table1_section
+from pinflex.verify.manifold import exact_condensation
+
+
+@pytest.fixture(scope="module")
+def fixture():
+    model = beam.straight_beam("table1", 1.0, 8, table1_section())
+    bases = rd.reduction_bases(model, 3, 10)
+    return model, bases, rd.static_manifold(model, bases, degree=3)
+
+
+def test_bases_decouple_and_retain_the_bending_modes(fixture):
+    model, bases, _ = fixture
+    K = bases.K
+    assert np.abs(bases.psi.T @ K @ bases.phi).max() < 1e-10 * np.abs(K).max()
+    np.testing.assert_allclose(bases.phi.T @ bases.M @ bases.phi, np.eye(3), atol=1e-10)
+    f = beam.linear_modes(model, n_modes=8).frequencies_hz
+    assert set(np.round(bases.frequencies_hz, 6)) <= set(np.round(f, 6))
+    assert np.linalg.eigvalsh(bases.K_yy).min() > 0
+
+
+@pytest.mark.parametrize("kind", list(rd.CondensedBasisKind))
+def test_every_condensed_basis_kind_builds(fixture, kind):
+    model, _, _ = fixture
+    b = rd.reduction_bases(model, 2, 6, kind)
+    assert np.abs(b.psi.T @ b.K @ b.phi).max() < 1e-10 * np.abs(b.K).max()
+    if kind is rd.CondensedBasisKind.COMPLEMENT:
+        assert b.psi.shape[1] == b.K.shape[0] - 2
+
+
+def test_reduced_potential_matches_the_full_energy(fixture):
+    # the polynomial pullback of the element cards is the Taylor polynomial of the exact energy
+    model, bases, _ = fixture
+    b = basis(3, 6)
+    x = Poly.linear(b, bases.phi)
+    U = rd.reduced_potential(model, x, 6)
+    qbar = np.array([1.0, -0.5, 0.3])
+    qbar /= np.abs(bases.phi @ qbar).max()
+    hs = np.array([0.04, 0.02, 0.01])
+    err = []
+    for h in hs:
+        xk = np.concatenate([np.zeros(6), bases.phi @ (h * qbar)]).reshape(-1, 6)
+        exact = beam.strain_energy(model, beam.poses_from_coordinates(model, xk))
+        err.append(abs(U(h * qbar) - exact) / exact)
+    assert max(err) < 1e-3
+    assert np.polyfit(np.log(hs), np.log(err), 1)[0] > 3.5  # relative error O(h^5) at least
+
+
+def test_homological_closure_and_potential_consistency(fixture):
+    model, _, manifold = fixture
+    c2, c3 = manifold.closures
+    assert c2 < 1e-12 and c3 < 1e-12
+    assert all(d > 0 for d in manifold.denominators)
+    assert rd.potential_consistency(model, manifold) < 1e-10
+    for n, t in enumerate(manifold.terms, start=2):
+        assert t.degree_range() == (n, n)
+
+
+def test_manifold_against_exact_static_condensation(fixture):
+    model, bases, manifold = fixture
+    qbar = np.array([1.0, 0.4, -0.2])
+    qbar /= np.abs(bases.phi @ qbar).max()
+    amps = np.array([0.005, 0.0025, 0.00125])  # inside the radius where the series is asymptotic
+    e2, e3 = [], []
+    for a in amps:
+        q = a * qbar
+        y = exact_condensation(model, bases, q, manifold.h()(q))
+        e2.append(np.linalg.norm(manifold.h(2)(q) - y))
+        e3.append(np.linalg.norm(manifold.h(3)(q) - y))
+    assert np.polyfit(np.log(amps), np.log(e2), 1)[0] > 2.7  # H2 misses h3: O(q^3)
+    assert np.polyfit(np.log(amps), np.log(e3), 1)[0] > 3.8  # H2+H3: O(q^4) or better
+    assert e3[-1] < 0.1 * e2[-1]
+
+
+def test_singular_condensed_stiffness_is_a_clear_error(fixture):
+    model, _, _ = fixture
+    with pytest.raises(rd.ReductionError, match="no retained mode"):
+        rd.reduction_bases(model, [], 4)
+    with pytest.raises(rd.ReductionError, match="degree"):
+        rd.static_manifold(model, rd.reduction_bases(model, 2, 4), degree=5)
