@@ -24,6 +24,7 @@ import numpy as np
 
 from . import beam as bm
 from . import element as el
+from . import lie
 from .poly import Poly, basis
 
 __all__ = [
@@ -38,6 +39,8 @@ __all__ = [
     "condensed_force",
     "closure",
     "potential_consistency",
+    "ReducedRoute",
+    "reduced_route",
 ]
 
 CARD_DEGREE = 5
@@ -340,3 +343,95 @@ def _quadratic_force(model: bm.BeamModel, phi: np.ndarray) -> np.ndarray:
         else:
             out[:, i, j] = out[:, j, i] = 0.5 * g[:, k]
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# manifold tangent, reduced mass and generalized forces
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ReducedRoute:
+    """A reduction route ``x = X(q)`` of a clamped beam (linear: ``Phi q``; ``H_2``; ``H_2 + H_3``).
+
+    Attributes
+    ----------
+    model : BeamModel
+    chart : Poly
+        ``X(q)`` on ``basis(m, 6)``, shape ``(6n,)`` (eq:H2, eq:H23).
+    tangent : Poly
+        ``J_h(q) = DX(q) = Phi + Psi Dh(q)`` (eq:manifold_tangent), shape ``(6n, m)``.
+    potential : Poly
+        ``Pi_{<=N} U(X(q))`` (degree 2, 4 or 6: eq:Um).
+    name : str
+    """
+
+    model: bm.BeamModel
+    chart: Poly
+    tangent: Poly
+    potential: Poly
+    name: str
+
+    def poses(self, q: np.ndarray) -> np.ndarray:
+        """Nodal poses ``(n+1, 4, 4)`` at retained coordinates ``q``; node 0 is the clamped root."""
+        x = np.concatenate([np.zeros(6), self.chart(q)]).reshape(-1, 6)
+        return bm.poses_from_coordinates(self.model, x)
+
+    def mass(self, q: np.ndarray) -> np.ndarray:
+        """Reduced mass ``M_r(q) = J_h^T M_x J_h`` (eq:reduced_lagrangian_manifold), ``(m, m)``.
+
+        ``M_x = Jr(x)^T M(G) Jr(x)`` is the beam's consistent mass in nodal coordinate rates
+        (``V_k = dexp_{-x_k} x_k_dot``), so ``T = 1/2 q_dot^T M_r q_dot`` exactly.
+        """
+        x = np.concatenate([np.zeros(6), self.chart(q)]).reshape(-1, 6)
+        T = _coordinate_rate_map(x)[6:, 6:]
+        Mx = T.T @ (bm.mass_matrix(self.model, bm.poses_from_coordinates(self.model, x)).toarray()[6:, 6:] @ T)
+        J = self.tangent(q)
+        return J.T @ Mx @ J
+
+    def generalized_force(self, q: np.ndarray, loads) -> np.ndarray:
+        """External loads pulled back through the manifold tangent: ``J_h^T Jr^T Q``, ``(m,)``."""
+        x = np.concatenate([np.zeros(6), self.chart(q)]).reshape(-1, 6)
+        Q = bm.load_vector(self.model, bm.poses_from_coordinates(self.model, x), loads)
+        Qx = np.einsum("kji,kj->ki", lie.dexp(-x), Q).reshape(-1)[6:]
+        return self.tangent(q).T @ Qx
+
+    def potential_gradient(self, q: np.ndarray) -> np.ndarray:
+        """``dU_r/dq`` of the reduced polynomial potential, ``(m,)``."""
+        return self.potential.jacobian()(q)
+
+
+def _coordinate_rate_map(x: np.ndarray) -> np.ndarray:
+    """Block-diagonal ``dexp_{-x_k}``: nodal body twists from coordinate rates, ``(6N, 6N)``."""
+    J = lie.dexp(-x)
+    N = len(x)
+    out = np.zeros((6 * N, 6 * N))
+    for k in range(N):  # a few dozen nodes; assembled once per evaluation
+        out[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = J[k]
+    return out
+
+
+def reduced_route(
+    model: bm.BeamModel, manifold: StaticManifold | None, bases: ReductionBases, upto: int
+) -> ReducedRoute:
+    """The linear route (``upto = 1``), ``H_2`` (``upto = 2``) or ``H_2 + H_3`` (``upto = 3``).
+
+    The potential keeps the complete degree of Appendix C: 2, 4 and 6 respectively.
+    """
+    m = bases.phi.shape[1]
+    b = basis(m, 6)
+    if upto == 1:
+        chart = Poly.linear(b, bases.phi)
+    else:
+        if manifold is None or manifold.degree < upto:
+            raise ReductionError(f"route H{upto} needs a static manifold through degree {upto}")
+        chart = manifold.x(upto=upto)
+    degree = {1: 2, 2: 4, 3: 6}[upto]
+    name = {1: "linear", 2: "H2", 3: "H2+H3"}[upto]
+    return ReducedRoute(
+        model=model,
+        chart=chart,
+        tangent=chart.jacobian(),
+        potential=reduced_potential(model, chart, degree),
+        name=name,
+    )

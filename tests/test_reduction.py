@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pinflex import beam
+from pinflex import beam, lie
 from pinflex import reduction as rd
 from pinflex.poly import Poly, basis
 from pinflex.verify.beam import table1_section
@@ -88,3 +88,36 @@ def test_singular_condensed_stiffness_is_a_clear_error(fixture):
         rd.reduction_bases(model, [], 4)
     with pytest.raises(rd.ReductionError, match="degree"):
         rd.static_manifold(model, rd.reduction_bases(model, 2, 4), degree=5)
+
+
+@pytest.mark.parametrize("upto", [1, 2, 3])
+def test_reduced_mass_is_the_tangent_pullback_of_the_kinetic_energy(fixture, upto):
+    # T(X(q), J_h q_dot) computed from the full beam equals 1/2 q_dot^T M_r q_dot with M_r = J_h^T M J_h
+    model, bases, manifold = fixture
+    route = rd.reduced_route(model, manifold, bases, upto)
+    q = np.array([0.02, -0.01, 0.005]) / np.abs(bases.phi).max()
+    qdot = np.array([0.3, 0.1, -0.2]) / np.abs(bases.phi).max()
+    Mr = route.mass(q)
+    # independent: nodal body twists by differentiating the poses along the path q + t qdot
+    eps = 1e-6
+    Gp, Gm, G0 = route.poses(q + eps * qdot), route.poses(q - eps * qdot), route.poses(q)
+    V = (lie.log(lie.inverse(G0) @ Gp) - lie.log(lie.inverse(G0) @ Gm)) / (2 * eps)
+    T_full = beam.kinetic_energy(model, G0, V)
+    assert 0.5 * qdot @ Mr @ qdot == pytest.approx(T_full, rel=1e-8)
+    np.testing.assert_allclose(Mr, Mr.T, atol=1e-12 * np.abs(Mr).max())
+    if upto == 1:
+        np.testing.assert_allclose(route.mass(np.zeros(3)), np.eye(3), atol=1e-10)  # mass-normalized modes
+
+
+def test_reduced_generalized_force_is_the_virtual_work(fixture):
+    model, bases, manifold = fixture
+    route = rd.reduced_route(model, manifold, bases, 3)
+    loads = [beam.NodalLoad(model.n_nodes - 1, force=(0.0, 0.0, 3.0))]
+    q = np.array([0.01, 0.004, -0.002]) / np.abs(bases.phi).max()
+    tip = lambda q: route.poses(q)[-1, :3, 3]  # noqa: E731
+    eps = 1e-7
+    fd = np.array([(tip(q + eps * e) - tip(q - eps * e)) / (2 * eps) for e in np.eye(3)]) @ np.array([0.0, 0.0, 3.0])
+    np.testing.assert_allclose(route.generalized_force(q, loads), fd, rtol=1e-6)
+    # the manifold correction matters: the H2+H3 and linear tangents differ away from q = 0
+    lin = rd.reduced_route(model, manifold, bases, 1)
+    assert np.abs(route.tangent(q) - lin.tangent(q)).max() > 1e-6 * np.abs(lin.tangent(q)).max()
