@@ -403,12 +403,9 @@ class ReducedRoute:
 
 def _coordinate_rate_map(x: np.ndarray) -> np.ndarray:
     """Block-diagonal ``dexp_{-x_k}``: nodal body twists from coordinate rates, ``(6N, 6N)``."""
-    J = lie.dexp(-x)
-    N = len(x)
-    out = np.zeros((6 * N, 6 * N))
-    for k in range(N):  # a few dozen nodes; assembled once per evaluation
-        out[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = J[k]
-    return out
+    from scipy.linalg import block_diag
+
+    return block_diag(*lie.dexp(-x))
 
 
 def reduced_route(
