@@ -41,6 +41,10 @@ __all__ = [
     "potential_consistency",
     "ReducedRoute",
     "reduced_route",
+    "reduced_mass_polynomial",
+    "ReducedResult",
+    "ReducedDivergenceError",
+    "simulate_reduced",
 ]
 
 CARD_DEGREE = 5
@@ -432,3 +436,156 @@ def reduced_route(
         potential=reduced_potential(model, chart, degree),
         name=name,
     )
+
+
+def reduced_mass_polynomial(route: ReducedRoute, degree: int = 4, n_gauss: int = 4) -> Poly:
+    """``Pi_{<=degree} M_r(q)`` as a polynomial map ``(m, m)`` (eq:reduced_lagrangian_manifold).
+
+    ``G_e(lam) = G_e^0(lam) Exp(sigma)`` gives the section twist ``xi = dexp_{-sigma} sigma_dot``
+    exactly (eq:sigma_operators); with the section cards ``sigma^[5](lam; z_e(q))``, which have no
+    constant term, ``dexp_{-sigma} = sum_k (-ad_sigma)^k / (k+1)!`` terminates in the truncated
+    algebra. So ``xi = Y(q) q_dot`` with ``Y = dexp_{-sigma} dsigma/dq`` and
+    ``M_r = sum_e L_e int Y^T M_e Y dlam`` (Gauss in ``lam``) are polynomials: their derivatives
+    (the convective terms) are exact and cheap. Complete through degree 4 with degree-5 cards.
+    """
+    if degree > CARD_DEGREE - 1:
+        raise ReductionError(f"reduced mass degree must be at most {CARD_DEGREE - 1} with degree-{CARD_DEGREE} cards")
+    model = route.model
+    b = route.chart.basis
+    m = route.tangent.shape[1]
+    zs = _element_charts(model, route.chart)
+    xg, wg = np.polynomial.legendre.leggauss(n_gauss)
+    lams, wts = 0.5 * (xg + 1.0), 0.5 * wg
+    cards = _cards(model)
+    M = Poly.zeros(b, (m, m))
+    for e, z in enumerate(zs):  # per element and Gauss point: polynomial algebra, built once per route
+        dz = z.jacobian()  # (12, m)
+        for lam, w in zip(lams, wts):
+            s = cards[e].sigma(float(lam))
+            both = Poly(s.basis, np.concatenate([s.coeffs, s.jacobian().coeffs.reshape(72, -1)]))
+            comp = both.compose(z).truncate(CARD_DEGREE)
+            sig = Poly(b, comp.coeffs[:6])
+            S_z = Poly(b, comp.coeffs[6:].reshape(6, 12, -1)).truncate(CARD_DEGREE - 1)
+            dsig = (S_z[:, :, None] * dz[None, :, :]).sum(axis=1)  # (6, m)
+            # Y = dexp_{-sigma} dsig, column by column (as rows of shape (m, 6))
+            term = Poly(b, np.swapaxes(dsig.coeffs, 0, 1))
+            Yt = term
+            for k in range(1, degree + 1):
+                term = el.poly_bracket(sig[None, :], term) * (-1.0 / (k + 1))
+                Yt = Yt + term
+            MY = Poly(b, np.einsum("ab,jbk->jak", model.mass[e], Yt.coeffs))  # (m, 6)
+            M = M + (Yt[:, None, :] * MY[None, :, :]).sum(axis=-1) * (w * model.lengths[e])
+    return M.truncate(degree)
+
+
+@dataclass
+class ReducedResult:
+    """Reduced time history: ``t (k,)``, ``q, q_dot (k, m)``, energies (J)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    q_dot: np.ndarray
+    kinetic: np.ndarray
+    potential: np.ndarray
+    external_work: np.ndarray
+
+
+class ReducedDivergenceError(RuntimeError):
+    """A reduced time step did not converge; ``.result`` holds the states so far."""
+
+    def __init__(self, message: str, result: ReducedResult):
+        super().__init__(message)
+        self.result = result
+
+
+def simulate_reduced(
+    route: ReducedRoute,
+    load_history,
+    dt: float,
+    t_end: float,
+    *,
+    mass: Poly | None = None,
+    q0: np.ndarray | None = None,
+    v0: np.ndarray | None = None,
+    tolerance: float = 1e-12,
+    max_iterations: int = 50,
+) -> ReducedResult:
+    """Time integration of a reduced route with the complete manifold tangent in the kinetic energy.
+
+    ``L_r = 1/2 q_dot^T M_r(q) q_dot - U_r(q)`` (eq:reduced_lagrangian_manifold) with the
+    polynomial reduced mass of :func:`reduced_mass_polynomial` and the route's polynomial
+    potential; loads enter as ``J_h^T Jr^T Q`` (:meth:`ReducedRoute.generalized_force`).
+    Scheme: Gonzalez's discrete gradient of ``H(q, p) = 1/2 p^T M_r^-1 p + U_r`` (second order,
+    time-symmetric, ``H_{n+1} - H_n`` = external work of the step exactly); quasi-Newton
+    iterations with the matrix ``[[I, -h/2 M^-1], [h/2 K_r, I]]``.
+    """
+    M = reduced_mass_polynomial(route) if mass is None else mass
+    dM = M.jacobian()  # (m, m, m)
+    U = route.potential
+    gU = U.jacobian()
+    HU = gU.jacobian()
+    m = M.shape[0]
+    q = np.zeros(m) if q0 is None else np.array(q0, dtype=float)
+    v = np.zeros(m) if v0 is None else np.array(v0, dtype=float)
+    h = float(dt)
+    n_steps = int(round(t_end / h))
+
+    def H(z):
+        qq, p = z[:m], z[m:]
+        return 0.5 * p @ np.linalg.solve(M(qq), p) + float(U(qq))
+
+    def gradH(z):
+        qq, p = z[:m], z[m:]
+        vv = np.linalg.solve(M(qq), p)
+        return np.concatenate([-0.5 * np.einsum("i,ijk,j->k", vv, dM(qq), vv) + gU(qq), vv])
+
+    ts, qs, vs, Ts, Us, Ws = [0.0], [q.copy()], [v.copy()], [], [], []
+    work = 0.0
+
+    def energies(qq, vv):
+        Ts.append(0.5 * vv @ M(qq) @ vv)
+        Us.append(float(U(qq)))
+        Ws.append(work)
+
+    def result():
+        return ReducedResult(np.array(ts), np.array(qs), np.array(vs), np.array(Ts), np.array(Us), np.array(Ws))
+
+    energies(q, v)
+    z0 = np.concatenate([q, M(q) @ v])
+    for step in range(n_steps):
+        t_m = (step + 0.5) * h
+        loads = load_history(t_m)
+        z1 = z0.copy()
+        Mq = M(z0[:m])
+        A = np.block([[np.eye(m), -0.5 * h * np.linalg.inv(Mq)], [0.5 * h * HU(z0[:m]), np.eye(m)]])
+        A_inv = np.linalg.inv(A)
+        converged = False
+        for _ in range(max_iterations):
+            zb = 0.5 * (z0 + z1)
+            dz = z1 - z0
+            g = gradH(zb)
+            nz = dz @ dz
+            if nz > 0:
+                g = g + (H(z1) - H(z0) - g @ dz) / nz * dz
+            Q = route.generalized_force(zb[:m], loads) if loads else np.zeros(m)
+            r = dz - h * np.concatenate([g[m:], -g[:m] + Q])
+            if np.linalg.norm(r) <= tolerance * max(np.linalg.norm(z1), 1e-300):
+                converged = True
+                break
+            z1 = z1 - A_inv @ r
+            if not np.all(np.isfinite(z1)):
+                break
+        if not converged:
+            raise ReducedDivergenceError(
+                f"route {route.name}: step {step} (t = {t_m:.6f} s) did not converge in {max_iterations} iterations",
+                result(),
+            )
+        work += float(h * Q @ g[m:])  # Q . dq = Q . h grad_p H: the discrete work of the step
+        z0 = z1
+        qn = z0[:m]
+        vn = np.linalg.solve(M(qn), z0[m:])
+        ts.append((step + 1) * h)
+        qs.append(qn.copy())
+        vs.append(vn)
+        energies(qn, vn)
+    return result()

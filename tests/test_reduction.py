@@ -121,3 +121,60 @@ def test_reduced_generalized_force_is_the_virtual_work(fixture):
     # the manifold correction matters: the H2+H3 and linear tangents differ away from q = 0
     lin = rd.reduced_route(model, manifold, bases, 1)
     assert np.abs(route.tangent(q) - lin.tangent(q)).max() > 1e-6 * np.abs(lin.tangent(q)).max()
+
+
+@pytest.fixture(scope="module")
+def routes(fixture):
+    model, bases, manifold = fixture
+    out = {}
+    for upto in (1, 2, 3):
+        r = rd.reduced_route(model, manifold, bases, upto)
+        out[r.name] = (r, rd.reduced_mass_polynomial(r))
+    return out
+
+
+def test_polynomial_reduced_mass_is_the_taylor_polynomial_of_M_r(fixture, routes):
+    _, bases, _ = fixture
+    route, Mp = routes["H2+H3"]
+    qbar = np.array([1.0, 0.5, -0.3])
+    qbar /= np.abs(bases.phi @ qbar).max()
+    errs = [np.abs(Mp(a * qbar) - route.mass(a * qbar)).max() for a in (0.04, 0.02, 0.01)]
+    assert errs[-1] < 1e-12
+    assert errs[0] / errs[1] > 25  # O(q^5) or better: complete through degree 4
+    np.testing.assert_allclose(Mp(np.zeros(3)), np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["linear", "H2", "H2+H3"])
+def test_reduced_free_vibration_conserves_energy(fixture, routes, name):
+    _, bases, _ = fixture
+    route, Mp = routes[name]
+    q0 = np.array([0.1, 0.0, 0.0]) / np.abs(bases.phi[:, 0]).max()  # about 0.1 L of tip deflection
+    T1 = 1.0 / bases.frequencies_hz[0]
+    res = rd.simulate_reduced(route, lambda t: [], T1 / 100, 10 * T1, mass=Mp, q0=q0)
+    E = res.kinetic + res.potential
+    assert res.kinetic.max() > 0.5 * E[0]
+    assert np.abs(E - E[0]).max() < 1e-4 * E[0]
+
+
+def test_small_amplitude_linear_route_vibrates_at_the_first_mode(fixture, routes):
+    _, bases, _ = fixture
+    route, Mp = routes["linear"]
+    f1 = bases.frequencies_hz[0]
+    res = rd.simulate_reduced(route, lambda t: [], 1.0 / (400 * f1), 1.05 / f1, mass=Mp, q0=np.array([1e-6, 0.0, 0.0]))
+    i = int(np.argmax(res.q[300:, 0])) + 300
+    a, b, _ = np.polyfit(res.t[i - 2 : i + 3], res.q[i - 2 : i + 3, 0], 2)
+    assert -b / (2 * a) == pytest.approx(1.0 / f1, rel=5e-5)
+
+
+def test_reduced_forced_response_tracks_the_full_model_and_balances_work(fixture, routes):
+    model, bases, _ = fixture
+    route, Mp = routes["H2+H3"]
+    n = model.n_nodes - 1
+    F = lambda t: [beam.NodalLoad(n, force=(0.0, 0.0, 0.5 * np.sin(2 * np.pi * 3.0 * t)))]  # noqa: E731
+    red = rd.simulate_reduced(route, F, 1e-3, 0.3, mass=Mp)
+    E = red.kinetic + red.potential
+    np.testing.assert_allclose(E - E[0], red.external_work, atol=1e-10 * np.abs(red.external_work).max())
+    full = beam.simulate_dynamics(model, F, beam.DynamicOptions(dt=1e-3, t_end=0.3))
+    w_red = np.array([route.chart(q)[6 * (n - 1) + 2] for q in red.q])
+    w_full = full.poses[:, -1, 2, 3]
+    assert np.linalg.norm(w_red - w_full) / np.linalg.norm(w_full) < 0.02  # 3 modes, small load
