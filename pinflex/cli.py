@@ -110,6 +110,31 @@ def _cmd_verify_manifold(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify_cantilever(args: argparse.Namespace) -> int:
+    from .verify.cantilever import CantileverStudyOptions, plot_cantilever_study, run_cantilever_study
+
+    opts = CantileverStudyOptions(follower=args.load == "follower", reference_elements=args.reference_elements)
+    data = run_cantilever_study(
+        opts, csv_dir=args.csv_dir, progress=lambda m: print(f"[verify cantilever] {m}", file=sys.stderr)
+    )
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_cantilever_study(data, args.plot)
+    _write_json(data, args.json)
+    print(f"pinflex verify cantilever ({data['wall_s']:.0f} s, {data['fixture']['load']} load)")
+    for c in data["cases"]:
+        print(
+            f"  eta {c['eta']:.2f}  e2 "
+            + "  ".join(f"{k} {v:.4f}" for k, v in c["e2"].items())
+            + "   eA "
+            + "  ".join(f"{k} {v:.4f}" for k, v in c["eA"].items())
+        )
+    for key in ("paper4", "all5"):
+        print(f"  mean e2 {key}: " + "  ".join(f"{k} {v:.4f}" for k, v in data["mean_e2"][key].items()))
+    print("  step_cost_ratio " + "  ".join(f"{k} {v:.1f}" for k, v in data["step_cost_ratio"].items()))
+    return 0
+
+
 def _cmd_bench_beam(args: argparse.Namespace) -> int:
     from .bench import BeamBenchOptions, bench_beam
 
@@ -158,6 +183,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = verify.add_parser("manifold", help="static-manifold closure and potential consistency (paper Sec. 7.2)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.set_defaults(func=_cmd_verify_manifold)
+
+    p = verify.add_parser(
+        "cantilever", help="linear / H2 / H2+H3 routes against the full-order beam (paper Table 2, Fig. 2)"
+    )
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
+    p.add_argument("--csv-dir", metavar="DIR", help="write one CSV of tip histories per eta")
+    p.add_argument(
+        "--load", choices=("dead", "follower"), default="dead", help="tip force fixed in direction or normal to the tip"
+    )
+    p.add_argument("--reference-elements", type=_positive_int, default=30, help="mesh of the full-order reference")
+    p.set_defaults(func=_cmd_verify_cantilever)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     p = bench.add_parser("beam", help="internal force and tangent stiffness: vectorized against a loop; scaling")
