@@ -113,7 +113,14 @@ def _cmd_verify_manifold(args: argparse.Namespace) -> int:
 def _cmd_verify_cantilever(args: argparse.Namespace) -> int:
     from .verify.cantilever import CantileverStudyOptions, plot_cantilever_study, run_cantilever_study
 
-    opts = CantileverStudyOptions(follower=args.load == "follower", reference_elements=args.reference_elements)
+    from .reduction import CondensedBasisKind
+
+    opts = CantileverStudyOptions(
+        follower=args.load == "follower",
+        reference_elements=args.reference_elements,
+        condensed=args.condensed,
+        condensed_basis=CondensedBasisKind(args.condensed_basis),
+    )
     data = run_cantilever_study(
         opts, csv_dir=args.csv_dir, progress=lambda m: print(f"[verify cantilever] {m}", file=sys.stderr)
     )
@@ -194,6 +201,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--load", choices=("dead", "follower"), default="dead", help="tip force fixed in direction or normal to the tip"
     )
     p.add_argument("--reference-elements", type=_positive_int, default=30, help="mesh of the full-order reference")
+    p.add_argument("--condensed", type=_positive_int, default=15, help="number of condensed directions")
+    from .reduction import CondensedBasisKind
+
+    p.add_argument(
+        "--condensed-basis",
+        choices=[k.value for k in CondensedBasisKind],
+        default=CondensedBasisKind.MODAL_DERIVATIVES.value,
+        help="construction of Psi",
+    )
     p.set_defaults(func=_cmd_verify_cantilever)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)

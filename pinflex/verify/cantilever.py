@@ -37,6 +37,8 @@ class CantileverStudyOptions:
         Tip force normal to the tip section (follower) instead of fixed in direction (dead).
     reduced_elements, reference_elements : int
         Meshes of the reduced routes and of the full-order reference.
+    retained, condensed, condensed_basis
+        Retained modes, number and kind of condensed directions (:func:`pinflex.reduction.reduction_bases`).
     dt, t_end : float
         Time step and record length (s).
     """
@@ -47,6 +49,7 @@ class CantileverStudyOptions:
     reference_elements: int = 30
     retained: int = 3
     condensed: int = 15
+    condensed_basis: rd.CondensedBasisKind = rd.CondensedBasisKind.MODAL_DERIVATIVES
     dt: float = 1e-3
     t_end: float = 2.5
 
@@ -74,7 +77,7 @@ def run_cantilever_study(
     o = options
     sec = table1_section()
     red_model = bm.straight_beam("table1", 1.0, o.reduced_elements, sec)
-    bases = rd.reduction_bases(red_model, o.retained, o.condensed)
+    bases = rd.reduction_bases(red_model, o.retained, o.condensed, o.condensed_basis)
     manifold = rd.static_manifold(red_model, bases, degree=3)
     routes = {}
     for upto in (1, 2, 3):
