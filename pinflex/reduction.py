@@ -25,7 +25,7 @@ import numpy as np
 from . import beam as bm
 from . import element as el
 from . import lie
-from .poly import Poly, basis
+from .poly import Poly, basis, bilinear
 
 __all__ = [
     "CondensedBasisKind",
@@ -400,6 +400,28 @@ class ReducedRoute:
         Qx = np.einsum("kji,kj->ki", lie.dexp(-x), Q).reshape(-1)[6:]
         return self.tangent(q).T @ Qx
 
+    def node_position(self, node: int) -> Poly:
+        """Position of a node as a polynomial in ``q``, shape ``(3,)`` (m).
+
+        ``X_k(q) = p0_k + R0_k V(w) v`` with ``(v, w) = x_k(q)`` and ``V(w) v = sum_j (w^)^j v / (j+1)!``,
+        which terminates in the truncated algebra because ``x_k`` has no constant term.
+        """
+        if not 1 <= node < self.model.n_nodes:
+            raise ReductionError(
+                f"beam {self.model.name!r}: node {node} is not a free node (1..{self.model.n_nodes - 1})"
+            )
+        xk = self.chart[6 * (node - 1) : 6 * node]
+        v, w = xk[:3], xk[3:]
+        eps = np.zeros((3, 3, 3))
+        eps[0, 1, 2] = eps[1, 2, 0] = eps[2, 0, 1] = 1.0
+        eps[0, 2, 1] = eps[2, 1, 0] = eps[1, 0, 2] = -1.0
+        term, total = v, v
+        for j in range(1, self.chart.basis.degree + 1):
+            term = bilinear(w, term, eps) * (1.0 / (j + 1))
+            total = total + term
+        G0 = self.model.reference_poses[node]
+        return total.transform(G0[:3, :3]) + G0[:3, 3]
+
     def potential_gradient(self, q: np.ndarray) -> np.ndarray:
         """``dU_r/dq`` of the reduced polynomial potential, ``(m,)``."""
         return self.potential.jacobian()(q)
@@ -514,7 +536,8 @@ def simulate_reduced(
 
     ``L_r = 1/2 q_dot^T M_r(q) q_dot - U_r(q)`` (eq:reduced_lagrangian_manifold) with the
     polynomial reduced mass of :func:`reduced_mass_polynomial` and the route's polynomial
-    potential; loads enter as ``J_h^T Jr^T Q`` (:meth:`ReducedRoute.generalized_force`).
+    potential; loads enter as ``J_h^T Jr^T Q`` (:meth:`ReducedRoute.generalized_force`), dead nodal
+    forces through the polynomial node positions (:meth:`ReducedRoute.node_position`).
     Scheme: Gonzalez's discrete gradient of ``H(q, p) = 1/2 p^T M_r^-1 p + U_r`` (second order,
     time-symmetric, ``H_{n+1} - H_n`` = external work of the step exactly); quasi-Newton
     iterations with the matrix ``[[I, -h/2 M^-1], [h/2 K_r, I]]``.
@@ -530,34 +553,73 @@ def simulate_reduced(
     h = float(dt)
     n_steps = int(round(t_end / h))
 
+    # all polynomials share one basis: evaluate them together from one monomial vector per point
+    parts = [("M", M), ("dM", dM), ("U", U), ("gU", gU), ("HU", HU)]
+    C = np.concatenate([p.coeffs.reshape(-1, p.basis.size) for _, p in parts])
+    sizes = np.cumsum([0] + [int(np.prod(p.shape)) for _, p in parts])
+    shapes = {name: p.shape for name, p in parts}
+    node_jac: dict[int, np.ndarray] = {}
+    cache: dict = {}
+
+    def at(qq):
+        key = qq.tobytes()
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            mon = M.basis.monomials(qq[None, :])[:, 0]
+            vals = C @ mon
+            ev = {name: vals[sizes[i] : sizes[i + 1]].reshape(shapes[name]) for i, (name, _) in enumerate(parts)}
+            ev["mon"] = mon
+            cache[key] = ev
+        return cache[key]
+
     def H(z):
-        qq, p = z[:m], z[m:]
-        return 0.5 * p @ np.linalg.solve(M(qq), p) + float(U(qq))
+        e = at(z[:m])
+        p = z[m:]
+        return 0.5 * p @ np.linalg.solve(e["M"], p) + float(e["U"])
 
     def gradH(z):
-        qq, p = z[:m], z[m:]
-        vv = np.linalg.solve(M(qq), p)
-        return np.concatenate([-0.5 * np.einsum("i,ijk,j->k", vv, dM(qq), vv) + gU(qq), vv])
+        e = at(z[:m])
+        vv = np.linalg.solve(e["M"], z[m:])
+        return np.concatenate([-0.5 * np.einsum("i,ijk,j->k", vv, e["dM"], vv) + e["gU"], vv])
+
+    def generalized_force(qq, loads):
+        """Dead nodal forces through the polynomial node positions; other loads pointwise."""
+        Q = np.zeros(m)
+        other = []
+        for ld in loads:
+            if isinstance(ld, bm.NodalLoad) and not ld.follower and not np.any(ld.moment) and ld.node > 0:
+                if ld.node not in node_jac:
+                    JX = route.node_position(ld.node).jacobian()
+                    node_jac[ld.node] = JX.coeffs.reshape(-1, JX.basis.size)
+                JXq = (node_jac[ld.node] @ at(qq)["mon"]).reshape(3, m)
+                Q += JXq.T @ np.asarray(ld.force, dtype=float)
+            else:
+                other.append(ld)
+        if other:
+            Q += route.generalized_force(qq, other)
+        return Q
 
     ts, qs, vs, Ts, Us, Ws = [0.0], [q.copy()], [v.copy()], [], [], []
     work = 0.0
 
     def energies(qq, vv):
-        Ts.append(0.5 * vv @ M(qq) @ vv)
-        Us.append(float(U(qq)))
+        e = at(qq)
+        Ts.append(0.5 * vv @ e["M"] @ vv)
+        Us.append(float(e["U"]))
         Ws.append(work)
 
     def result():
         return ReducedResult(np.array(ts), np.array(qs), np.array(vs), np.array(Ts), np.array(Us), np.array(Ws))
 
     energies(q, v)
-    z0 = np.concatenate([q, M(q) @ v])
+    z0 = np.concatenate([q, at(q)["M"] @ v])
     for step in range(n_steps):
         t_m = (step + 0.5) * h
         loads = load_history(t_m)
         z1 = z0.copy()
-        Mq = M(z0[:m])
-        A = np.block([[np.eye(m), -0.5 * h * np.linalg.inv(Mq)], [0.5 * h * HU(z0[:m]), np.eye(m)]])
+        e0 = at(z0[:m])
+        A = np.block([[np.eye(m), -0.5 * h * np.linalg.inv(e0["M"])], [0.5 * h * e0["HU"], np.eye(m)]])
         A_inv = np.linalg.inv(A)
         converged = False
         for _ in range(max_iterations):
@@ -567,7 +629,7 @@ def simulate_reduced(
             nz = dz @ dz
             if nz > 0:
                 g = g + (H(z1) - H(z0) - g @ dz) / nz * dz
-            Q = route.generalized_force(zb[:m], loads) if loads else np.zeros(m)
+            Q = generalized_force(zb[:m], loads)
             r = dz - h * np.concatenate([g[m:], -g[:m] + Q])
             if np.linalg.norm(r) <= tolerance * max(np.linalg.norm(z1), 1e-300):
                 converged = True
@@ -583,7 +645,7 @@ def simulate_reduced(
         work += float(h * Q @ g[m:])  # Q . dq = Q . h grad_p H: the discrete work of the step
         z0 = z1
         qn = z0[:m]
-        vn = np.linalg.solve(M(qn), z0[m:])
+        vn = np.linalg.solve(at(qn)["M"], z0[m:])
         ts.append((step + 1) * h)
         qs.append(qn.copy())
         vs.append(vn)

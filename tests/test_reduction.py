@@ -178,3 +178,14 @@ def test_reduced_forced_response_tracks_the_full_model_and_balances_work(fixture
     w_red = np.array([route.chart(q)[6 * (n - 1) + 2] for q in red.q])
     w_full = full.poses[:, -1, 2, 3]
     assert np.linalg.norm(w_red - w_full) / np.linalg.norm(w_full) < 0.02  # 3 modes, small load
+
+
+def test_polynomial_node_position_is_the_pose_translation(fixture, routes):
+    model, bases, _ = fixture
+    route, _ = routes["H2+H3"]
+    X = route.node_position(model.n_nodes - 1)
+    qbar = np.array([1.0, -0.4, 0.2]) / np.abs(bases.phi).max()
+    errs = [np.abs(X(a * qbar) - route.poses(a * qbar)[-1, :3, 3]).max() for a in (0.02, 0.01)]
+    assert errs[1] < 1e-10 and errs[0] / errs[1] > 60  # O(q^7): the chart is truncated at degree 6
+    with pytest.raises(rd.ReductionError, match="not a free node"):
+        route.node_position(0)
