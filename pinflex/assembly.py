@@ -27,8 +27,10 @@ import numpy as np
 __all__ = [
     "AssemblyError",
     "Component",
+    "Port",
     "System",
     "build_system",
+    "extended_state",
     "root_poses",
     "root_jacobians",
     "root_twists",
@@ -61,6 +63,26 @@ class Component:
 
 
 @dataclass(frozen=True, eq=False)
+class Port:
+    """A joint carried by the distal section of a flexible component (a serial flexible chain, App. E).
+
+    In the extended tree it hangs from a 6-DoF port joint whose configuration is the tip section's
+    nodal pose ``Exp(x_N)`` relative to its reference, so the joint and everything beyond it move
+    with the component's elastic coordinates.
+
+    Attributes
+    ----------
+    component : int
+        Index of the carrying component in ``System.components``.
+    joint : int
+        The port joint in the extended model.
+    """
+
+    component: int
+    joint: int
+
+
+@dataclass(frozen=True, eq=False)
 class System:
     """The Pinocchio tree of a model file with its flexible components (Model).
 
@@ -69,21 +91,68 @@ class System:
     spec : pinflex.io.ModelSpec
         What the model file declares (:func:`pinflex.io.load_model`; ``io`` builds on this module).
     model : pinocchio.Model
+        The extended tree: the file's tree with a 6-DoF port joint between every flexible link and
+        the joints it carries (identical to ``tree`` when no joint hangs from a flexible link). The
+        functions of this module take its configuration ``q``, velocity ``v`` (``nq``, ``nv``).
     components : tuple of Component
-        One per beam of the file, in file order.
+        One per beam of the file, in file order (frames of ``model``).
+    tree : pinocchio.Model
+        The file's joint tree (the user's coordinates; :func:`extended_state` maps them to ``model``'s).
+    ports : tuple of Port
+    joint_map : tuple of int
+        ``joint_map[j]``: the extended model's joint for the tree's joint ``j``.
     """
 
     spec: Any
     model: object
     components: tuple
+    tree: object = None
+    ports: tuple = ()
+    joint_map: tuple = ()
 
     def data(self):
-        """A fresh ``pinocchio.Data`` (the Data of the Model/Data split)."""
+        """A fresh ``pinocchio.Data`` of the extended model (the Data of the Model/Data split)."""
         return self.model.createData()
 
 
+def _extended_tree(spec):
+    """The file's tree with port joints: every joint whose parent link carries a beam hangs from that beam's tip.
+
+    Returns ``(model, ports, joint_map)``; ports as ``(beam name, port joint)``.
+    """
+    import pinocchio as pin
+
+    tree = spec.pin_model
+    beam_on_body = {}
+    for name, beam in spec.beams.items():
+        if tree.existFrame(beam.link, pin.FrameType.BODY):
+            beam_on_body[tree.getFrameId(beam.link, pin.FrameType.BODY)] = name
+    joint_frame = {f.parentJoint: i for i, f in enumerate(tree.frames) if f.type == pin.FrameType.JOINT}
+    ext = pin.Model()
+    ext.name = tree.name
+    ext.gravity = tree.gravity
+    jmap = [0]
+    port_of = {}
+    for j in range(1, tree.njoints):
+        parent = jmap[tree.parents[j]]
+        placement = tree.jointPlacements[j]
+        body = tree.frames[joint_frame[j]].parentFrame if j in joint_frame else -1
+        if body in beam_on_body:
+            beam = beam_on_body[body]
+            jMtip = tree.frames[body].placement * pin.SE3(spec.beams[beam].model.reference_poses[-1])
+            if beam not in port_of:
+                port_of[beam] = ext.addJoint(parent, pin.JointModelFreeFlyer(), jMtip, f"port_{beam}")
+            parent, placement = port_of[beam], jMtip.inverse() * placement
+        jid = ext.addJoint(parent, tree.joints[j], placement, tree.names[j])
+        ext.appendBodyToJoint(jid, tree.inertias[j], pin.SE3.Identity())
+        jmap.append(jid)
+    for f in list(tree.frames)[1:]:
+        ext.addFrame(pin.Frame(f.name, jmap[f.parentJoint], f.parentFrame, f.placement, f.type, f.inertia), False)
+    return ext, port_of, tuple(jmap)
+
+
 def build_system(spec) -> System:
-    """Mount every beam of the model file on its link's body frame.
+    """Mount every beam of the model file on its link's body frame; joints carried by a flexible link hang from its tip.
 
     Raises
     ------
@@ -92,14 +161,74 @@ def build_system(spec) -> System:
     """
     import pinocchio as pin
 
-    model = spec.pin_model
+    for name, beam in spec.beams.items():
+        if not spec.pin_model.existFrame(beam.link, pin.FrameType.BODY):
+            raise AssemblyError(f"{spec.path}: beam {name!r}: link {beam.link!r} has no body frame in the joint tree")
+    model, port_of, jmap = _extended_tree(spec)
     comps = []
     for name, beam in spec.beams.items():
-        if not model.existFrame(beam.link, pin.FrameType.BODY):
-            raise AssemblyError(f"{spec.path}: beam {name!r}: link {beam.link!r} has no body frame in the joint tree")
         fid = model.getFrameId(beam.link, pin.FrameType.BODY)
         comps.append(Component(name=name, link=beam.link, frame=fid, joint=int(model.frames[fid].parentJoint)))
-    return System(spec=spec, model=model, components=tuple(comps))
+    index = {c.name: k for k, c in enumerate(comps)}
+    ports = tuple(Port(component=index[b], joint=j) for b, j in port_of.items())
+    return System(spec=spec, model=model, components=tuple(comps), tree=spec.pin_model, ports=ports, joint_map=jmap)
+
+
+def extended_state(system: System, q, v, xs, xdots):
+    """The extended tree's state from the file tree's ``(q, v)`` and the components' nodal state.
+
+    A port joint's configuration is ``Exp(x_N)`` of its component's tip node and its velocity the
+    tip's body twist ``dexp_{-x_N} x_N_dot`` (eq:root_twist through the chain).
+
+    Parameters
+    ----------
+    q, v : ndarray (tree.nq,), (tree.nv,)
+    xs, xdots : list of ndarray (N_i - 1, 6)
+        Free-node coordinates and rates of every component.
+
+    Returns
+    -------
+    q_ext (model.nq,), v_ext (model.nv,)
+    T : ndarray (model.nv, tree.nv + sum 6 (N_i - 1))
+        ``v_ext = T [v; x_dot]``.
+    T_dot_z_dot : ndarray (model.nv,)
+        ``(dT/dt) [v; x_dot]`` (a central difference of ``dexp`` along ``x_dot``).
+    """
+    import pinocchio as pin
+
+    from . import lie
+
+    tree, model = system.tree, system.model
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if q.shape != (tree.nq,) or v.shape != (tree.nv,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        raise AssemblyError(
+            f"{system.spec.path}: the tree's configuration and velocity must be {tree.nq} and {tree.nv} finite numbers"
+        )
+    sizes = elastic_sizes(system)
+    offs = np.cumsum([0] + sizes)
+    q_ext, v_ext = np.zeros(model.nq), np.zeros(model.nv)
+    T = np.zeros((model.nv, tree.nv + int(offs[-1])))
+    tdot = np.zeros(model.nv)
+    for j in range(1, tree.njoints):
+        a, b = tree.joints[j], model.joints[system.joint_map[j]]
+        q_ext[b.idx_q : b.idx_q + b.nq] = q[a.idx_q : a.idx_q + a.nq]
+        v_ext[b.idx_v : b.idx_v + b.nv] = v[a.idx_v : a.idx_v + a.nv]
+        T[b.idx_v : b.idx_v + b.nv, a.idx_v : a.idx_v + a.nv] = np.eye(a.nv)
+    for port in system.ports:
+        k = port.component
+        xN = np.asarray(xs[k], dtype=float).reshape(-1, 6)[-1]
+        xdN = np.asarray(xdots[k], dtype=float).reshape(-1, 6)[-1]
+        b = model.joints[port.joint]
+        q_ext[b.idx_q : b.idx_q + 7] = pin.SE3ToXYZQUAT(pin.SE3(lie.exp(xN)))
+        D = lie.dexp(-xN)
+        v_ext[b.idx_v : b.idx_v + 6] = D @ xdN
+        col = tree.nv + offs[k + 1] - 6
+        T[b.idx_v : b.idx_v + 6, col : col + 6] = D
+        h = 1e-5 / max(np.abs(xdN).max(), 1e-300)
+        if np.abs(xdN).max() > 0:
+            tdot[b.idx_v : b.idx_v + 6] = (lie.dexp(-(xN + h * xdN)) - lie.dexp(-(xN - h * xdN))) @ xdN / (2 * h)
+    return q_ext, v_ext, T, tdot
 
 
 def _check(system: System, q, v=None):

@@ -267,26 +267,29 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     try:
         spec = io.load_model(args.model)
         system = assembly.build_system(spec)
-        opts = sim.SimulationOptions(dt=args.dt, t_end=args.t_end, aero=not args.no_aero)
+        opts = sim.SimulationOptions(
+            dt=args.dt, t_end=args.t_end, aero=not args.no_aero, gravity=not args.no_gravity, full_order=args.full_order
+        )
     except (io.ModelFileError, assembly.AssemblyError, sim.SimulationError) as exc:
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
     if args.html:
         print("pinflex simulate: --html needs the viewer, which is not available yet", file=sys.stderr)
         return 2
-    width = 40
+    from tqdm import tqdm
+
+    bar = tqdm(total=int(round(opts.t_end / opts.dt)), unit="step", desc=spec.name, file=sys.stderr, leave=True)
 
     def progress(k, n):
-        if k == n or k % max(1, n // 100) == 0:
-            done = int(width * k / n)
-            print(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{n} steps", end="", file=sys.stderr, flush=True)
+        bar.update(k - bar.n)
 
     try:
         res = sim.simulate(system, opts, out=args.out, progress=progress)
     except sim.SimulationError as exc:
-        print(f"\npinflex simulate: {exc}", file=sys.stderr)
+        bar.close()
+        print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
-    print("", file=sys.stderr)
+    bar.close()
     s = res.summary
     print(
         f"pinflex simulate {spec.name}: {s['steps']} steps to t = {s['t_end']:.3f} s in {s['wall_s']:.1f} s "
@@ -325,6 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write summary.json and history.csv here")
     p.add_argument("--html", metavar="FILE", help="self-contained animation (needs the viewer)")
     p.add_argument("--no-aero", action="store_true", help="structure and joints only")
+    p.add_argument("--no-gravity", action="store_true", help="ignore the model file's gravity")
+    p.add_argument(
+        "--full-order", action="store_true", help="ignore the reduction routes: every beam in nodal coordinates"
+    )
     p.set_defaults(func=_cmd_simulate)
 
     verify = sub.add_parser("verify", help="verification studies").add_subparsers(dest="study", required=True)

@@ -1,28 +1,39 @@
-"""Coupled time simulation of a system: Pinocchio tree with prescribed joints, full-order flexible components, UVLM.
+"""Coupled time simulation of a system: the Pinocchio tree, flexible components (full order or reduced), UVLM.
 
-Unknowns: the nodal coordinates ``x`` of every component's free nodes; the tree's joints follow
-their laws (prescribed fold-angle histories or locked), and the actuator torques that impose them
-are recorded. Equations (the elastic rows of the Euler-Lagrange-d'Alembert system)
+Unknowns: the accelerations of the tree's free degrees of freedom (a free-flying root, joints with
+a ``free`` or ``spring_damper`` law) and of every component's elastic coordinates; joints with a
+``prescribed`` law follow it, joints with a ``locked`` law or none stay at their angle, and the
+actuator torques that impose them are recorded. A component's elastic coordinates are the nodal
+coordinates ``x`` of its free nodes (route ``full``) or the retained coordinates ``q`` of its
+reduction route, ``x = X(q)`` (``linear``, ``H2``, ``H2+H3``; eq:H2, eq:H23): the equations are
+then projected on the route's tangent ``J_h = DX`` (eq:manifold_tangent) with
+``x_dot = J_h q_dot``, ``x_ddot = J_h q_ddot + (dJ_h/dt) q_dot``, so the reduced mass is the
+manifold-corrected ``J_h^T M_x J_h`` (eq:reduced_lagrangian_manifold) and the potential is the
+strain energy on the route, ``U(X(q))``.
 
-    ``[M(z) z_ddot + b(z, z_dot)]_x + grad_x U = Q_x``
+Equations (Euler-Lagrange-d'Alembert, on the unknown rows, with ``T = diag(I, J_h1, ...)``)
+
+    ``T^T ( M(z) z_ddot + b(z, z_dot) + [0; grad_x U] - Q_aero - Q_gravity - Q_joints ) = 0``
 
 with :func:`pinflex.assembly.system_mass_matrix`, :func:`pinflex.assembly.system_bias_forces`,
-the strain-energy gradient ``dexp_{-x_k}^T f_k`` and the aerodynamic loads pulled back through the
-attachment. Structure: Newmark's average-acceleration rule (second order, no numerical damping),
-Newton iterations on the accelerations with ``M_xx + dt^2/4 K_x``. Coupling: conventional serial
-strong (block Gauss-Seidel): each step advances the UVLM to ``t_{n+1}`` on a guess of the
-structure (first the predictor ``x + dt x_dot + dt^2/2 x_ddot``), solves the structure with those
-loads, and repeats with Aitken relaxation until the structure no longer moves; the step is then
-implicit in the coupling, which keeps it stable where the air's apparent mass is a sizeable part of
-a light structure's (a loosely coupled step diverges there, and faster at smaller steps).
+the strain-energy gradient ``dexp_{-x_k}^T f_k``, the aerodynamic loads pulled back through the
+attachment, gravity (:func:`pinflex.assembly.gravity_forces`) and the spring-damper joints'
+``-k (theta - rest) - c theta_dot``; the same rows at the prescribed joints are the actuator
+torques. Time: Newmark's average-acceleration rule (second order, no numerical damping); the tree's
+configuration advances on its group, ``q_{n+1} = q_n (+) (dt v_n + dt^2/4 (a_n + a_{n+1}))``
+(``pin.integrate``), so a free-flying root keeps a unit quaternion. Modified Newton iterations on
+the accelerations with ``M + dt c/2 + dt^2/4 K`` factored once a step. Coupling: conventional
+serial strong (block Gauss-Seidel): each step advances the UVLM to ``t_{n+1}`` on a guess of the
+structure's state (first the predictor with the last accelerations), solves the structure with
+those loads, and repeats with Aitken relaxation until the structure no longer moves; the step is
+then implicit in the coupling (second order), which keeps it stable where the air's apparent mass
+is a sizeable part of a light structure's (a loosely coupled step diverges there).
 
-Gravity (the model file's ``<pinflex:flight gravity=...>``) acts on the tree's links and on every
-section's mass centre (:func:`pinflex.assembly.gravity_forces`). Energy bookkeeping: kinetic and
-strain energy against the work of the aerodynamic loads, of gravity and of the actuators
-(trapezoidal in time); ``energy_residual_rel`` is the largest imbalance over the run
-relative to the largest energy or work (eq:mechanical_energy_rate). Results are appended to
-``history.csv`` as the run goes and ``summary.json`` is written at the end or when the run stops
-early, with the reason.
+Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
+the joints' springs and dampers and the actuators (trapezoidal in time);
+``energy_residual_rel`` is the largest imbalance over the run relative to the largest energy or
+work (eq:mechanical_energy_rate). Results are appended to ``history.csv`` as the run goes and
+``summary.json`` is written at the end or when the run stops early, with the reason.
 """
 
 from __future__ import annotations
@@ -33,15 +44,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
+from scipy.linalg import block_diag, lu_factor, lu_solve
 
 from . import assembly as asm
 from . import beam as bm
 from . import lie
+from . import reduction as rd
 from .aero import lattice as la
 from .aero import uvlm as uv
 
-__all__ = ["SimulationOptions", "SimulationResult", "SimulationError", "simulate"]
+__all__ = [
+    "SimulationOptions",
+    "SimulationResult",
+    "SimulationError",
+    "ElasticCoordinates",
+    "elastic_coordinates",
+    "JointRole",
+    "joint_roles",
+    "simulate",
+]
 
 
 class SimulationError(ValueError):
@@ -60,22 +81,27 @@ class SimulationOptions:
         Couple the UVLM (prescribed wake).
     gravity : bool
         Apply the model file's gravity (``<pinflex:flight gravity=...>``) to the tree and the components.
+    full_order : bool
+        Ignore the model file's reduction routes and integrate every component in its nodal coordinates.
     wake_rows : int or None
         Wake truncation (rows); default 20 chords of wake.
     tolerance : float
         Newton tolerance relative to the force level.
     max_iterations : int
     coupling_tolerance, max_coupling_iterations, relaxation
-        Strong coupling: the structure-aerodynamics iteration of a step stops when the tip update is
-        below this fraction of the step's motion; Aitken relaxation starting from ``relaxation``.
-    initial_coordinates : dict of component name -> ndarray (N - 1, 6), optional
-        Initial nodal coordinates (e.g. a deflected state to release).
+        Strong coupling: the structure-aerodynamics iteration of a step stops when the update of the
+        configuration is below this fraction of the step's motion; Aitken relaxation starting from
+        ``relaxation``.
+    initial_coordinates : dict of component name -> ndarray
+        Initial elastic coordinates (e.g. a deflected state to release): nodal ``(N - 1, 6)`` for a
+        full-order component, the route's ``(m,)`` retained coordinates otherwise.
     """
 
     dt: float = 0.005
     t_end: float = 1.0
     aero: bool = True
     gravity: bool = True
+    full_order: bool = False
     wake_rows: int | None = None
     tolerance: float = 1e-7
     max_iterations: int = 30
@@ -87,109 +113,346 @@ class SimulationOptions:
 
 @dataclass
 class SimulationResult:
-    """Time histories (one row per step) and the summary."""
+    """Time histories (one row per step) and the summary.
+
+    ``q_pin, v_pin`` are the file tree's Pinocchio configuration and velocity, ``x, x_dot`` the
+    elastic coordinates of all components and their rates (concatenated; reduced where a route is
+    used), ``joint_torques (nv,)`` the actuator torque of
+    prescribed and locked joints and the spring-damper torque ``k (theta - rest) + c theta_dot`` of
+    spring joints (zero on free ones).
+    """
 
     t: list
     q_pin: list
+    v_pin: list
     x: list
+    x_dot: list
     kinetic: list
     strain: list
     work_aero: list
     work_actuators: list
     work_gravity: list
+    work_joints: list
     joint_torques: list
     tip_deflection: list
     summary: dict
 
 
-def _prescribed(system: asm.System):
-    """Per joint of the tree: its law (prescribed or locked); free joints are not supported yet."""
-    model, spec = system.model, system.spec
-    if model.nq != model.nv:
-        raise SimulationError(f"{spec.path}: a free-flying root is not supported by the simulator yet")
-    laws = []
+# ---------------------------------------------------------------------------------------------
+# elastic coordinates of the components
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ElasticCoordinates:
+    """How one component's elastic state is parameterized (Model).
+
+    Attributes
+    ----------
+    name : str
+        The component (beam) name.
+    beam : pinflex.beam.BeamModel
+    route : pinflex.reduction.ReducedRoute or None
+        ``None``: the nodal coordinates of the free nodes are the unknowns.
+    """
+
+    name: str
+    beam: bm.BeamModel
+    route: rd.ReducedRoute | None
+
+    @property
+    def n_nodal(self) -> int:
+        return 6 * (self.beam.n_nodes - 1)
+
+    @property
+    def size(self) -> int:
+        return self.n_nodal if self.route is None else self.route.tangent.shape[1]
+
+    def expand(self, r: np.ndarray, r_dot: np.ndarray):
+        """Nodal state of the component from its coordinates.
+
+        Returns
+        -------
+        x, x_dot : ndarray (N - 1, 6)
+            Nodal coordinates and rates of the free nodes.
+        tangent : ndarray (6 (N - 1), size)
+            ``dx/dr`` (identity at full order, ``J_h(r)`` on a route).
+        curvature : ndarray (6 (N - 1),)
+            ``(dJ_h/dt) r_dot``; a central difference along ``r_dot``, exact because ``J_h`` is a
+            polynomial of degree at most 2.
+        """
+        if self.route is None:
+            x = r.reshape(-1, 6)
+            return x, r_dot.reshape(-1, 6), np.eye(self.n_nodal), np.zeros(self.n_nodal)
+        x = self.route.chart(r)
+        J = self.route.tangent(r)
+        h = 1.0 / max(np.abs(r_dot).max(), 1e-300)
+        if np.abs(r_dot).max() > 0:
+            c = (self.route.tangent(r + h * r_dot) - self.route.tangent(r - h * r_dot)) @ r_dot / (2 * h)
+        else:
+            c = np.zeros(self.n_nodal)
+        return x.reshape(-1, 6), (J @ r_dot).reshape(-1, 6), J, c
+
+
+def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple:
+    """The elastic coordinates of every component as its model file's ``<pinflex:reduction>`` declares.
+
+    A route is built from the beam's retained modes (``retained``), its condensed basis of modal
+    derivatives (``condensed``) and the static manifold (:mod:`pinflex.reduction`).
+    """
+    out = []
+    for c in system.components:
+        spec = system.spec.beams[c.name]
+        beam = spec.model
+        if full_order or spec.route == "full":
+            out.append(ElasticCoordinates(c.name, beam, None))
+            continue
+        key = (_digest(beam), spec.route, spec.retained, spec.condensed)
+        if key not in _ROUTES:
+            upto = {"linear": 1, "H2": 2, "H2+H3": 3}[spec.route]
+            try:
+                bases = rd.reduction_bases(beam, spec.retained, spec.condensed)
+                manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
+                _ROUTES[key] = rd.reduced_route(beam, manifold, bases, upto)
+            except rd.ReductionError as exc:
+                raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route}: {exc}") from exc
+        out.append(ElasticCoordinates(c.name, beam, _ROUTES[key]))
+    return tuple(out)
+
+
+# routes already built, by the beam's content: identical segments (and repeated runs) share one
+_ROUTES: dict = {}
+
+
+def _digest(beam: bm.BeamModel) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in (beam.reference_poses, beam.d0, beam.lengths, beam.stiffness, beam.mass):
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# joints
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JointRole:
+    """What the simulator does with one joint of the tree.
+
+    ``driven``: its motion is imposed (prescribed law, locked, or no law: locked at zero) and its
+    row gives the actuator torque; otherwise its accelerations are unknowns, with a spring-damper
+    ``stiffness`` (N m/rad), ``damping`` (N m s/rad) about ``rest`` (rad) when declared.
+    """
+
+    joint: int
+    name: str
+    driven: bool
+    law: object = None
+    stiffness: float = 0.0
+    damping: float = 0.0
+    rest: float = 0.0
+
+
+def joint_roles(system: asm.System) -> list[JointRole]:
+    """One :class:`JointRole` per joint of the tree (joint 0, the universe, excluded).
+
+    A free-flying root is free; a joint with a law follows it (``pinflex.io.JointLawKind``).
+    """
+    model, spec = system.tree, system.spec
+    roles = []
     for j in range(1, model.njoints):
         name = model.names[j]
         law = spec.joint_laws.get(name)
-        if law is not None and law.kind.value not in ("prescribed", "locked"):  # pinflex.io.JointLawKind
+        kind = None if law is None else law.kind.value
+        if model.joints[j].nv == 6:
+            if law is not None:
+                raise SimulationError(f"{spec.path}: joint {name!r}: a free-flying root takes no law")
+            roles.append(JointRole(j, name, driven=False))
+        elif kind in (None, "prescribed", "locked"):
+            roles.append(JointRole(j, name, driven=True, law=law))
+        elif kind == "spring_damper":
+            roles.append(JointRole(j, name, False, law, law.stiffness, law.damping, law.rest))
+        else:
+            roles.append(JointRole(j, name, driven=False, law=law))
+        if model.joints[j].nv not in (1, 6):
             raise SimulationError(
-                f"{spec.path}: joint {name!r}: law {law.kind.value!r} is not supported by the simulator yet"
+                f"{spec.path}: joint {name!r}: only 1-DoF joints and a free-flying root are supported"
             )
-        laws.append(law)
-    return laws
+    return roles
 
 
-def _tree_motion(system, laws, t):
-    nv = system.model.nv
-    q, v, a = np.zeros(system.model.nq), np.zeros(nv), np.zeros(nv)
-    for j, law in enumerate(laws, start=1):
-        i = system.model.joints[j].idx_v
-        if law is not None:
-            q[i], v[i], a[i] = law.angle(t)
-    return q, v, a
+def _set_angle(model, q, j, theta):
+    """Write a 1-DoF joint's angle into ``q`` (revolute: ``theta``; continuous: ``(cos, sin)``)."""
+    iq, nq = model.joints[j].idx_q, model.joints[j].nq
+    if nq == 1:
+        q[iq] = theta
+    else:
+        q[iq : iq + 2] = np.cos(theta), np.sin(theta)
 
 
-def _elastic_gradient(system, xs):
-    """``grad_x U`` on the free nodes of every component, and the strain energies."""
+# ---------------------------------------------------------------------------------------------
+# elastic forces
+# ---------------------------------------------------------------------------------------------
+
+
+def _elastic_gradient(comps, xs):
+    """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy."""
     g, U = [], 0.0
-    for c, x in zip(system.components, xs):
-        beam = system.spec.beams[c.name].model
-        xf = np.concatenate([np.zeros((1, 6)), x.reshape(-1, 6)])
-        P = bm.poses_from_coordinates(beam, xf)
-        f = bm.internal_force(beam, P)
+    for ec, x in zip(comps, xs):
+        xf = np.concatenate([np.zeros((1, 6)), x])
+        P = bm.poses_from_coordinates(ec.beam, xf)
+        f = bm.internal_force(ec.beam, P)
         g.append(np.einsum("kji,kj->ki", lie.dexp(-xf), f)[1:].reshape(-1))
-        U += bm.strain_energy(beam, P)
-    return np.concatenate(g), U
+        U += bm.strain_energy(ec.beam, P)
+    return np.concatenate(g) if g else np.zeros(0), U
 
 
-def _elastic_stiffness(system, xs):
-    """Block-diagonal ``Jr^T K Jr`` of the components (the Newton matrix's stiffness part)."""
-    from scipy.linalg import block_diag
+def _elastic_stiffness(ec, x):
+    """``Jr^T K Jr`` of a component on its free nodes (nodal; the Newton matrix's stiffness part)."""
+    xf = np.concatenate([np.zeros((1, 6)), x])
+    K = bm.tangent_stiffness(ec.beam, bm.poses_from_coordinates(ec.beam, xf)).toarray()
+    Jr = block_diag(*lie.dexp(-xf))
+    return (Jr.T @ K @ Jr)[6:, 6:]
 
-    blocks = []
-    for c, x in zip(system.components, xs):
-        beam = system.spec.beams[c.name].model
-        xf = np.concatenate([np.zeros((1, 6)), x.reshape(-1, 6)])
-        K = bm.tangent_stiffness(beam, bm.poses_from_coordinates(beam, xf)).toarray()
-        Jr = block_diag(*lie.dexp(-xf))
-        blocks.append((Jr.T @ K @ Jr)[6:, 6:])
-    return block_diag(*blocks)
+
+def _angle(model, q, j) -> float:
+    iq, nq = model.joints[j].idx_q, model.joints[j].nq
+    return float(q[iq]) if nq == 1 else float(np.arctan2(q[iq + 1], q[iq]))
 
 
 def simulate(
     system: asm.System, options: SimulationOptions = SimulationOptions(), *, out: str | None = None, progress=None
 ) -> SimulationResult:
-    """Run the coupled simulation (see the module notes); never raises on divergence: the summary says why it stopped."""
-    t0 = time.perf_counter()
+    """Run the coupled simulation (see the module notes); never raises on divergence: the summary says why it stopped.
+
+    Parameters
+    ----------
+    system : pinflex.assembly.System
+    options : SimulationOptions
+    out : str, optional
+        Directory for ``history.csv`` (written as the run goes) and ``summary.json``.
+    progress : callable ``(step, n_steps) -> None``, optional
+
+    Raises
+    ------
+    SimulationError
+        A system or options the simulator cannot run (before the first step).
+    """
+    import pinocchio as pin
+
+    wall0 = time.perf_counter()
     o = options
     if not (o.dt > 0 and o.t_end > 0):
         raise SimulationError(f"dt and t_end must be positive, got {o.dt}, {o.t_end}")
-    laws = _prescribed(system)
-    model, spec = system.model, system.spec
+    model, spec = system.tree, system.spec  # the file's tree: the user's coordinates
     data = system.data()
-    nv = model.nv
-    sizes = asm.elastic_sizes(system)
-    offs = np.cumsum([0] + sizes)
-    nx = int(offs[-1])
-    names = [c.name for c in system.components]
+    nv, nv_e = model.nv, system.model.nv
+    roles = joint_roles(system)
+    comps = elastic_coordinates(system, full_order=o.full_order)
+    sizes = [ec.size for ec in comps]
+    roffs = np.cumsum([0] + sizes)
+    nr = int(roffs[-1])
+    noffs = np.cumsum([0] + [ec.n_nodal for ec in comps])
+    nx = int(noffs[-1])
+    driven_v = np.array([model.joints[r_.joint].idx_v for r_ in roles if r_.driven], dtype=int)
+    free_v = np.array(
+        [model.joints[r_.joint].idx_v + i for r_ in roles if not r_.driven for i in range(model.joints[r_.joint].nv)],
+        dtype=int,
+    )
+    nF = len(free_v)
+    unknown = np.concatenate([free_v, nv + np.arange(nr)]).astype(int)
+    springs = [r_ for r_ in roles if r_.stiffness > 0 or r_.damping > 0]
+    k_v, c_v = np.zeros(nv), np.zeros(nv)
+    for r_ in springs:
+        k_v[model.joints[r_.joint].idx_v] = r_.stiffness
+        c_v[model.joints[r_.joint].idx_v] = r_.damping
+
+    names = [ec.name for ec in comps]
     for k in o.initial_coordinates:
         if k not in names:
             raise SimulationError(f"{spec.path}: initial coordinates for unknown component {k!r}")
-    x = np.concatenate(
-        [np.asarray(o.initial_coordinates.get(n, np.zeros(s)), dtype=float).reshape(-1) for n, s in zip(names, sizes)]
-    )
-    xd, xa = np.zeros(nx), np.zeros(nx)
+    r_parts = []
+    for ec in comps:
+        r0 = np.asarray(o.initial_coordinates.get(ec.name, np.zeros(ec.size)), dtype=float).reshape(-1)
+        if r0.shape != (ec.size,) or not np.all(np.isfinite(r0)):
+            what = "nodal coordinates (N - 1, 6)" if ec.route is None else f"route {ec.route.name} coordinates"
+            raise SimulationError(
+                f"{spec.path}: initial coordinates of {ec.name!r} must be {ec.size} finite {what}, got shape {r0.shape}"
+            )
+        r_parts.append(r0)
+    r = np.concatenate(r_parts) if r_parts else np.zeros(0)
+    rd_, ra = np.zeros(nr), np.zeros(nr)
 
-    def split(vec):
-        return [vec[offs[k] : offs[k + 1]] for k in range(len(sizes))]
+    def driven(t, q, v, a):
+        """Write the driven joints' motion at time ``t`` into ``(q, v, a)`` (in place)."""
+        for r_ in roles:
+            if r_.driven:
+                th, dth, ddth = r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0)
+                _set_angle(model, q, r_.joint, th)
+                i = model.joints[r_.joint].idx_v
+                v[i], a[i] = dth, ddth
+
+    q = pin.neutral(model)
+    for r_ in roles:
+        if model.joints[r_.joint].nv == 1 and r_.law is not None:
+            _set_angle(model, q, r_.joint, r_.law.start_angle)
+    v, a = np.zeros(nv), np.zeros(nv)
+    driven(0.0, q, v, a)
+
+    def nodal(qv, vv, rv, rdv):
+        """The extended state: ``(xs, xds, Ys, q_ext, v_ext, T, offset)`` with ``z_ext_dot = T [v; r_dot]``
+        and ``z_ext_ddot = T [a; r_ddot] + offset``."""
+        xs, xds, Ys, cs = [], [], [], []
+        for k, ec in enumerate(comps):
+            x_, xd_, Y_, c_ = ec.expand(rv[roffs[k] : roffs[k + 1]], rdv[roffs[k] : roffs[k + 1]])
+            xs.append(x_), xds.append(xd_), Ys.append(Y_), cs.append(c_)
+        q_e, v_e, Tp, tdot = asm.extended_state(system, qv, vv, xs, xds)
+        Y = block_diag(*Ys) if comps else np.zeros((0, 0))
+        c = np.concatenate(cs) if comps else np.zeros(0)
+        T = np.zeros((nv_e + nx, nv + nr))
+        T[:nv_e, :nv] = Tp[:, :nv]
+        T[:nv_e, nv:] = Tp[:, nv:] @ Y
+        T[nv_e:, nv:] = Y
+        offset = np.concatenate([Tp[:, nv:] @ c + tdot, c])
+        return xs, xds, Ys, q_e, v_e, T, offset
+
+    def joint_loads(qv, vv):
+        S = np.zeros(nv)
+        for r_ in springs:
+            i = model.joints[r_.joint].idx_v
+            S[i] = -r_.stiffness * (_angle(model, qv, r_.joint) - r_.rest) - r_.damping * vv[i]
+        return S
+
+    g_vec = np.asarray(spec.flight.get("gravity", np.zeros(3)), dtype=float)
+    use_gravity = bool(o.gravity and np.any(g_vec))
+
+    def forces(qv, vv, av, rav, nod, Qz):
+        """Reduced residual ``T^T (M z_ddot + b + grad U - Q - G) - S`` (nv + nr) and its parts."""
+        xs, xds, Ys, q_e, v_e, T, offset = nod
+        M = asm.system_mass_matrix(system, data, q_e, xs)
+        b = asm.system_bias_forces(system, data, q_e, v_e, xs, xds)
+        g, U = _elastic_gradient(comps, xs)
+        G = asm.gravity_forces(system, data, q_e, xs, g_vec) if use_gravity else np.zeros(nv_e + nx)
+        S = joint_loads(qv, vv)
+        zdd = T @ np.concatenate([av, rav]) + offset
+        inertia = T.T @ (M @ zdd + b)
+        elastic = T[nv_e:].T @ g
+        Qr, Gr = T.T @ Qz, T.T @ G
+        F = inertia + elastic - Qr - Gr
+        F[:nv] -= S
+        parts = dict(M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic)
+        return F, parts
 
     # aerodynamics: one lattice over all surfaces, each surface on its beam's component
     surf = list(spec.surfaces.values())
-    comp_of = {c.name: k for k, c in enumerate(system.components)}
+    comp_of = {ec.name: k for k, ec in enumerate(comps)}
     lat = None
     if o.aero and surf:
-        B0 = asm.root_poses(system, data, _tree_motion(system, laws, 0.0)[0])
-        lat = la.build_lattice([att for att, _ in surf], root_poses=[B0[comp_of[b]] for _, b in surf])
+        B0 = asm.root_poses(system, data, nodal(q, v, r, rd_)[3])
+        lat = la.build_lattice([att for att, _ in surf], root_poses=[B0[comp_of[b_]] for _, b_ in surf])
     flight = uv.FlightCondition(velocity=tuple(spec.flight["velocity"]), density=spec.flight["density"])
     if lat is not None and not np.any(flight.velocity):
         raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
@@ -199,181 +462,219 @@ def simulate(
         rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
     wake = None
 
-    def surface_states(t, xv, xdv):
-        q, v, _ = _tree_motion(system, laws, t)
-        B = asm.root_poses(system, data, q)
-        V = asm.root_twists(system, data, q, v)
-        out = []
+    def surface_states(nod):
+        xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
+        B = asm.root_poses(system, data, q_e)
+        V = asm.root_twists(system, data, q_e, v_e)
+        states = []
         for _, beam_name in surf:
             k = comp_of[beam_name]
-            xf = np.concatenate([np.zeros((1, 6)), xv[offs[k] : offs[k + 1]].reshape(-1, 6)])
-            xdf = np.concatenate([np.zeros((1, 6)), xdv[offs[k] : offs[k + 1]].reshape(-1, 6)])
-            out.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
-        return out
+            xf = np.concatenate([np.zeros((1, 6)), xs[k]])
+            xdf = np.concatenate([np.zeros((1, 6)), xds[k]])
+            states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
+        return states
 
-    def aero_forces(states):
-        """Generalized aerodynamic forces ``(Q_pin, Q_x)`` of the UVLM loads at the last step."""
-        Qp, Qx = np.zeros(nv), np.zeros(nx)
-        if lat is None:
-            return Qp, Qx
-        q, _, _ = tree_now
-        J = asm.root_jacobians(system, data, q)
-        for (_att, beam_name), g in zip(surf, loads.generalized()):
+    def aero_forces(q_e, loads):
+        """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
+        Qz = np.zeros(nv_e + nx)
+        J = asm.root_jacobians(system, data, q_e)
+        for (_att, beam_name), gen in zip(surf, loads.generalized()):
             k = comp_of[beam_name]
-            Qp += J[k].T @ g.root
-            Qx[offs[k] : offs[k + 1]] += g.nodal[1:].reshape(-1)
-        return Qp, Qx
+            Qz[:nv_e] += J[k].T @ gen.root
+            Qz[nv_e + noffs[k] : nv_e + noffs[k + 1]] += gen.nodal[1:].reshape(-1)
+        return Qz
 
-    res = SimulationResult([], [], [], [], [], [], [], [], [], [], {})
+    res = SimulationResult([], [], [], [], [], [], [], [], [], [], [], [], [], {})
     n_steps = int(round(o.t_end / o.dt))
     outdir = Path(out) if out else None
     csv = None
+    one_dof = [r_ for r_ in roles if model.joints[r_.joint].nv == 1]
     if outdir:
         outdir.mkdir(parents=True, exist_ok=True)
         csv = open(outdir / "history.csv", "w")  # noqa: SIM115 - kept open for the run, closed in finally
-        joint_names = [model.names[j] for j in range(1, model.njoints)]
-        csv.write("t," + ",".join(f"q_{n}" for n in joint_names) + ",tip_deflection_m,kinetic_J,strain_J,work_aero_J,work_actuators_J,work_gravity_J,"
-                  + ",".join(f"torque_{n}_Nm" for n in joint_names) + "\n")  # fmt: skip
+        qcols = []
+        for j in range(1, model.njoints):
+            nq_j = model.joints[j].nq
+            qcols += [f"q_{model.names[j]}"] if nq_j == 1 else [f"q_{model.names[j]}_{i}" for i in range(nq_j)]
+        csv.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
+                            "work_actuators_J", "work_gravity_J", "work_joints_J",
+                            *[f"torque_{r_.name}_Nm" for r_ in one_dof]]) + "\n")  # fmt: skip
     stopped = "t_end reached"
-    W_aero = W_act = W_grav = 0.0
-    g_vec = np.asarray(spec.flight.get("gravity", np.zeros(3)), dtype=float)
-    use_gravity = bool(o.gravity and np.any(g_vec))
-
-    def gravity_at(q, xv):
-        if not use_gravity:
-            return np.zeros(nv + nx)
-        return asm.gravity_forces(system, data, q, split(xv), g_vec)
-
-    Q_prev = np.zeros(nv + nx)
-    tau_prev = np.zeros(nv)
-    z_prev = None
-    tree_now = _tree_motion(system, laws, 0.0)
-    tips = [(system.spec.beams[c.name].model.reference_poses[-1]) for c in system.components]
+    W = dict(aero=0.0, act=0.0, grav=0.0, joints=0.0)
+    tips = [ec.beam.reference_poses[-1] for ec in comps]
     # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
-    round_off = (
-        100
-        * np.finfo(float).eps
-        * max(float(np.abs(system.spec.beams[c.name].model.stiffness).max()) for c in system.components)
-    )
+    round_off = 100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0])
+    coupling_counts = []
 
-    def record(t, q, v, tau):
-        nonlocal z_prev
-        xs = split(x)
-        g, U = _elastic_gradient(system, xs)
-        T = asm.kinetic_energy(system, data, q, v, xs, split(xd))
-        B = asm.root_poses(system, data, q)
+    def record(t, qv, vv, nod, tau, U):
+        xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
+        T_ = asm.kinetic_energy(system, data, q_e, v_e, xs, xds)
+        B = asm.root_poses(system, data, q_e)
         defl = 0.0
-        for k, c in enumerate(system.components):
-            beam = system.spec.beams[c.name].model
-            xf = np.concatenate([np.zeros((1, 6)), xs[k].reshape(-1, 6)])
-            tip = bm.poses_from_coordinates(beam, xf)[-1]
+        for k, ec in enumerate(comps):
+            xf = np.concatenate([np.zeros((1, 6)), xs[k]])
+            tip = bm.poses_from_coordinates(ec.beam, xf)[-1]
             defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tips[k])[:3, 3])))
         res.t.append(t)
-        res.q_pin.append(q.copy())
-        res.x.append(x.copy())
-        res.kinetic.append(T)
+        res.q_pin.append(qv.copy())
+        res.v_pin.append(vv.copy())
+        res.x.append(r.copy())
+        res.x_dot.append(rd_.copy())
+        res.kinetic.append(T_)
         res.strain.append(U)
-        res.work_aero.append(W_aero)
-        res.work_actuators.append(W_act)
-        res.work_gravity.append(W_grav)
+        res.work_aero.append(W["aero"])
+        res.work_actuators.append(W["act"])
+        res.work_gravity.append(W["grav"])
+        res.work_joints.append(W["joints"])
         res.joint_torques.append(tau.copy())
         res.tip_deflection.append(defl)
         if csv:
-            csv.write(",".join(f"{v_:.10g}" for v_ in [t, *q, defl, T, U, W_aero, W_act, W_grav, *tau]) + "\n")
+            torques = [tau[model.joints[r_.joint].idx_v] for r_ in one_dof]
+            row = [t, *qv, defl, T_, U, W["aero"], W["act"], W["grav"], W["joints"], *torques]
+            csv.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
             csv.flush()
 
+    def torques_of(F, S):
+        tau = np.zeros(nv)
+        tau[driven_v] = F[driven_v]
+        tau[k_v + c_v > 0] = -S[k_v + c_v > 0]
+        return tau
+
     try:
-        q0, v0, a0 = tree_now
-        xs0 = split(x)
-        g0, _ = _elastic_gradient(system, xs0)
-        # initial accelerations from the equations at rest (no aero loads at t = 0)
-        M = asm.system_mass_matrix(system, data, q0, xs0)
-        b = asm.system_bias_forces(system, data, q0, v0, xs0, split(xd))
-        G_prev = gravity_at(q0, x)
-        xa = np.linalg.solve(M[nv:, nv:], -(M[nv:, :nv] @ a0 + b[nv:] + g0 - G_prev[nv:]))
-        tau_prev = M[:nv, :nv] @ a0 + M[:nv, nv:] @ xa + b[:nv] - G_prev[:nv]
-        record(0.0, q0, v0, tau_prev)
-        z_prev = np.concatenate([q0, x])
+        nod = nodal(q, v, r, rd_)
+        # initial accelerations from the equations at rest (no aerodynamic loads at t = 0)
+        F0, parts = forces(q, v, a, ra, nod, np.zeros(nv_e + nx))
+        Mr = nod[5].T @ parts["M"] @ nod[5]
+        if len(unknown):
+            A0 = -np.linalg.solve(Mr[np.ix_(unknown, unknown)], F0[unknown])
+            a[free_v] = A0[:nF]
+            ra = A0[nF:].copy()
+            F0 = F0 + Mr[:, unknown] @ A0
+        tau_prev = torques_of(F0, parts["S"])
+        loads_prev = (parts["Qr"], parts["Gr"], parts["S"])
+        record(0.0, q, v, nod, tau_prev, parts["U"])
+        s_prev = surface_states(nod) if lat is not None else None
+        A = np.concatenate([a[free_v], ra])
         for n in range(n_steps):
             t1 = (n + 1) * o.dt
-            q1, v1, a1p = _tree_motion(system, laws, t1)
-            tree_now = (q1, v1, a1p)
+            lu = None
 
-            def structure(Qx, a):
-                """Newmark average-acceleration step of the elastic coordinates under the loads ``Qx``.
+            def advance(Av, q=q, v=v, a=a, r=r, rd_=rd_, ra=ra, t1=t1):
+                a1 = a.copy()
+                a1[free_v] = Av[:nF]
+                driven(t1, q.copy(), np.zeros(nv), a1)  # the driven accelerations at t1
+                q1 = pin.integrate(model, q, o.dt * v + 0.25 * o.dt**2 * (a + a1))
+                v1 = v + 0.5 * o.dt * (a + a1)
+                driven(t1, q1, v1, a1)
+                ra1 = Av[nF:]
+                r1 = r + o.dt * rd_ + 0.25 * o.dt**2 * (ra + ra1)
+                rd1 = rd_ + 0.5 * o.dt * (ra + ra1)
+                return q1, v1, a1, r1, rd1, ra1
 
-                Modified Newton: the matrix ``M_xx + dt^2/4 K_x`` of the first iterate serves the step.
+            def evaluate(Qz, Av):
+                st = advance(Av)
+                nod1 = nodal(st[0], st[1], st[3], st[4])
+                F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz)
+                return st, nod1, F, parts
+
+            def structure(Qz, Av):
+                """Newmark average-acceleration step under the aerodynamic loads ``Qz``.
+
+                Modified Newton with ``T^T M T + dt c/2 + dt^2/4 K`` of the step's first iterate; where
+                it stops contracting (the configuration dependence of the inertia dominates, e.g. a
+                heavy chain on a light port), the exact Jacobian by forward differences takes over.
                 """
-                lu = None
+                nonlocal lu
+                exact, best = False, None
                 for _ in range(o.max_iterations):
-                    x1 = x + o.dt * xd + 0.25 * o.dt**2 * (xa + a)
-                    xd1 = xd + 0.5 * o.dt * (xa + a)
-                    xs1 = split(x1)
-                    M = asm.system_mass_matrix(system, data, q1, xs1)
-                    b = asm.system_bias_forces(system, data, q1, v1, xs1, split(xd1))
-                    g, _ = _elastic_gradient(system, xs1)
-                    Gz = gravity_at(q1, x1)
-                    r_x = M[nv:, :nv] @ a1p + M[nv:, nv:] @ a + b[nv:] + g - Qx - Gz[nv:]
-                    scale = max(
-                        np.abs(g).max(), np.abs(b[nv:]).max(), np.abs(Qx).max(), np.abs(M[nv:, nv:] @ a).max(), 1e-12
-                    )
-                    if np.abs(r_x).max() <= max(o.tolerance * scale, round_off):
-                        return a, x1, xd1, M, b + np.concatenate([-Gz[:nv], np.zeros(nx)]), None
+                    st, nod1, F, parts = evaluate(Qz, Av)
+                    resid = F[unknown]
+                    if not len(unknown):
+                        return Av, st, nod1, F, parts, None
+                    scale = max(np.abs(p_[unknown]).max() for p_ in (parts["inertia"], parts["elastic"],
+                                                                      parts["Qr"], parts["Gr"]))  # fmt: skip
+                    scale = max(scale, np.abs(parts["S"]).max(initial=0.0), 1e-12)
+                    floor = round_off * max(1.0, float(np.abs(nod1[5]).max()))
+                    size = np.abs(resid).max()
+                    if size <= max(o.tolerance * scale, floor):
+                        return Av, st, nod1, F, parts, None
+                    if best is not None and size > 0.5 * best[0] and not exact:
+                        # not contracting: back to the best iterate with the exact Jacobian
+                        size, Av, resid = best
+                        h = 1e-7 * max(1.0, float(np.abs(Av).max()))
+                        Jm = np.empty((len(unknown), len(unknown)))
+                        for i in range(len(unknown)):
+                            e = Av.copy()
+                            e[i] += h
+                            Jm[:, i] = (evaluate(Qz, e)[2][unknown] - resid) / h
+                        lu, exact = lu_factor(Jm), True
                     if lu is None:
-                        lu = lu_factor(M[nv:, nv:] + 0.25 * o.dt**2 * _elastic_stiffness(system, xs1))
-                    a = a - lu_solve(lu, r_x)
-                    if not np.all(np.isfinite(a)) or 0.25 * o.dt**2 * np.abs(a).max() > 1.0:
-                        break  # the step would move a node by more than a unit: diverging
-                return a, None, None, None, None, f"residual {np.abs(r_x).max():.3e} of {scale:.3e}"
+                        T = nod1[5]
+                        K = np.diag(np.concatenate([k_v, np.zeros(nr)]))
+                        for k, ec in enumerate(comps):
+                            Yk = nod1[2][k]
+                            K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
+                                Yk.T @ _elastic_stiffness(ec, nod1[0][k]) @ Yk
+                            )
+                        C = np.diag(np.concatenate([c_v, np.zeros(nr)]))
+                        Jm = T.T @ parts["M"] @ T + 0.5 * o.dt * C + 0.25 * o.dt**2 * K
+                        lu = lu_factor(Jm[np.ix_(unknown, unknown)])
+                    if best is None or size < best[0]:
+                        best = (size, Av, resid)
+                    Av = Av - lu_solve(lu, resid)
+                    if not np.all(np.isfinite(Av)):
+                        break
+                return Av, None, None, None, None, f"residual {np.abs(resid).max():.3e} of {scale:.3e}"
 
-            a = xa.copy()
             if lat is None:
-                Qp, Qx = np.zeros(nv), np.zeros(nx)
-                a, x1, xd1, M, b, failure = structure(Qx, a)
+                Qz = np.zeros(nv_e + nx)
+                A1, st, nod1, F, parts, failure = structure(Qz, A.copy())
+                coupling_counts.append(1)
             else:
                 # strong coupling: block Gauss-Seidel between the UVLM step and the structure, Aitken-relaxed
-                s0 = surface_states(n * o.dt, x, xd)
-                x_guess = x + o.dt * xd + 0.5 * o.dt**2 * xa
+                A_guess = A.copy()
                 omega, r_prev = o.relaxation, None
                 failure = "the aeroelastic coupling did not converge"
-                for _ in range(o.max_coupling_iterations):
-                    a_guess = 4.0 / o.dt**2 * (x_guess - x - o.dt * xd) - xa
-                    xd_guess = xd + 0.5 * o.dt * (xa + a_guess)
-                    s1 = surface_states(t1, x_guess, xd_guess)
-                    r = uv.simulate_uvlm(lat, flight, lambda t, s0=s0, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
-                                         uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
-                    loads = r.loads[-1]
-                    Qp, Qx = aero_forces(None)
-                    a, x1, xd1, M, b, failure = structure(Qx, a_guess)
+                for it in range(o.max_coupling_iterations):
+                    stg = advance(A_guess)
+                    nodg = nodal(stg[0], stg[1], stg[3], stg[4])
+                    s1 = surface_states(nodg)
+                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
+                                          uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
+                    Qz = aero_forces(nodg[3], ur.loads[-1])
+                    A1, st, nod1, F, parts, failure = structure(Qz, A_guess)
                     if failure:
                         break
-                    res_c = x1 - x_guess
-                    step = max(np.abs(x1 - x).max(), 1e-14)
+                    res_c = 0.25 * o.dt**2 * (A1 - A_guess)
+                    dz = np.concatenate([pin.difference(model, q, st[0])[free_v], st[3] - r])
+                    step = max(np.abs(dz).max() if len(dz) else 0.0, 1e-14)
                     if np.abs(res_c).max() <= o.coupling_tolerance * step:
-                        wake = (r.wake, r.gamma[-1])
+                        wake = (ur.wake, ur.gamma[-1])
+                        s_prev = surface_states(nod1)
+                        coupling_counts.append(it + 1)
                         break
                     if r_prev is not None:
                         d = res_c - r_prev
                         omega = float(np.clip(-omega * (r_prev @ d) / max(d @ d, 1e-300), -2.0, 2.0)) or o.relaxation
-                    x_guess = x_guess + omega * res_c
+                    A_guess = A_guess + omega * (A1 - A_guess)
                     r_prev = res_c
                 else:
                     failure = f"the aeroelastic coupling did not converge in {o.max_coupling_iterations} iterations"
-                    x1 = None
-            if x1 is None or failure:
+            if failure:
                 stopped = f"structure did not converge at step {n + 1} (t = {t1:.6g} s): {failure}"
                 break
-            tau = M[:nv, :nv] @ a1p + M[:nv, nv:] @ a + b[:nv] - Qp
-            z1 = np.concatenate([q1, x1])
-            Q1 = np.concatenate([Qp, Qx])
-            W_aero += 0.5 * (Q_prev + Q1) @ (z1 - z_prev) if lat is not None else 0.0
-            W_act += 0.5 * (tau_prev + tau) @ (q1 - z_prev[: model.nq])
-            G1 = gravity_at(q1, x1)
-            W_grav += 0.5 * (G_prev + G1) @ (z1 - z_prev)
-            G_prev = G1
-            x, xd, xa = x1, xd1, a
-            Q_prev, tau_prev, z_prev = Q1, tau, z1
-            record(t1, q1, v1, tau)
+            q1, v1, a1, r1, rd1, ra1 = st
+            tau = torques_of(F, parts["S"])
+            dz = np.concatenate([pin.difference(model, q, q1), r1 - r])
+            Qr, Gr, S = parts["Qr"], parts["Gr"], parts["S"]
+            W["aero"] += 0.5 * (loads_prev[0] + Qr) @ dz
+            W["grav"] += 0.5 * (loads_prev[1] + Gr) @ dz
+            W["joints"] += 0.5 * (loads_prev[2] + S) @ dz[:nv]
+            W["act"] += 0.5 * (tau_prev[driven_v] + tau[driven_v]) @ dz[driven_v]
+            q, v, a, r, rd_, ra = q1, v1, a1, r1, rd1, ra1
+            A = A1
+            loads_prev, tau_prev = (Qr, Gr, S), tau
+            record(t1, q, v, nod1, tau, parts["U"])
             if progress:
                 progress(n + 1, n_steps)
     except (ValueError, uv.AeroDivergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:
@@ -382,17 +683,12 @@ def simulate(
         if csv:
             csv.close()
     E = np.array(res.kinetic) + np.array(res.strain)
-    W = np.array(res.work_aero) + np.array(res.work_actuators) + np.array(res.work_gravity)
-    level = max(
-        np.abs(E).max(initial=0.0),
-        np.abs(np.array(res.work_aero)).max(initial=0.0),
-        np.abs(np.array(res.work_actuators)).max(initial=0.0),
-        np.abs(np.array(res.work_gravity)).max(initial=0.0),
-        1e-300,
-    )
-    residual = float(np.abs(E - E[0] - W).max() / level) if len(E) else float("nan")
+    works = [np.array(w_) for w_ in (res.work_aero, res.work_actuators, res.work_gravity, res.work_joints)]
+    Wsum = sum(works)
+    level = max([np.abs(E).max(initial=0.0)] + [np.abs(w_).max(initial=0.0) for w_ in works] + [1e-300])
+    residual = float(np.abs(E - E[0] - Wsum).max() / level) if len(E) else float("nan")
     torques = np.array(res.joint_torques)
-    wall = time.perf_counter() - t0
+    wall = time.perf_counter() - wall0
     res.summary = {
         "model": spec.name,
         "t_end": float(res.t[-1]) if res.t else 0.0,
@@ -403,7 +699,7 @@ def simulate(
         "max_tip_deflection_m": float(np.max(res.tip_deflection)) if res.tip_deflection else 0.0,
         "energy_residual_rel": residual,
         "joint_torque_peak_Nm": {
-            model.names[j]: float(np.abs(torques[:, model.joints[j].idx_v]).max()) for j in range(1, model.njoints)
+            r_.name: float(np.abs(torques[:, model.joints[r_.joint].idx_v]).max()) for r_ in one_dof
         }
         if len(torques)
         else {},
@@ -411,7 +707,13 @@ def simulate(
         "aero": lat is not None,
         "gravity": g_vec.tolist() if use_gravity else None,
         "wake_rows": rows,
-        "coupling": "strong (block Gauss-Seidel with Aitken relaxation); Newmark average acceleration",
+        "components": {ec.name: ("full" if ec.route is None else ec.route.name) for ec in comps},
+        "elastic_coordinates": nr,
+        "joints": {
+            r_.name: ("driven" if r_.driven else ("spring_damper" if r_ in springs else "free")) for r_ in roles
+        },
+        "coupling_iterations_mean": float(np.mean(coupling_counts)) if coupling_counts else 0.0,
+        "coupling": "strong (block Gauss-Seidel with Aitken relaxation); Newmark average acceleration on the group",
     }
     if outdir:
         (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2))

@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 
 from pinflex import assembly as asm
+from pinflex import beam as bm
 from pinflex import io, lie
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -102,19 +103,20 @@ def test_internal_port_powers_cancel(free_wing):
 
 def test_bad_states_are_clear_errors(free_wing):
     data = free_wing.data()
-    with pytest.raises(asm.AssemblyError, match="configuration must be 9 finite numbers"):
+    with pytest.raises(asm.AssemblyError, match="configuration must be 23 finite numbers"):
         asm.root_poses(free_wing, data, np.zeros(3))
     with pytest.raises(asm.AssemblyError, match="one finite wrench"):
         asm.pullback_root_wrenches(free_wing, data, pin.neutral(free_wing.model), np.zeros((2, 6)))
 
 
-def _with_component_inertias(system):
+def _with_component_inertias(system, tree=None):
     """The same tree with each component replaced by its rigid inertia on its link (independent: beam.rigid_body_mass)."""
-    from pinflex import beam as bm
-
-    m = pin.Model(system.model)
+    m = pin.Model(system.model if tree is None else tree)
     m.gravity = pin.Motion.Zero()
     for c in system.components:
+        if tree is not None:  # the file's tree: the link's frame there
+            fid = m.getFrameId(c.link, pin.FrameType.BODY)
+            c = asm.Component(c.name, c.link, fid, int(m.frames[fid].parentJoint))
         R = bm.rigid_body_mass(system.spec.beams[c.name].model)
         mass = R[0, 0]
         C = R[3:, :3] / mass
@@ -141,7 +143,24 @@ def test_rigid_limit_equals_pinocchio_crba_and_rnea(model_file):
     b = asm.system_bias_forces(system, data, q, v, zeros, zeros)
     bc = pin.rnea(rigid, rdata, q, v, np.zeros(nv))
     np.testing.assert_allclose(b[:nv], bc, rtol=0, atol=1e-10 * np.abs(bc).max())
-    assert np.all(np.linalg.eigvalsh(M) > 0)
+    # in the file's coordinates (q_tree, x): at zero deformation the ports are at rest in their
+    # reference, and the tree block is the file's tree with rigid components
+    tree = system.tree
+    qt, vt, _ = _state(asm.System(system.spec, tree, ()), 4)
+    q_e, v_e, T, tdot = asm.extended_state(system, qt, vt, zeros, zeros)
+    nx = sum(asm.elastic_sizes(system))
+    Tf = np.zeros((nv + nx, tree.nv + nx))
+    Tf[:nv], Tf[nv:, tree.nv :] = T, np.eye(nx)
+    Mz = Tf.T @ asm.system_mass_matrix(system, data, q_e, zeros) @ Tf
+    rigid_tree = _with_component_inertias(system, tree)
+    tdata = rigid_tree.createData()
+    Mt = pin.crba(rigid_tree, tdata, qt)
+    Mt = np.triu(Mt) + np.triu(Mt, 1).T
+    np.testing.assert_allclose(Mz[: tree.nv, : tree.nv], Mt, rtol=0, atol=1e-10 * np.abs(Mt).max())
+    bz = Tf.T @ asm.system_bias_forces(system, data, q_e, v_e, zeros, zeros)
+    bt = pin.rnea(rigid_tree, tdata, qt, vt, np.zeros(tree.nv))
+    np.testing.assert_allclose(bz[: tree.nv], bt, rtol=0, atol=1e-10 * np.abs(bt).max())
+    assert np.all(np.linalg.eigvalsh(Mz) > 0)
 
 
 def test_inertial_forces_satisfy_the_power_identity_in_deformed_motion(free_wing):
@@ -196,3 +215,64 @@ def test_gravity_forces_equal_the_beam_loads():
     R = pin.XYZQUATToSE3(q[:7]).rotation  # the free-flyer's generalized force is in the body frame
     weight = 9.81 * total
     np.testing.assert_allclose(R @ Gf[:3], [0.0, 0.0, -weight], atol=1e-12 * weight)  # the whole weight on the root
+
+
+def test_serial_chain_segments_hang_from_the_deformed_tips():
+    # folding wing: fold1 is carried by spar1's tip section, fold2 by spar2's (ports of the extended tree)
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    assert [system.model.names[p.joint] for p in system.ports] == ["port_spar1", "port_spar2"]
+    data = system.data()
+    rng = np.random.default_rng(11)
+    sizes = asm.elastic_sizes(system)
+    xs = [0.05 * rng.standard_normal(n).reshape(-1, 6) for n in sizes]
+    q = np.array([0.4, -0.7])
+    q_e, _, _, _ = asm.extended_state(system, q, np.zeros(2), xs, [np.zeros_like(x) for x in xs])
+    B = asm.root_poses(system, data, q_e)
+    # independent: the file's tree places the undeformed roots; a segment's root moves rigidly with the
+    # deformed tip of the segment before it, B_{i+1} = B_i G_N(x_i) G_N0^-1 B_i0^-1 B_{i+1,0}
+    tree, tdata = system.tree, system.tree.createData()
+    pin.framesForwardKinematics(tree, tdata, q)
+    B0 = [tdata.oMf[tree.getFrameId(c.link)].homogeneous for c in system.components]
+    for i in range(2):
+        beam = system.spec.beams[system.components[i].name].model
+        tip = bm.poses_from_coordinates(beam, np.vstack([np.zeros(6), xs[i]]))[-1]
+        rel = np.linalg.inv(B0[i]) @ B0[i + 1]
+        assert np.abs(B[i + 1] - B[i] @ tip @ np.linalg.inv(beam.reference_poses[-1]) @ rel).max() < 1e-13
+    assert np.abs(B[0] - B0[0]).max() < 1e-15  # the first segment is clamped
+
+
+def test_power_identity_through_the_ports():
+    # M_z = T^T M T and b_z = T^T (b + M T_dot z_dot) in the file's coordinates (q_tree, x): dT/dt = z_dot . b_z
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
+    data = system.data()
+    rng = np.random.default_rng(12)
+    sizes = asm.elastic_sizes(system)
+    nx, nve = sum(sizes), system.model.nv
+    q = pin.randomConfiguration(system.tree, -np.ones(system.tree.nq), np.ones(system.tree.nq))
+    v = rng.standard_normal(system.tree.nv)
+    xs = [0.02 * rng.standard_normal(n).reshape(-1, 6) for n in sizes]
+    xd = [rng.standard_normal(n).reshape(-1, 6) for n in sizes]
+
+    def full_map(T):
+        Tf = np.zeros((nve + nx, system.tree.nv + nx))
+        Tf[:nve], Tf[nve:, system.tree.nv :] = T, np.eye(nx)
+        return Tf
+
+    def kinetic(t):
+        qt, xt = pin.integrate(system.tree, q, t * v), [x + t * y for x, y in zip(xs, xd)]
+        q_e, v_e, T, _ = asm.extended_state(system, qt, v, xt, xd)
+        zd = np.concatenate([v] + [y.reshape(-1) for y in xd])
+        return 0.5 * zd @ full_map(T).T @ asm.system_mass_matrix(system, data, q_e, xt) @ full_map(T) @ zd
+
+    q_e, v_e, T, tdot = asm.extended_state(system, q, v, xs, xd)
+    Tf = full_map(T)
+    zd = np.concatenate([v] + [y.reshape(-1) for y in xd])
+    assert np.abs(Tf @ zd - np.concatenate([v_e] + [y.reshape(-1) for y in xd])).max() < 1e-14
+    M = asm.system_mass_matrix(system, data, q_e, xs)
+    b = asm.system_bias_forces(system, data, q_e, v_e, xs, xd)
+    b_z = Tf.T @ (b + M @ np.concatenate([tdot, np.zeros(nx)]))
+    h = 1e-6
+    dT = (kinetic(h) - kinetic(-h)) / (2 * h)
+    assert abs(dT - zd @ b_z) < 1e-6 * abs(dT)
+    # and without the port's T_dot term the identity fails: the test sees the chain's coupling
+    assert abs(dT - zd @ (Tf.T @ b)) > 1e-4 * abs(dT)

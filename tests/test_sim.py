@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from pinflex import assembly as asm
@@ -15,27 +16,63 @@ from pinflex import io, sim
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
-def _deflected(system, force=2.0):
-    init = {}
-    for c in system.components:
-        b = system.spec.beams[c.name].model
-        st = bm.solve_static(b, [bm.NodalLoad(b.n_nodes - 1, force=(0.0, 0.0, force))])
-        init[c.name] = bm.nodal_coordinates(b, st.poses)[1:]
-    return init
+def _modal(system, amplitude=1e-3):
+    """A smooth deflected state: the first retained mode of every component's route."""
+    return {ec.name: np.array([amplitude, 0.0, 0.0]) for ec in sim.elastic_coordinates(system)}
+
+
+def _with_laws(path, kind, **kw):
+    spec = io.load_model(path)
+    spec.joint_laws.clear()  # no law: locked at zero
+    if kind is not None:
+        for j in ("fold1", "fold2"):
+            spec.joint_laws[j] = io.JointLaw(j, kind, **kw)
+    return asm.build_system(spec)
+
+
+def _energy(res):
+    return np.array(res.kinetic) + np.array(res.strain)
 
 
 def test_released_wing_with_locked_joints_conserves_energy():
-    spec = io.load_model(MODELS / "folding_wing.urdf")
-    spec.joint_laws.clear()  # every joint locked
-    system = asm.build_system(spec)
+    system = _with_laws(MODELS / "folding_wing.urdf", None)
+    assert [system.model.names[p.joint] for p in system.ports] == ["port_spar1", "port_spar2"]
     res = sim.simulate(
-        system, sim.SimulationOptions(dt=1e-3, t_end=0.03, aero=False, initial_coordinates=_deflected(system))
+        system, sim.SimulationOptions(dt=1e-3, t_end=0.03, aero=False, initial_coordinates=_modal(system))
     )
     assert res.summary["stopped_because"] == "t_end reached" and res.summary["steps"] == 30
-    E = np.array(res.kinetic) + np.array(res.strain)
-    assert np.ptp(E) < 1e-4 * E.max()
+    assert res.summary["components"] == {"spar1": "H2", "spar2": "H2", "spar3": "H2"}
+    E = _energy(res)
     assert np.max(res.kinetic) > 0.1 * E.max()  # it really vibrates: strain energy turns into kinetic
+    assert np.ptp(E) < 1e-4 * E.max() and res.summary["energy_residual_rel"] < 1e-4
+    assert np.abs(np.array(res.joint_torques)).max() > 0  # the locks hold the chain
+
+
+def test_released_wing_with_free_fold_joints_conserves_energy():
+    system = _with_laws(MODELS / "folding_wing.urdf", io.JointLawKind.FREE, start_angle=0.3)
+    res = sim.simulate(
+        system, sim.SimulationOptions(dt=5e-5, t_end=0.005, aero=False, initial_coordinates=_modal(system))
+    )
+    assert res.summary["stopped_because"] == "t_end reached"
+    assert res.summary["joints"] == {"fold1": "free", "fold2": "free"}
+    q = np.array(res.q_pin)
+    assert np.abs(q - 0.3).max() > 1e-3  # the hinges swing
+    assert np.abs(np.array(res.joint_torques)).max() == 0.0 and res.work_actuators[-1] == 0.0
     assert res.summary["energy_residual_rel"] < 1e-4
+
+
+def test_spring_damper_joints_book_their_work():
+    # a stiff spring and a damper at both hinges: the run starts 0.1 rad from rest and decays
+    system = _with_laws(MODELS / "folding_wing.urdf", io.JointLawKind.SPRING_DAMPER, start_angle=0.1,
+                        stiffness=5.0, damping=0.05)  # fmt: skip
+    res = sim.simulate(system, sim.SimulationOptions(dt=2e-4, t_end=0.02, aero=False))
+    assert res.summary["stopped_because"] == "t_end reached"
+    W = np.array(res.work_joints)
+    assert W[-1] > 0  # the springs' energy goes into the structure's motion
+    # the recorded torque is the spring-damper law k (theta - rest) + c theta_dot, at the first step
+    tau = np.array(res.joint_torques)[0]
+    assert tau == pytest.approx([5.0 * 0.1, 5.0 * 0.1], rel=1e-12)
+    assert res.summary["energy_residual_rel"] < 1e-3
 
 
 def test_folding_wing_run_writes_its_summary(tmp_path):
@@ -56,27 +93,26 @@ def test_folding_wing_run_writes_its_summary(tmp_path):
 
 
 def test_a_run_that_cannot_continue_keeps_what_it_computed(tmp_path):
-    spec = io.load_model(MODELS / "folding_wing.urdf")
-    spec.joint_laws.clear()
-    system = asm.build_system(spec)
-    opts = sim.SimulationOptions(
-        dt=1e-3, t_end=0.01, aero=False, max_iterations=1, initial_coordinates=_deflected(system)
-    )
+    system = _with_laws(MODELS / "folding_wing.urdf", None)
+    opts = sim.SimulationOptions(dt=1e-3, t_end=0.01, aero=False, max_iterations=1, initial_coordinates=_modal(system))
     res = sim.simulate(system, opts, out=str(tmp_path))
     assert res.summary["stopped_because"].startswith("structure did not converge at step 1")
     assert json.loads((tmp_path / "summary.json").read_text())["stopped_because"] == res.summary["stopped_because"]
     assert len(res.t) == 1  # the initial state is kept
 
 
-def test_unsupported_systems_are_clear_errors():
+def test_bad_options_are_clear_errors():
     system = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
-    with pytest.raises(sim.SimulationError, match="free-flying root is not supported"):
-        sim.simulate(system, sim.SimulationOptions(t_end=0.01))
+    with pytest.raises(sim.SimulationError, match="initial coordinates of 'spar2' must be 3 finite route H2"):
+        sim.simulate(system, sim.SimulationOptions(t_end=0.01, initial_coordinates={"spar2": np.zeros(36)}))
+    with pytest.raises(sim.SimulationError, match="unknown component 'spar9'"):
+        sim.simulate(system, sim.SimulationOptions(t_end=0.01, initial_coordinates={"spar9": np.zeros(3)}))
     with pytest.raises(sim.SimulationError, match="must be positive"):
         sim.simulate(asm.build_system(io.load_model(MODELS / "folding_wing.urdf")), sim.SimulationOptions(dt=0.0))
 
 
-def test_suddenly_applied_gravity_doubles_the_static_deflection():
+@pytest.mark.parametrize("full_order", [False, True], ids=["route H2+H3", "full order"])
+def test_suddenly_applied_gravity_doubles_the_static_deflection(full_order):
     # a step load on an undamped, nearly linear cantilever: the peak is twice the static deflection,
     # which beam.solve_static gives independently (and equals q L^4 / (8 EI) to 0.1%)
     spec = io.load_model(MODELS / "cantilever.urdf")
@@ -86,7 +122,69 @@ def test_suddenly_applied_gravity_doubles_the_static_deflection():
     static = abs(bm.solve_static(beam, [bm.Gravity((0.0, 0.0, -9.81))]).poses[-1][2, 3])
     EI, q = 70e9 * 5.4e-10, beam.mass[0, 0, 0] * 9.81
     assert static == pytest.approx(q / (8 * EI), rel=2e-3)
-    res = sim.simulate(system, sim.SimulationOptions(dt=2e-3, t_end=0.12, aero=False))
+    res = sim.simulate(system, sim.SimulationOptions(dt=2e-3, t_end=0.12, aero=False, full_order=full_order))
     assert res.summary["stopped_because"] == "t_end reached"
+    assert res.summary["components"] == {"strip": "full" if full_order else "H2+H3"}
     assert 1.95 < res.summary["max_tip_deflection_m"] / static < 2.1
     assert res.summary["energy_residual_rel"] < 1e-5 and res.work_gravity[-1] > 0
+
+
+def _world_momentum(system, res, i):
+    """Total momentum of the aircraft in the world frame at record ``i`` (from Pinocchio's free-flyer rows)."""
+    comps = sim.elastic_coordinates(system)
+    r, rd = res.x[i], res.x_dot[i]
+    xs, xds, off = [], [], 0
+    for ec in comps:
+        x, xd, _, _ = ec.expand(r[off : off + ec.size], rd[off : off + ec.size])
+        xs.append(x), xds.append(xd)
+        off += ec.size
+    data = system.data()
+    q_e, v_e, _, _ = asm.extended_state(system, res.q_pin[i], res.v_pin[i], xs, xds)
+    M = asm.system_mass_matrix(system, data, q_e, xs)
+    p = M @ np.concatenate([v_e] + [xd.reshape(-1) for xd in xds])
+    root = system.model.joints[system.model.getJointId("root_joint")]
+    p_root = p[root.idx_v : root.idx_v + 6]  # the momentum in the root's body frame (dual of its body twist)
+    oMr = pin.XYZQUATToSE3(q_e[root.idx_q : root.idx_q + 7])
+    return oMr.inverse().toActionMatrix().T @ p_root  # w_world = Ad(rMo)^T w_root (eq:pairing)
+
+
+def test_free_flying_wing_released_in_vacuum_keeps_its_momentum():
+    # no aerodynamics, no gravity: the elastic release pushes the fuselage around, the momentum stays zero
+    system = _with_laws(MODELS / "folding_wing_free.urdf", None)
+    res = sim.simulate(
+        system, sim.SimulationOptions(dt=5e-4, t_end=0.01, aero=False, initial_coordinates=_modal(system, 3e-3))
+    )
+    assert res.summary["stopped_because"] == "t_end reached"
+    assert res.summary["joints"]["root_joint"] == "free"
+    v = np.array(res.v_pin)
+    assert np.abs(v[:, :6]).max() > 1e-3  # the root recoils
+    # the scale of the momenta inside the system: the wing's own motion
+    level = max(np.abs(asm.system_mass_matrix(system, system.data(), pin.neutral(system.model),
+                                              [np.zeros((6, 6))] * 3)[:6, :6]).max() * np.abs(v[:, :6]).max(), 1e-12)  # fmt: skip
+    for i in (5, 10, len(res.t) - 1):
+        assert np.abs(_world_momentum(system, res, i)).max() < 1e-4 * level  # measured 5e-6
+    assert res.summary["energy_residual_rel"] < 1e-3
+    # the quaternion stays a unit quaternion (the configuration advances on the group)
+    quat = np.array(res.q_pin)[:, 3:7]
+    assert np.abs(np.linalg.norm(quat, axis=1) - 1).max() < 1e-12
+
+
+def test_strain_energy_of_each_component_ignores_the_free_flying_root():
+    # root invariance at system level: arbitrary root motion of the free-flying aircraft (and the ports
+    # between segments) leaves each component's strain energy a function of its own coordinates
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
+    comps = sim.elastic_coordinates(system, full_order=True)
+    data = system.data()
+    rng = np.random.default_rng(7)
+    xs = [0.02 * rng.standard_normal((ec.beam.n_nodes - 1, 6)) for ec in comps]
+    own = [bm.strain_energy(ec.beam, bm.poses_from_coordinates(ec.beam, np.vstack([np.zeros(6), x])))
+           for ec, x in zip(comps, xs)]  # fmt: skip
+    assert min(own) > 0
+    for _ in range(5):
+        q = pin.randomConfiguration(system.tree, -10 * np.ones(system.tree.nq), 10 * np.ones(system.tree.nq))
+        v = 10 * rng.standard_normal(system.tree.nv)
+        q_e, _, _, _ = asm.extended_state(system, q, v, xs, [np.zeros_like(x) for x in xs])
+        B = asm.root_poses(system, data, q_e)
+        for k, (ec, x) in enumerate(zip(comps, xs)):
+            world = B[k] @ bm.poses_from_coordinates(ec.beam, np.vstack([np.zeros(6), x]))
+            assert bm.strain_energy(ec.beam, world) == pytest.approx(own[k], rel=1e-11)
