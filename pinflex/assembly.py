@@ -391,8 +391,7 @@ def _sections(beam, x):
     xa = np.broadcast_to(x[..., :-1, None, :], shape)
     xb = np.broadcast_to(x[..., 1:, None, :], shape)
     lam = np.broadcast_to(_LAMBDA, lead + (E, g))
-    sig = el.section_coordinate(d0, xa, xb, lam)
-    _, Y = el.section_coordinate_jacobian(d0, xa, xb, lam)
+    _, sig, _, Y = el.section_state(d0, xa, xb, lam)
     G = beam.reference_poses[:-1, None] @ lie.exp(lam[..., None] * d0) @ lie.exp(sig)
     return G, Y, _WEIGHT[None, :] * beam.lengths[:, None]
 

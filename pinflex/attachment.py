@@ -37,7 +37,7 @@ variation; forces are world vectors (N); wrenches ``[f; m]`` pair with twists ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -406,6 +406,12 @@ class SurfaceEvaluation:
     dn_x: np.ndarray | None = None
     darea_x: np.ndarray | None = None
 
+    def take(self, index) -> SurfaceEvaluation:
+        """The evaluation restricted to the points ``index`` (an index array or slice)."""
+        return SurfaceEvaluation(
+            **{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[index]) for f in fields(self)}
+        )
+
 
 def _points(att: Attachment, patch, u, v):
     patch = np.asarray(patch)
@@ -515,9 +521,7 @@ def evaluate_surface(
     rho_w = rho_ur * D0inv[:, 0, 1, None] + rho_vr * D0inv[:, 1, 1, None]
     # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L
     xa, xb = x[e], x[e + 1]
-    sig = el.section_coordinate(d0, xa, xb, lam)
-    _, Y = el.section_coordinate_jacobian(d0, xa, xb, lam)  # (n, 6, 12): section body variation
-    d = el.relative_log(d0, xa, xb)
+    d, sig, _, Y = el.section_state(d0, xa, xb, lam)  # Y (n, 6, 12): section body variation
     k = d / L
     Gc = G0 @ lie.exp(sig)
     R, p = Gc[:, :3, :3], Gc[:, :3, 3]
@@ -642,7 +646,16 @@ class PulledBackForce:
 
 
 def pullback_point_forces(
-    att: Attachment, patch, u, v, forces, nodal_coordinates=None, root_pose=None, alpha: float = 0.0
+    att: Attachment,
+    patch,
+    u,
+    v,
+    forces,
+    nodal_coordinates=None,
+    root_pose=None,
+    alpha: float = 0.0,
+    *,
+    evaluation: SurfaceEvaluation | None = None,
 ) -> PulledBackForce:
     """Pull world point forces ``f (n, 3)`` (N) at material points back to ``(V_B, x, alpha)``.
 
@@ -650,8 +663,11 @@ def pullback_point_forces(
     ``Q_x += Y_sigma^T w_S`` on the element's end nodes and ``Q_B = sum Ad(G_S^-1)^T w_S``; the
     morphing channel is ``Q_alpha = sum f . X_,alpha``. The transposes of the rate maps of
     :func:`surface_velocity`, so ``sum f . X_dot = Q_B . V_B + Q_x . x_dot + Q_alpha alpha_dot``.
+    ``evaluation`` is :func:`evaluate_surface` of the same points and state, if already computed.
     """
-    ev = evaluate_surface(att, patch, u, v, nodal_coordinates, root_pose, alpha)
+    if evaluation is None:
+        evaluation = evaluate_surface(att, patch, u, v, nodal_coordinates, root_pose, alpha)
+    ev = evaluation
     f = np.asarray(forces, dtype=float)
     if f.shape != ev.X.shape or not np.all(np.isfinite(f)):
         raise AttachmentError(f"surface {att.name!r}: forces must be finite with shape {ev.X.shape}, got {f.shape}")

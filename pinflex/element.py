@@ -26,6 +26,7 @@ from functools import lru_cache
 from math import factorial
 from typing import Callable
 
+import numba
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
@@ -48,6 +49,7 @@ __all__ = [
     "section_coordinate",
     "section_coordinate_rate",
     "section_coordinate_jacobian",
+    "section_state",
     "section_operators",
     "se3_structure_constants",
     "poly_bracket",
@@ -324,14 +326,14 @@ def element_potential_gradient(d0, qa, qb, K_bar, length) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _section_state(d0, qa, qb, lam):
-    """``(lam[..., None], q_a, d, sigma)`` of eq:sigma_exact with broadcast shapes checked."""
+def _section_inputs(d0, qa, qb, lam):
+    """``(d0, q_a, q_b, lam, leading shape)`` of a batch of sections, checked (finite, chart, broadcast)."""
     d0 = _reference(d0)
     qa = lie.as_twists(qa, "endpoint perturbation q_a")
     qb = lie.as_twists(qb, "endpoint perturbation q_b")
     lam = np.asarray(lam, dtype=float)
     try:
-        np.broadcast_shapes(lam.shape + (6,), d0.shape, qa.shape, qb.shape)
+        lead = np.broadcast_shapes(lam.shape, d0.shape[:-1], qa.shape[:-1], qb.shape[:-1])
     except ValueError:
         raise ValueError(
             f"element coordinate lam {lam.shape} does not broadcast with d0 {d0.shape}, "
@@ -339,6 +341,12 @@ def _section_state(d0, qa, qb, lam):
         ) from None
     if not np.all(np.isfinite(lam)):
         raise ValueError(f"element coordinate lam must be finite, got {lam}")
+    return d0, qa, qb, lam, lead
+
+
+def _section_state(d0, qa, qb, lam):
+    """``(lam[..., None], q_a, d, sigma)`` of eq:sigma_exact with broadcast shapes checked."""
+    d0, qa, qb, lam, _ = _section_inputs(d0, qa, qb, lam)
     lam = lam[..., None]
     d = relative_log(d0, qa, qb)
     sigma = lie.log(lie.exp(-lam * d0) @ lie.exp(qa) @ lie.exp(lam * d))
@@ -361,7 +369,7 @@ def section_coordinate(d0, qa, qb, lam) -> np.ndarray:
     -------
     ndarray, shape (..., 6)
     """
-    return _section_state(d0, qa, qb, lam)[3]
+    return section_state(d0, qa, qb, lam)[1]
 
 
 def section_coordinate_rate(d0, qa, qb, lam) -> np.ndarray:
@@ -400,13 +408,175 @@ def section_coordinate_jacobian(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray
     -------
     (ndarray, ndarray), each shape (..., 6, 12)
     """
-    lam, qa, d, sigma = _section_state(d0, qa, qb, lam)
-    Ja, Jb = _relative_log_jacobians_at(d, qa, lie.as_twists(qb))
-    Jrl = lam[..., None] * lie.dexp(-lam * d)
-    Y_a = lie.Ad(lie.exp(-lam * d)) @ lie.dexp(-qa) + Jrl @ Ja
-    Y_b = Jrl @ Jb
-    Y = np.concatenate(np.broadcast_arrays(Y_a, Y_b), axis=-1)
-    return lie.dexp_inv(-sigma) @ Y, Y
+    _, sigma, sigma_q, Y = section_state(d0, qa, qb, lam)
+    return sigma_q, Y
+
+
+def section_state(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(d, sigma, sigma_,q, Y_sigma)`` of a batch of sections in one compiled pass (eq:d_exact,
+    eq:sigma_exact, eq:sigma_operators): what :func:`relative_log`, :func:`section_coordinate` and
+    :func:`section_coordinate_jacobian` return, with the shared terms evaluated once per section.
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (..., 6)
+    lam : float or ndarray, shape (...)
+
+    Returns
+    -------
+    d, sigma : ndarray, shape (..., 6)
+    sigma_q, Y : ndarray, shape (..., 6, 12)
+
+    Raises
+    ------
+    pinflex.lie.LogBranchError
+        Where ``d`` leaves the principal chart around ``d0`` or a log meets the angle pi.
+    """
+    d0, qa, qb, lam, lead = _section_inputs(d0, qa, qb, lam)
+    flat = [np.ascontiguousarray(np.broadcast_to(a_, lead + (6,)).reshape(-1, 6)) for a_ in (d0, qa, qb)]
+    lam_f = np.ascontiguousarray(np.broadcast_to(lam, lead).reshape(-1))
+    n = lam_f.shape[0]
+    d, sig = np.empty((n, 6)), np.empty((n, 6))
+    sig_q, Y = np.empty((n, 6, 12)), np.empty((n, 6, 12))
+    status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
+    _section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info)
+    if np.any(status):
+        i = int(np.argmax(status != 0))
+        if status[i] == _CHART_JUMP:
+            raise lie.LogBranchError(
+                f"the relative rotation left the principal log chart around d0 (rotation of d - d0 reaches "
+                f"{info[i]:.4f} rad at flat batch index {i}): the endpoint perturbation is too large for this "
+                "reference element"
+            )
+        raise lie.LogBranchError(
+            f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within 1e-10 of pi: "
+            "the principal logarithm is not unique there"
+        )
+    return d.reshape(lead + (6,)), sig.reshape(lead + (6,)), sig_q.reshape(lead + (6, 12)), Y.reshape(lead + (6, 12))
+
+
+_CHART_JUMP = 9
+
+
+@numba.njit(cache=True)
+def _mm(A, B, C):
+    """``C = A @ B`` for small matrices (scalar kernel)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[k, j]
+            C[i, j] = acc
+
+
+@numba.njit(cache=True)
+def _Ad_into(H, out):
+    """``Ad(H) = [[R, p^ R], [0, R]]`` of one pose into ``out (6, 6)``."""
+    p1, p2, p3 = H[0, 3], H[1, 3], H[2, 3]
+    for j in range(3):
+        r1, r2, r3 = H[0, j], H[1, j], H[2, j]
+        for i in range(3):
+            out[i, j] = H[i, j]
+            out[i + 3, j + 3] = H[i, j]
+            out[i + 3, j] = 0.0
+        out[0, j + 3] = -p3 * r2 + p2 * r3
+        out[1, j + 3] = p3 * r1 - p1 * r3
+        out[2, j + 3] = -p2 * r1 + p1 * r2
+
+
+@numba.njit(cache=True)
+def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info):
+    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators, section by section."""
+    S = np.empty((11, 3, 3))
+    E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    M0, M1, M2, M3 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    M4, M5, M6, M7 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    di, sgi, sqi = np.empty(6), np.empty(6), np.empty((6, 12))
+    t = np.empty(6)
+    Yl = np.empty((6, 12))
+    for i in range(lam.shape[0]):
+        li = lam[i]
+        # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
+        for k in range(6):
+            t[k] = -qa[i, k]
+        lie._exp_into(t, E0)
+        for k in range(6):
+            t[k] = d0[i, k]
+        lie._exp_into(t, E1)
+        for k in range(6):
+            t[k] = qb[i, k]
+        lie._exp_into(t, E2)
+        _mm(E0, E1, E3)
+        _mm(E3, E2, E0)
+        code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
+        if code != 0:
+            status[i], info[i] = code, val
+            continue
+        j1, j2, j3 = di[3] - d0[i, 3], di[4] - d0[i, 4], di[5] - d0[i, 5]
+        jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
+        if jump > np.pi:
+            status[i], info[i] = _CHART_JUMP, jump
+            continue
+        # sigma = Log(Exp(-lam d0) Exp(q_a) Exp(lam d))
+        for k in range(6):
+            t[k] = -li * d0[i, k]
+        lie._exp_into(t, E0)
+        for k in range(6):
+            t[k] = qa[i, k]
+        lie._exp_into(t, E1)
+        for k in range(6):
+            t[k] = li * di[k]
+        lie._exp_into(t, E2)
+        _mm(E0, E1, E3)
+        _mm(E3, E2, E0)
+        code, val = lie._log_into(E0, sgi, False, 0.0, 1e-10)
+        if code != 0:
+            status[i], info[i] = code, val
+            continue
+        # M0 = dexp_inv(-d), M1 = Ad(Exp(-d)), M2 = dexp(-q_a), M3 = dexp(-q_b), M4 = lam dexp(-lam d),
+        # M5 = Ad(Exp(-lam d)), M6 = dexp_inv(-sigma)
+        for k in range(6):
+            t[k] = -di[k]
+        lie._dexp_into(t, M0, True, S)
+        lie._exp_into(t, E0)
+        _Ad_into(E0, M1)
+        for k in range(6):
+            t[k] = -qa[i, k]
+        lie._dexp_into(t, M2, False, S)
+        for k in range(6):
+            t[k] = -qb[i, k]
+        lie._dexp_into(t, M3, False, S)
+        for k in range(6):
+            t[k] = -li * di[k]
+        lie._dexp_into(t, M4, False, S)
+        lie._exp_into(t, E0)
+        _Ad_into(E0, M5)
+        for k in range(6):
+            t[k] = -sgi[k]
+        lie._dexp_into(t, M6, True, S)
+        for a in range(6):
+            for b in range(6):
+                M4[a, b] *= li
+        # J_a = -M0 M1 M2 (into M7), J_b = M0 M3 (into M1)
+        _mm(M0, M1, M7)
+        _mm(M7, M2, M1)  # M1 <- M0 M1 M2 (= -J_a)
+        _mm(M0, M3, M7)  # M7 <- J_b
+        # Y_a = M5 M2 - M4 (M0 M1 M2), Y_b = M4 J_b
+        _mm(M5, M2, M0)
+        _mm(M4, M1, M3)
+        _mm(M4, M7, M2)
+        for a in range(6):
+            for b in range(6):
+                Yl[a, b] = M0[a, b] - M3[a, b]
+                Yl[a, b + 6] = M2[a, b]
+        for a in range(6):
+            for b in range(12):
+                Y[i, a, b] = Yl[a, b]
+        _mm(M6, Yl, sqi)
+        for a in range(6):
+            d[i, a], sig[i, a] = di[a], sgi[a]
+            for b in range(12):
+                sig_q[i, a, b] = sqi[a, b]
 
 
 def section_operators(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

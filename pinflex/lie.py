@@ -83,13 +83,6 @@ class NotRigidTransformError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
-def _series(theta2: np.ndarray, coeffs: list[float]) -> np.ndarray:
-    out = np.zeros_like(theta2)
-    for c in reversed(coeffs):
-        out = out * theta2 + c
-    return out
-
-
 _A_SER = [(-1) ** k / factorial(2 * k + 1) for k in range(_NTERMS)]  # sin t / t
 _B_SER = [(-1) ** k / factorial(2 * k + 2) for k in range(_NTERMS)]  # (1 - cos t) / t^2
 _C_SER = [(-1) ** k / factorial(2 * k + 3) for k in range(_NTERMS)]  # (t - sin t) / t^3
@@ -97,61 +90,6 @@ _Q2_SER = [(-1) ** k / factorial(2 * k + 4) for k in range(_NTERMS)]  # (t^2 + 2
 _Q3_SER = [(-1) ** k * (k + 1) / factorial(2 * k + 5) for k in range(_NTERMS)]
 # D(t) = (1 - (t/2) cot(t/2)) / t^2 = sum_{n>=1} (-1)^(n+1) B_2n t^(2n-2) / (2n)!
 _D_SER = [(-1) ** (n + 1) * _BERNOULLI[2 * n] / factorial(2 * n) for n in range(1, _NTERMS + 1)]
-
-
-def _coefficient(
-    theta: np.ndarray, series: list[float], closed: Callable[[np.ndarray], np.ndarray], threshold: float
-) -> np.ndarray:
-    """Evaluate one coefficient function: Taylor series below ``threshold``, closed form above."""
-    theta = np.asarray(theta, dtype=float)
-    small = theta < threshold
-    if np.all(small):
-        return _series(theta * theta, series)
-    out = np.empty_like(theta)
-    big = ~small
-    out[big] = closed(theta[big])
-    if np.any(small):
-        ts = theta[small]
-        out[small] = _series(ts * ts, series)
-    return out
-
-
-def _closed_B(t):
-    return 2.0 * np.sin(0.5 * t) ** 2 / (t * t)
-
-
-def _closed_C(t):
-    return (t - np.sin(t)) / t**3
-
-
-def _closed_Q2(t):
-    return (t * t + 2.0 * np.cos(t) - 2.0) / (2.0 * t**4)
-
-
-def _closed_Q3(t):
-    return (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t**5)
-
-
-def _closed_D(t):
-    h = 0.5 * t
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (1.0 - h * np.cos(h) / np.sin(h)) / (t * t)
-
-
-# (series, closed form, threshold): the closed form free of cancellation (B) switches at 1e-3 rad
-# with a 4-term series (error < t^8/9! ~ 3e-30); the others switch at _SERIES_THRESHOLD.
-_FUNCS = {
-    "B": (_B_SER[:4], _closed_B, 1e-3),  # (1 - cos t) / t^2
-    "C": (_C_SER, _closed_C, _SERIES_THRESHOLD),  # (t - sin t) / t^3
-    "Q2": (_Q2_SER, _closed_Q2, _SERIES_THRESHOLD),
-    "Q3": (_Q3_SER, _closed_Q3, _SERIES_THRESHOLD),
-    "D": (_D_SER, _closed_D, _SERIES_THRESHOLD),  # (1 - (t/2) cot(t/2)) / t^2
-}
-
-
-def _coefficients(theta: np.ndarray, names: str) -> list[np.ndarray]:
-    """Coefficient functions of the rotation angle, in the order of ``names`` (e.g. ``"A B C"``)."""
-    return [_coefficient(theta, *_FUNCS[n]) for n in names.split()]
 
 
 def as_twists(x, name: str = "twist") -> np.ndarray:
@@ -249,32 +187,38 @@ def _abc_scalar(t2):
 
 
 @numba.njit(cache=True)
+def _exp_into(x, out):
+    """``Exp`` of one twist ``x (6,)`` into ``out (4, 4)`` (scalar kernel)."""
+    v1, v2, v3, w1, w2, w3 = x[0], x[1], x[2], x[3], x[4], x[5]
+    t2 = w1 * w1 + w2 * w2 + w3 * w3
+    A, B, C = _abc_scalar(t2)
+    diag = 1.0 - B * t2
+    out[0, 0] = diag + B * w1 * w1
+    out[1, 1] = diag + B * w2 * w2
+    out[2, 2] = diag + B * w3 * w3
+    b12, b13, b23 = B * w1 * w2, B * w1 * w3, B * w2 * w3
+    out[0, 1] = b12 - A * w3
+    out[1, 0] = b12 + A * w3
+    out[0, 2] = b13 + A * w2
+    out[2, 0] = b13 - A * w2
+    out[1, 2] = b23 - A * w1
+    out[2, 1] = b23 + A * w1
+    c1 = w2 * v3 - w3 * v2
+    c2 = w3 * v1 - w1 * v3
+    c3 = w1 * v2 - w2 * v1
+    out[0, 3] = v1 + B * c1 + C * (w2 * c3 - w3 * c2)
+    out[1, 3] = v2 + B * c2 + C * (w3 * c1 - w1 * c3)
+    out[2, 3] = v3 + B * c3 + C * (w1 * c2 - w2 * c1)
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
+@numba.njit(cache=True)
 def _exp_kernel(x, out):
     for i in range(x.shape[0]):
-        v1, v2, v3, w1, w2, w3 = x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5]
-        t2 = w1 * w1 + w2 * w2 + w3 * w3
-        A, B, C = _abc_scalar(t2)
-        diag = 1.0 - B * t2
-        out[i, 0, 0] = diag + B * w1 * w1
-        out[i, 1, 1] = diag + B * w2 * w2
-        out[i, 2, 2] = diag + B * w3 * w3
-        b12, b13, b23 = B * w1 * w2, B * w1 * w3, B * w2 * w3
-        out[i, 0, 1] = b12 - A * w3
-        out[i, 1, 0] = b12 + A * w3
-        out[i, 0, 2] = b13 + A * w2
-        out[i, 2, 0] = b13 - A * w2
-        out[i, 1, 2] = b23 - A * w1
-        out[i, 2, 1] = b23 + A * w1
-        c1 = w2 * v3 - w3 * v2
-        c2 = w3 * v1 - w1 * v3
-        c3 = w1 * v2 - w2 * v1
-        out[i, 0, 3] = v1 + B * c1 + C * (w2 * c3 - w3 * c2)
-        out[i, 1, 3] = v2 + B * c2 + C * (w3 * c1 - w1 * c3)
-        out[i, 2, 3] = v3 + B * c3 + C * (w1 * c2 - w2 * c1)
-        out[i, 3, 0] = 0.0
-        out[i, 3, 1] = 0.0
-        out[i, 3, 2] = 0.0
-        out[i, 3, 3] = 1.0
+        _exp_into(x[i], out[i])
 
 
 def exp(x: np.ndarray) -> np.ndarray:
@@ -305,77 +249,78 @@ _LOG_OK, _LOG_NONFINITE, _LOG_NOT_RIGID, _LOG_AT_PI = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
+def _log_into(H, out, check, tol, branch_tol):
+    """``Log`` of one pose ``H (4, 4)`` into ``out (6,)``; returns ``(status, info)`` (scalar kernel)."""
+    R00, R01, R02 = H[0, 0], H[0, 1], H[0, 2]
+    R10, R11, R12 = H[1, 0], H[1, 1], H[1, 2]
+    R20, R21, R22 = H[2, 0], H[2, 1], H[2, 2]
+    p1, p2, p3 = H[0, 3], H[1, 3], H[2, 3]
+    if check:
+        acc = 0.0
+        for a in range(4):
+            for b in range(4):
+                acc += H[a, b]
+        if not np.isfinite(acc):
+            return _LOG_NONFINITE, 0.0
+        g00 = R00 * R00 + R10 * R10 + R20 * R20 - 1.0
+        g11 = R01 * R01 + R11 * R11 + R21 * R21 - 1.0
+        g22 = R02 * R02 + R12 * R12 + R22 * R22 - 1.0
+        g01 = R00 * R01 + R10 * R11 + R20 * R21
+        g02 = R00 * R02 + R10 * R12 + R20 * R22
+        g12 = R01 * R02 + R11 * R12 + R21 * R22
+        ortho = max(abs(g00), abs(g11), abs(g22), abs(g01), abs(g02), abs(g12))
+        row = max(abs(H[3, 0]), abs(H[3, 1]), abs(H[3, 2]), abs(H[3, 3] - 1.0))
+        det = R00 * (R11 * R22 - R12 * R21) - R01 * (R10 * R22 - R12 * R20) + R02 * (R10 * R21 - R11 * R20)
+        if ortho > tol or row > tol or det < 0.0:
+            return _LOG_NOT_RIGID, max(ortho, row)
+    c = 0.5 * (R00 + R11 + R22 - 1.0)
+    c = min(1.0, max(-1.0, c))
+    s1, s2, s3 = 0.5 * (R21 - R12), 0.5 * (R02 - R20), 0.5 * (R10 - R01)
+    s = np.sqrt(s1 * s1 + s2 * s2 + s3 * s3)
+    theta = np.arctan2(s, c)
+    if np.pi - theta <= branch_tol:
+        return _LOG_AT_PI, theta
+    if c > -0.9:
+        t2 = theta * theta
+        A = _horner(t2, _A_ARR) if theta < _SERIES_THRESHOLD else np.sin(theta) / theta
+        w1, w2, w3 = s1 / A, s2 / A, s3 / A
+    else:  # near pi: axis from the symmetric part (1 - c) a a^T
+        S00, S11, S22 = R00 - c, R11 - c, R22 - c
+        S01, S02, S12 = 0.5 * (R01 + R10), 0.5 * (R02 + R20), 0.5 * (R12 + R21)
+        if S00 >= S11 and S00 >= S22:
+            n = np.sqrt(S00 * (1.0 - c))
+            a1, a2, a3 = S00 / n, S01 / n, S02 / n
+        elif S11 >= S22:
+            n = np.sqrt(S11 * (1.0 - c))
+            a1, a2, a3 = S01 / n, S11 / n, S12 / n
+        else:
+            n = np.sqrt(S22 * (1.0 - c))
+            a1, a2, a3 = S02 / n, S12 / n, S22 / n
+        if a1 * s1 + a2 * s2 + a3 * s3 < 0.0:
+            a1, a2, a3 = -a1, -a2, -a3
+        w1, w2, w3 = theta * a1, theta * a2, theta * a3
+    t2 = theta * theta
+    if theta < _SERIES_THRESHOLD:
+        D = _horner(t2, _D_ARR)
+    else:
+        h = 0.5 * theta
+        D = (1.0 - h * np.cos(h) / np.sin(h)) / t2
+    c1 = w2 * p3 - w3 * p2
+    c2 = w3 * p1 - w1 * p3
+    c3 = w1 * p2 - w2 * p1
+    out[0] = p1 - 0.5 * c1 + D * (w2 * c3 - w3 * c2)
+    out[1] = p2 - 0.5 * c2 + D * (w3 * c1 - w1 * c3)
+    out[2] = p3 - 0.5 * c3 + D * (w1 * c2 - w2 * c1)
+    out[3] = w1
+    out[4] = w2
+    out[5] = w3
+    return _LOG_OK, 0.0
+
+
+@numba.njit(cache=True)
 def _log_kernel(H, out, check, tol, branch_tol, status, info):
     for i in range(H.shape[0]):
-        R00, R01, R02 = H[i, 0, 0], H[i, 0, 1], H[i, 0, 2]
-        R10, R11, R12 = H[i, 1, 0], H[i, 1, 1], H[i, 1, 2]
-        R20, R21, R22 = H[i, 2, 0], H[i, 2, 1], H[i, 2, 2]
-        p1, p2, p3 = H[i, 0, 3], H[i, 1, 3], H[i, 2, 3]
-        if check:
-            acc = 0.0
-            for a in range(4):
-                for b in range(4):
-                    acc += H[i, a, b]
-            if not np.isfinite(acc):
-                status[i] = _LOG_NONFINITE
-                continue
-            g00 = R00 * R00 + R10 * R10 + R20 * R20 - 1.0
-            g11 = R01 * R01 + R11 * R11 + R21 * R21 - 1.0
-            g22 = R02 * R02 + R12 * R12 + R22 * R22 - 1.0
-            g01 = R00 * R01 + R10 * R11 + R20 * R21
-            g02 = R00 * R02 + R10 * R12 + R20 * R22
-            g12 = R01 * R02 + R11 * R12 + R21 * R22
-            ortho = max(abs(g00), abs(g11), abs(g22), abs(g01), abs(g02), abs(g12))
-            row = max(abs(H[i, 3, 0]), abs(H[i, 3, 1]), abs(H[i, 3, 2]), abs(H[i, 3, 3] - 1.0))
-            det = R00 * (R11 * R22 - R12 * R21) - R01 * (R10 * R22 - R12 * R20) + R02 * (R10 * R21 - R11 * R20)
-            if ortho > tol or row > tol or det < 0.0:
-                status[i] = _LOG_NOT_RIGID
-                info[i] = max(ortho, row)
-                continue
-        c = 0.5 * (R00 + R11 + R22 - 1.0)
-        c = min(1.0, max(-1.0, c))
-        s1, s2, s3 = 0.5 * (R21 - R12), 0.5 * (R02 - R20), 0.5 * (R10 - R01)
-        s = np.sqrt(s1 * s1 + s2 * s2 + s3 * s3)
-        theta = np.arctan2(s, c)
-        if np.pi - theta <= branch_tol:
-            status[i] = _LOG_AT_PI
-            info[i] = theta
-            continue
-        if c > -0.9:
-            t2 = theta * theta
-            A = _horner(t2, _A_ARR) if theta < _SERIES_THRESHOLD else np.sin(theta) / theta
-            w1, w2, w3 = s1 / A, s2 / A, s3 / A
-        else:  # near pi: axis from the symmetric part (1 - c) a a^T
-            S00, S11, S22 = R00 - c, R11 - c, R22 - c
-            S01, S02, S12 = 0.5 * (R01 + R10), 0.5 * (R02 + R20), 0.5 * (R12 + R21)
-            if S00 >= S11 and S00 >= S22:
-                n = np.sqrt(S00 * (1.0 - c))
-                a1, a2, a3 = S00 / n, S01 / n, S02 / n
-            elif S11 >= S22:
-                n = np.sqrt(S11 * (1.0 - c))
-                a1, a2, a3 = S01 / n, S11 / n, S12 / n
-            else:
-                n = np.sqrt(S22 * (1.0 - c))
-                a1, a2, a3 = S02 / n, S12 / n, S22 / n
-            if a1 * s1 + a2 * s2 + a3 * s3 < 0.0:
-                a1, a2, a3 = -a1, -a2, -a3
-            w1, w2, w3 = theta * a1, theta * a2, theta * a3
-        t2 = theta * theta
-        if theta < _SERIES_THRESHOLD:
-            D = _horner(t2, _D_ARR)
-        else:
-            h = 0.5 * theta
-            D = (1.0 - h * np.cos(h) / np.sin(h)) / t2
-        c1 = w2 * p3 - w3 * p2
-        c2 = w3 * p1 - w1 * p3
-        c3 = w1 * p2 - w2 * p1
-        out[i, 0] = p1 - 0.5 * c1 + D * (w2 * c3 - w3 * c2)
-        out[i, 1] = p2 - 0.5 * c2 + D * (w3 * c1 - w1 * c3)
-        out[i, 2] = p3 - 0.5 * c3 + D * (w1 * c2 - w2 * c1)
-        out[i, 3] = w1
-        out[i, 4] = w2
-        out[i, 5] = w3
-        status[i] = _LOG_OK
+        status[i], info[i] = _log_into(H[i], out[i], check, tol, branch_tol)
 
 
 def log(H: np.ndarray, *, check: bool = True, branch_tol: float = 1e-10, tol: float = 1e-8) -> np.ndarray:
@@ -441,6 +386,100 @@ def act_point(H: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Apply poses ``(..., 4, 4)`` to points ``(..., 3)`` (m): ``R p + t``."""
     H = _poses(H)
     return np.einsum("...ij,...j->...i", H[..., :3, :3], p) + H[..., :3, 3]
+
+
+_Q2_ARR = np.array(_Q2_SER)
+_Q3_ARR = np.array(_Q3_SER)
+_B4_ARR = np.array(_B_SER[:4])
+
+
+@numba.njit(cache=True)
+def _jacobian_coefficients(t2):
+    """B, C, Q2, Q3, D of one angle (scalar kernel): series below their thresholds, closed forms above."""
+    t = np.sqrt(t2)
+    if t < 1e-3:
+        B = _horner(t2, _B4_ARR)
+    else:
+        sh = np.sin(0.5 * t)
+        B = 2.0 * sh * sh / t2
+    if t < _SERIES_THRESHOLD:
+        return B, _horner(t2, _C_ARR), _horner(t2, _Q2_ARR), _horner(t2, _Q3_ARR), _horner(t2, _D_ARR)
+    st, ct = np.sin(t), np.cos(t)
+    h = 0.5 * t
+    return (
+        B,
+        (t - st) / (t2 * t),
+        (t2 + 2.0 * ct - 2.0) / (2.0 * t2 * t2),
+        (2.0 * t - 3.0 * st + t * ct) / (2.0 * t2 * t2 * t),
+        (1.0 - h * np.cos(h) / np.sin(h)) / t2,
+    )
+
+
+@numba.njit(cache=True)
+def _mm3(A, B, C):
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@numba.njit(cache=True)
+def _dexp_into(x, out, inverse, S):
+    """``dexp_x`` (``inverse``: its inverse) of one twist ``x (6,)`` into ``out (6, 6)``; ``S (11, 3, 3)`` is scratch."""
+    W, V, W2, WV, VW, WVW, T1, T2, T3, J, Q = S[0], S[1], S[2], S[3], S[4], S[5], S[6], S[7], S[8], S[9], S[10]
+    v1, v2, v3, w1, w2, w3 = x[0], x[1], x[2], x[3], x[4], x[5]
+    W[0, 0], W[0, 1], W[0, 2] = 0.0, -w3, w2
+    W[1, 0], W[1, 1], W[1, 2] = w3, 0.0, -w1
+    W[2, 0], W[2, 1], W[2, 2] = -w2, w1, 0.0
+    V[0, 0], V[0, 1], V[0, 2] = 0.0, -v3, v2
+    V[1, 0], V[1, 1], V[1, 2] = v3, 0.0, -v1
+    V[2, 0], V[2, 1], V[2, 2] = -v2, v1, 0.0
+    B, C, Q2, Q3, D = _jacobian_coefficients(w1 * w1 + w2 * w2 + w3 * w3)
+    _mm3(W, W, W2)
+    _mm3(W, V, WV)
+    _mm3(V, W, VW)
+    _mm3(WV, W, WVW)
+    _mm3(W2, V, T1)  # W^2 V
+    _mm3(VW, W, T2)  # V W^2
+    _mm3(WVW, W, T3)  # W V W^2
+    for a in range(3):
+        for b in range(3):
+            Q[a, b] = (
+                0.5 * V[a, b]
+                + C * (WV[a, b] + VW[a, b] + WVW[a, b])
+                + Q2 * (T1[a, b] + T2[a, b] - 3.0 * WVW[a, b])
+                + Q3 * (T3[a, b] + W[a, 0] * WVW[0, b] + W[a, 1] * WVW[1, b] + W[a, 2] * WVW[2, b])
+            )
+            if inverse:
+                J[a, b] = (1.0 if a == b else 0.0) - 0.5 * W[a, b] + D * W2[a, b]
+            else:
+                J[a, b] = (1.0 if a == b else 0.0) + B * W[a, b] + C * W2[a, b]
+    if inverse:  # off-diagonal block -J^-1 Q J^-1
+        _mm3(J, Q, T1)
+        _mm3(T1, J, Q)
+        for a in range(3):
+            for b in range(3):
+                Q[a, b] = -Q[a, b]
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = J[a, b]
+            out[a + 3, b + 3] = J[a, b]
+            out[a, b + 3] = Q[a, b]
+            out[a + 3, b] = 0.0
+
+
+@numba.njit(cache=True)
+def _dexp_kernel(x, out, inverse):
+    S = np.empty((11, 3, 3))
+    for i in range(x.shape[0]):
+        _dexp_into(x[i], out[i], inverse, S)
+
+
+def _dexp_batched(x, inverse):
+    lead = x.shape[:-1]
+    xf = np.ascontiguousarray(x.reshape(-1, 6))
+    out = np.empty((xf.shape[0], 6, 6))
+    _dexp_kernel(xf, out, inverse)
+    return out.reshape(lead + (6, 6))
 
 
 # --------------------------------------------------------------------------------------------
@@ -526,32 +565,7 @@ def dexp(x: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., 6, 6)
     """
-    x = as_twists(x)
-    v, w = x[..., :3], x[..., 3:]
-    theta = np.linalg.norm(w, axis=-1)
-    B, C, Q2, Q3 = _coefficients(theta, "B C Q2 Q3")
-    W, Vh = skew(w), skew(v)
-    W2 = W @ W
-    J = np.eye(3) + B[..., None, None] * W + C[..., None, None] * W2
-    Q = _q_block(Vh, W, W2, C, Q2, Q3)
-    out = np.zeros(x.shape[:-1] + (6, 6))
-    out[..., :3, :3] = J
-    out[..., 3:, 3:] = J
-    out[..., :3, 3:] = Q
-    return out
-
-
-def _q_block(Vh, W, W2, C, Q2, Q3):
-    """Coupling block of the SE(3) left Jacobian (v-first ordering)."""
-    WV = W @ Vh
-    VW = Vh @ W
-    WVW = WV @ W
-    return (
-        0.5 * Vh
-        + C[..., None, None] * (WV + VW + WVW)
-        + Q2[..., None, None] * (W2 @ Vh + VW @ W - 3.0 * WVW)
-        + Q3[..., None, None] * (WVW @ W + W @ WVW)
-    )
+    return _dexp_batched(as_twists(x), False)
 
 
 def dexp_inv(x: np.ndarray) -> np.ndarray:
@@ -574,27 +588,19 @@ def dexp_inv(x: np.ndarray) -> np.ndarray:
         Where the rotation angle is a nonzero multiple of 2 pi (``dexp`` is singular there).
     """
     x = as_twists(x)
-    v, w = x[..., :3], x[..., 3:]
-    theta = np.linalg.norm(w, axis=-1)
-    k = np.round(theta / (2 * np.pi))
-    singular = (k > 0) & (np.abs(theta - 2 * np.pi * k) < 1e-8)
-    if np.any(singular):
-        i = int(np.flatnonzero(singular)[0])
-        idx = tuple(int(k) for k in np.unravel_index(i, singular.shape))
-        raise ValueError(
-            f"dexp is singular at rotation angle {float(theta.reshape(-1)[i]):.10f} rad "
-            f"(batch index {idx}, a nonzero multiple of 2 pi)"
-        )
-    C, Q2, Q3, D = _coefficients(theta, "C Q2 Q3 D")
-    W, Vh = skew(w), skew(v)
-    W2 = W @ W
-    Jinv = np.eye(3) - 0.5 * W + D[..., None, None] * W2
-    Q = _q_block(Vh, W, W2, C, Q2, Q3)
-    out = np.zeros(x.shape[:-1] + (6, 6))
-    out[..., :3, :3] = Jinv
-    out[..., 3:, 3:] = Jinv
-    out[..., :3, 3:] = -Jinv @ Q @ Jinv
-    return out
+    w2 = np.einsum("...i,...i->...", x[..., 3:], x[..., 3:])
+    if w2.size and float(w2.max()) > (2 * np.pi - 1e-8) ** 2:  # only then can an angle sit at 2 pi k
+        theta = np.sqrt(w2)
+        k = np.round(theta / (2 * np.pi))
+        singular = (k > 0) & (np.abs(theta - 2 * np.pi * k) < 1e-8)
+        if np.any(singular):
+            i = int(np.flatnonzero(singular)[0])
+            idx = tuple(int(k) for k in np.unravel_index(i, singular.shape))
+            raise ValueError(
+                f"dexp is singular at rotation angle {float(theta.reshape(-1)[i]):.10f} rad "
+                f"(batch index {idx}, a nonzero multiple of 2 pi)"
+            )
+    return _dexp_batched(x, True)
 
 
 # --------------------------------------------------------------------------------------------

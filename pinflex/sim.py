@@ -21,13 +21,18 @@ attachment, gravity (:func:`pinflex.assembly.gravity_forces`) and the spring-dam
 ``-k (theta - rest) - c theta_dot``; the same rows at the prescribed joints are the actuator
 torques. Time: Newmark's average-acceleration rule (second order, no numerical damping); the tree's
 configuration advances on its group, ``q_{n+1} = q_n (+) (dt v_n + dt^2/4 (a_n + a_{n+1}))``
-(``pin.integrate``), so a free-flying root keeps a unit quaternion. Modified Newton iterations on
-the accelerations with ``M + dt c/2 + dt^2/4 K`` factored once a step. Coupling: conventional
-serial strong (block Gauss-Seidel): each step advances the UVLM to ``t_{n+1}`` on a guess of the
-structure's state (first the predictor with the last accelerations), solves the structure with
-those loads, and repeats with Aitken relaxation until the structure no longer moves; the step is
-then implicit in the coupling (second order), which keeps it stable where the air's apparent mass
-is a sizeable part of a light structure's (a loosely coupled step diverges there).
+(``pin.integrate``), so a free-flying root keeps a unit quaternion. Coupling: monolithic in the
+step (strong, implicit): the unknown accelerations solve the structure's equations with the loads
+of the UVLM advanced to ``t_{n+1}`` on the same iterate, so every evaluation of the residual is one
+UVLM step (restarted from the wake at ``t_n``, with the circulation history that keeps its
+``dGamma/dt`` second order) and one evaluation of the structure. The iteration is quasi-Newton: the
+first step starts from the structure's tangent ``T^T M T + dt c/2 + dt^2/4 K``; Broyden's rank-one
+updates fold the aerodynamic stiffness, damping and apparent mass into it, and the corrected
+Jacobian is carried to the next step, so a step typically converges in two or three evaluations.
+Where an iterate does not halve the residual, the step returns to its best iterate with the
+structure's own tangent, then with the exact Jacobian by forward differences. The step is second
+order and implicit in the coupling, which keeps it stable where the air's apparent mass is a
+sizeable part of a light structure's (a loosely coupled step diverges there).
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);
@@ -44,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import block_diag, lu_factor, lu_solve
+from scipy.linalg import block_diag
 
 from . import assembly as asm
 from . import beam as bm
@@ -53,6 +58,7 @@ from . import reduction as rd
 from .aero import lattice as la
 from .aero import uvlm as uv
 
+_EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
 __all__ = [
     "SimulationOptions",
     "SimulationResult",
@@ -86,12 +92,11 @@ class SimulationOptions:
     wake_rows : int or None
         Wake truncation (rows); default 20 chords of wake.
     tolerance : float
-        Newton tolerance relative to the force level.
+        The step's equations hold to this fraction of their largest force term (inertial, elastic,
+        aerodynamic, gravity, joint); with aerodynamics the loads are those of the same iterate, so the
+        coupling converges to the same tolerance.
     max_iterations : int
-    coupling_tolerance, max_coupling_iterations, relaxation
-        Strong coupling: the structure-aerodynamics iteration of a step stops when the update of the
-        configuration is below this fraction of the step's motion; Aitken relaxation starting from
-        ``relaxation``.
+        Residual evaluations per step (each one UVLM step with aerodynamics on).
     initial_coordinates : dict of component name -> ndarray
         Initial elastic coordinates (e.g. a deflected state to release): nodal ``(N - 1, 6)`` for a
         full-order component, the route's ``(m,)`` retained coordinates otherwise.
@@ -105,9 +110,6 @@ class SimulationOptions:
     wake_rows: int | None = None
     tolerance: float = 1e-7
     max_iterations: int = 30
-    coupling_tolerance: float = 1e-6
-    max_coupling_iterations: int = 30
-    relaxation: float = 0.5
     initial_coordinates: dict = field(default_factory=dict)
 
 
@@ -505,6 +507,7 @@ def simulate(
     # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
     round_off = 100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0])
     coupling_counts = []
+    jac, refresh, gam_hist = None, False, []  # the step Jacobian carried across steps; circulation history
 
     def record(t, qv, vv, nod, tau, U):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
@@ -555,9 +558,9 @@ def simulate(
         record(0.0, q, v, nod, tau_prev, parts["U"])
         s_prev = surface_states(nod) if lat is not None else None
         A = np.concatenate([a[free_v], ra])
+        A_hist = [A]
         for n in range(n_steps):
             t1 = (n + 1) * o.dt
-            lu = None
 
             def advance(Av, q=q, v=v, a=a, r=r, rd_=rd_, ra=ra, t1=t1):
                 a1 = a.copy()
@@ -571,95 +574,118 @@ def simulate(
                 rd1 = rd_ + 0.5 * o.dt * (ra + ra1)
                 return q1, v1, a1, r1, rd1, ra1
 
-            def evaluate(Qz, Av):
+            def evaluate(Av):
+                """State, extended state, reduced residual and its parts at the step's accelerations ``Av``;
+                with aerodynamics, the UVLM advanced to ``t1`` on that state supplies the loads."""
                 st = advance(Av)
                 nod1 = nodal(st[0], st[1], st[3], st[4])
+                ur = None
+                if lat is None:
+                    Qz = np.zeros(nv_e + nx)
+                else:
+                    s1 = surface_states(nod1)
+                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
+                                          uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
+                    Qz = aero_forces(nod1[3], ur.loads[-1])
                 F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz)
-                return st, nod1, F, parts
+                return st, nod1, F, parts, ur
 
-            def structure(Qz, Av):
-                """Newmark average-acceleration step under the aerodynamic loads ``Qz``.
+            def structural_jacobian(nod1, parts):
+                """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent)."""
+                T = nod1[5]
+                K = np.diag(np.concatenate([k_v, np.zeros(nr)]))
+                for k, ec in enumerate(comps):
+                    Yk = nod1[2][k]
+                    K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
+                        Yk.T @ _elastic_stiffness(ec, nod1[0][k]) @ Yk
+                    )
+                C = np.diag(np.concatenate([c_v, np.zeros(nr)]))
+                Jm = T.T @ parts["M"] @ T + 0.5 * o.dt * C + 0.25 * o.dt**2 * K
+                return Jm[np.ix_(unknown, unknown)]
 
-                Modified Newton with ``T^T M T + dt c/2 + dt^2/4 K`` of the step's first iterate; where
-                it stops contracting (the configuration dependence of the inertia dominates, e.g. a
-                heavy chain on a light port), the exact Jacobian by forward differences takes over.
+            def exact_jacobian(Av, resid):
+                """The step residual's Jacobian by forward differences (one evaluation per unknown)."""
+                h = 1e-7 * max(1.0, float(np.abs(Av).max()))
+                Jx = np.empty((len(unknown), len(unknown)))
+                for i in range(len(unknown)):
+                    e = Av.copy()
+                    e[i] += h
+                    Jx[:, i] = (evaluate(e)[2][unknown] - resid) / h
+                return Jx
+
+            def solve_step(Av):
+                """Quasi-Newton on the step's accelerations, monolithic in the coupling (see the module notes).
+
+                Starts from the carried Jacobian (exact by forward differences for up to
+                ``_EXACT_UNKNOWNS`` unknowns, the structure's tangent above), refreshed at the first
+                step and after a step that needed more than three evaluations; Broyden's rank-one
+                updates correct it within the step. Where an iterate does not halve the residual,
+                the step returns to its best iterate with the structure's own tangent, then with the
+                exact Jacobian (a heavy chain on a light port makes the inertia's configuration
+                dependence dominant). Returns ``(A, state, extended state, F, parts, UVLM result,
+                evaluations, failure)``.
                 """
-                nonlocal lu
-                exact, best = False, None
+                nonlocal jac, refresh
+                best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
+                J = None
                 for _ in range(o.max_iterations):
-                    st, nod1, F, parts = evaluate(Qz, Av)
+                    st, nod1, F, parts, ur = evaluate(Av)
+                    count, its = count + 1, its + 1
                     resid = F[unknown]
                     if not len(unknown):
-                        return Av, st, nod1, F, parts, None
+                        return Av, st, nod1, F, parts, ur, count, None
                     scale = max(np.abs(p_[unknown]).max() for p_ in (parts["inertia"], parts["elastic"],
                                                                       parts["Qr"], parts["Gr"]))  # fmt: skip
                     scale = max(scale, np.abs(parts["S"]).max(initial=0.0), 1e-12)
                     floor = round_off * max(1.0, float(np.abs(nod1[5]).max()))
                     size = np.abs(resid).max()
                     if size <= max(o.tolerance * scale, floor):
-                        return Av, st, nod1, F, parts, None
-                    if best is not None and size > 0.5 * best[0] and not exact:
-                        # not contracting: back to the best iterate with the exact Jacobian
-                        size, Av, resid = best
-                        h = 1e-7 * max(1.0, float(np.abs(Av).max()))
-                        Jm = np.empty((len(unknown), len(unknown)))
-                        for i in range(len(unknown)):
-                            e = Av.copy()
-                            e[i] += h
-                            Jm[:, i] = (evaluate(Qz, e)[2][unknown] - resid) / h
-                        lu, exact = lu_factor(Jm), True
-                    if lu is None:
-                        T = nod1[5]
-                        K = np.diag(np.concatenate([k_v, np.zeros(nr)]))
-                        for k, ec in enumerate(comps):
-                            Yk = nod1[2][k]
-                            K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
-                                Yk.T @ _elastic_stiffness(ec, nod1[0][k]) @ Yk
-                            )
-                        C = np.diag(np.concatenate([c_v, np.zeros(nr)]))
-                        Jm = T.T @ parts["M"] @ T + 0.5 * o.dt * C + 0.25 * o.dt**2 * K
-                        lu = lu_factor(Jm[np.ix_(unknown, unknown)])
+                        refresh = its > 3
+                        return Av, st, nod1, F, parts, ur, count, None
+                    if J is None:
+                        if jac is None or refresh:
+                            if len(unknown) <= _EXACT_UNKNOWNS:
+                                jac, exact = exact_jacobian(Av, resid), True
+                                count += len(unknown)
+                            else:
+                                jac, refreshed = structural_jacobian(nod1, parts), True
+                            refresh = False
+                        J = jac.copy()
+                    elif best is not None and size > 0.5 * best[0]:
+                        size, Av, resid, nod1, parts = best
+                        if not refreshed:
+                            J, refreshed = structural_jacobian(nod1, parts), True
+                        elif not exact:
+                            J, exact = exact_jacobian(Av, resid), True
+                            count += len(unknown)
+                        else:
+                            break
+                        jac = J.copy()
+                    else:  # Broyden's rank-one correction from the last step taken
+                        dA, dr = Av - prev[0], resid - prev[1]
+                        J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)
                     if best is None or size < best[0]:
-                        best = (size, Av, resid)
-                    Av = Av - lu_solve(lu, resid)
+                        best = (size, Av, resid, nod1, parts)
+                    prev = (Av, resid)
+                    Av = Av - np.linalg.solve(J, resid)
                     if not np.all(np.isfinite(Av)):
                         break
-                return Av, None, None, None, None, f"residual {np.abs(resid).max():.3e} of {scale:.3e}"
+                refresh = True
+                return Av, None, None, None, None, None, count, (f"residual {np.abs(resid).max():.3e} of {scale:.3e}")
 
-            if lat is None:
-                Qz = np.zeros(nv_e + nx)
-                A1, st, nod1, F, parts, failure = structure(Qz, A.copy())
-                coupling_counts.append(1)
-            else:
-                # strong coupling: block Gauss-Seidel between the UVLM step and the structure, Aitken-relaxed
-                A_guess = A.copy()
-                omega, r_prev = o.relaxation, None
-                failure = "the aeroelastic coupling did not converge"
-                for it in range(o.max_coupling_iterations):
-                    stg = advance(A_guess)
-                    nodg = nodal(stg[0], stg[1], stg[3], stg[4])
-                    s1 = surface_states(nodg)
-                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
-                                          uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
-                    Qz = aero_forces(nodg[3], ur.loads[-1])
-                    A1, st, nod1, F, parts, failure = structure(Qz, A_guess)
-                    if failure:
-                        break
-                    res_c = 0.25 * o.dt**2 * (A1 - A_guess)
-                    dz = np.concatenate([pin.difference(model, q, st[0])[free_v], st[3] - r])
-                    step = max(np.abs(dz).max() if len(dz) else 0.0, 1e-14)
-                    if np.abs(res_c).max() <= o.coupling_tolerance * step:
-                        wake = (ur.wake, ur.gamma[-1])
-                        s_prev = surface_states(nod1)
-                        coupling_counts.append(it + 1)
-                        break
-                    if r_prev is not None:
-                        d = res_c - r_prev
-                        omega = float(np.clip(-omega * (r_prev @ d) / max(d @ d, 1e-300), -2.0, 2.0)) or o.relaxation
-                    A_guess = A_guess + omega * (A1 - A_guess)
-                    r_prev = res_c
-                else:
-                    failure = f"the aeroelastic coupling did not converge in {o.max_coupling_iterations} iterations"
+            # predictor: the accelerations extrapolated from the last steps (exact for a quadratic history)
+            k_ = len(A_hist)
+            A_pred = (
+                A_hist[-1]
+                if k_ == 1
+                else (2 * A_hist[-1] - A_hist[-2] if k_ == 2 else 3 * A_hist[-1] - 3 * A_hist[-2] + A_hist[-3])
+            )
+            A1, st, nod1, F, parts, ur, its, failure = solve_step(A_pred.copy())
+            coupling_counts.append(its)
+            if ur is not None:
+                gam_hist.append(ur.gamma[-1])
+                wake = (ur.wake, gam_hist[-1]) + ((gam_hist[-2],) if len(gam_hist) >= 2 else ())
+                s_prev = surface_states(nod1)
             if failure:
                 stopped = f"structure did not converge at step {n + 1} (t = {t1:.6g} s): {failure}"
                 break
@@ -673,6 +699,7 @@ def simulate(
             W["act"] += 0.5 * (tau_prev[driven_v] + tau[driven_v]) @ dz[driven_v]
             q, v, a, r, rd_, ra = q1, v1, a1, r1, rd1, ra1
             A = A1
+            A_hist = (A_hist + [A1])[-3:]
             loads_prev, tau_prev = (Qr, Gr, S), tau
             record(t1, q, v, nod1, tau, parts["U"])
             if progress:
@@ -713,7 +740,7 @@ def simulate(
             r_.name: ("driven" if r_.driven else ("spring_damper" if r_ in springs else "free")) for r_ in roles
         },
         "coupling_iterations_mean": float(np.mean(coupling_counts)) if coupling_counts else 0.0,
-        "coupling": "strong (block Gauss-Seidel with Aitken relaxation); Newmark average acceleration on the group",
+        "coupling": "monolithic quasi-Newton (Broyden, Jacobian carried across steps); Newmark average acceleration on the group",
     }
     if outdir:
         (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2))

@@ -158,6 +158,38 @@ def test_free_wake_and_restart():
     np.testing.assert_allclose(rest.gamma[-1], free.gamma[-1], rtol=1e-6, atol=1e-12)
 
 
+def test_one_step_restarts_continue_an_unsteady_run_exactly():
+    """A coupled run advances the UVLM one step at a time from restarts: with the circulation before,
+    each restart continues the second-order dGamma/dt, so the chained run is the uninterrupted one."""
+    lat = rectangular(6, 2, 6)
+    flight = uv.FlightCondition(velocity=(10.0, 0.0, 0.0), density=1.2)
+    h, w = 0.05, 20.0
+
+    def plunge(t):
+        B = np.eye(4)
+        B[2, 3] = h * np.sin(w * t)
+        return [uv.SurfaceState(B=B, V_B=np.array([0.0, 0.0, h * w * np.cos(w * t), 0.0, 0.0, 0.0]))]
+
+    opts = uv.UVLMOptions(dt=0.01)
+    whole = uv.simulate_uvlm(lat, flight, plunge, 12, opts, keep_loads=True)
+    for with_history in (True, False):
+        run = uv.simulate_uvlm(lat, flight, plunge, 1, opts)
+        gammas, forces = [run.gamma[-1]], [run.force[-1]]
+        for n in range(1, 12):
+            restart = (run.wake, gammas[-1]) + ((gammas[-2],) if with_history and n >= 2 else ())
+            run = uv.simulate_uvlm(lat, flight, lambda t, n=n: plunge(t + n * opts.dt), 1, opts, restart=restart)
+            gammas.append(run.gamma[-1])
+            forces.append(run.force[-1])
+        np.testing.assert_allclose(np.array(gammas), whole.gamma, rtol=1e-12, atol=1e-14)
+        err = np.abs(np.array(forces) - whole.force).max() / np.abs(whole.force).max()
+        if with_history:
+            assert err < 1e-12
+        else:  # without it every step falls back to the first-order rate: the loads differ
+            assert err > 1e-3
+    with pytest.raises(uv.AeroError, match="restart"):
+        uv.simulate_uvlm(lat, flight, plunge, 1, opts, restart=(run.wake,))
+
+
 def test_power_identity_and_pullback_on_a_moving_deforming_wing():
     from pinflex.verify.aero import _power_identity
 

@@ -161,6 +161,20 @@ def test_sigma_jacobian_and_Y_against_finite_differences_on_the_group(rng, d0):
         np.testing.assert_allclose(E, lie.Ad(lie.exp(-el.section_coordinate(d0, qa, qb, lam))), atol=1e-14)
 
 
+def test_section_state_is_the_three_maps_in_one_batch(rng, d0):
+    qa, qb = 0.3 * rng.normal(size=(2, 5, 6))
+    lam = rng.uniform(0.0, 1.0, size=5)
+    d, sig, sig_q, Y = el.section_state(d0, qa, qb, lam)
+    np.testing.assert_allclose(d, el.relative_log(d0, qa, qb), atol=1e-15)
+    np.testing.assert_allclose(sig, el.section_coordinate(d0, qa, qb, lam), atol=1e-15)
+    J_ref, Y_ref = el.section_coordinate_jacobian(d0, qa, qb, lam)
+    np.testing.assert_allclose(sig_q, J_ref, atol=1e-15)
+    np.testing.assert_allclose(Y, Y_ref, atol=1e-15)
+    for i in range(5):  # each row of the batch is the unbatched map, checked on the group
+        fd = central_difference(lambda q, i=i: el.section_coordinate(d0, q[:6], q[6:], lam[i]), np.r_[qa[i], qb[i]])
+        np.testing.assert_allclose(sig_q[i], fd, atol=1e-8)
+
+
 # ---------------------------------------------------------------- anchored construction
 
 

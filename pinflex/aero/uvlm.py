@@ -170,6 +170,8 @@ class LatticeGeometry:
     X_u: np.ndarray
     X_v: np.ndarray
     dual: np.ndarray
+    pressure_evaluations: list | None = field(default=None, repr=False)
+    """Per surface, the attachment's evaluation at its pressure sites (reused by the load pullback)."""
 
 
 def _states(lat: Lattice, states) -> list[SurfaceState]:
@@ -195,23 +197,25 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     R, N = lat.n_rings, lat.n_nodes
     out = {k: np.empty((R, 3)) for k in ("X_O", "n_O", "V_O", "X_P", "n_P", "V_P", "X_u", "X_v")}
     nodes, dA, dual = np.empty((N, 3)), np.empty(R), np.empty((R, 2, 3))
-    for si, (att, st) in enumerate(zip(lat.surfaces, states)):  # per surface: batched inside
+    pressure_evaluations = []
+    for si, (att, st) in enumerate(zip(lat.surfaces, states)):  # per surface: nodes and both site sets in one batch
         x, xd, VB = _rates_or_zero(att, st)
         sel = np.flatnonzero(lat.nodes.surface == si)
-        nodes[sel] = at.evaluate_surface(
-            att, lat.nodes.patch[sel], lat.nodes.u[sel], lat.nodes.v[sel], x, st.B, st.alpha
-        ).X
-        for site, key in ((lat.operator, "O"), (lat.pressure, "P")):
-            s = np.flatnonzero(site.surface == si)
-            ev = at.evaluate_surface(att, site.patch[s], site.u[s], site.v[s], x, st.B, st.alpha)
-            out["X_" + key][s], out["n_" + key][s] = ev.X, ev.normal
-            out["V_" + key][s] = at.surface_velocity(
-                att, site.patch[s], site.u[s], site.v[s], x, xd, st.B, VB, st.alpha, st.alpha_dot, evaluation=ev
-            )
-            if key == "P":
-                dA[s] = ev.area_density * lat.panel_du[s] * lat.panel_dv[s]
-                dual[s], out["X_u"][s], out["X_v"][s] = ev.dual, ev.X_u, ev.X_v
-    return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, **out)
+        s_O = np.flatnonzero(lat.operator.surface == si)
+        s_P = np.flatnonzero(lat.pressure.surface == si)
+        sets = ((lat.nodes, sel), (lat.operator, s_O), (lat.pressure, s_P))
+        patch, u, v = (np.concatenate([getattr(site, k)[idx] for site, idx in sets]) for k in ("patch", "u", "v"))
+        ev = at.evaluate_surface(att, patch, u, v, x, st.B, st.alpha)
+        V = at.surface_velocity(att, patch, u, v, x, xd, st.B, VB, st.alpha, st.alpha_dot, evaluation=ev)
+        n0, n1 = len(sel), len(sel) + len(s_O)
+        nodes[sel] = ev.X[:n0]
+        for key, s, part in (("O", s_O, slice(n0, n1)), ("P", s_P, slice(n1, None))):
+            out["X_" + key][s], out["n_" + key][s], out["V_" + key][s] = ev.X[part], ev.normal[part], V[part]
+        part = slice(n1, None)
+        dA[s_P] = ev.area_density[part] * lat.panel_du[s_P] * lat.panel_dv[s_P]
+        dual[s_P], out["X_u"][s_P], out["X_v"][s_P] = ev.dual[part], ev.X_u[part], ev.X_v[part]
+        pressure_evaluations.append(ev.take(part))
+    return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, pressure_evaluations=pressure_evaluations, **out)
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -344,6 +348,7 @@ class AeroLoads:
     gamma: np.ndarray
     lattice: Lattice = field(repr=False)
     states: list = field(repr=False)
+    geometry: LatticeGeometry | None = field(default=None, repr=False)
 
     def generalized(self) -> list:
         """The panel forces pulled back through the attachment (eq:force_pullback, eq:aero_work): one
@@ -353,7 +358,13 @@ class AeroLoads:
             s = np.flatnonzero(lat.pressure.surface == si)
             x, _, _ = _rates_or_zero(att, st)
             p = lat.pressure
-            out.append(at.pullback_point_forces(att, p.patch[s], p.u[s], p.v[s], self.forces[s], x, st.B, st.alpha))
+            evs = None if self.geometry is None else self.geometry.pressure_evaluations
+            ev = None if evs is None else evs[si]
+            out.append(
+                at.pullback_point_forces(
+                    att, p.patch[s], p.u[s], p.v[s], self.forces[s], x, st.B, st.alpha, evaluation=ev
+                )
+            )
         return out
 
 
@@ -382,7 +393,7 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
     f = flight.density * pi[:, None] * geom.n_P * geom.dA[:, None]
     return AeroLoads(
         pi=pi, forces=f, total_force=f.sum(0), total_moment=np.cross(geom.X_P, f).sum(0), gamma=gamma,
-        lattice=lat, states=states,
+        lattice=lat, states=states, geometry=geom,
     )  # fmt: skip
 
 
@@ -448,9 +459,11 @@ def simulate_uvlm(
         runs from 0 (the state before the first step).
     keep_loads : bool
         Keep every step's :class:`AeroLoads` (otherwise only the last).
-    restart : (Wake, ndarray (R,)), optional
+    restart : (Wake, ndarray (R,)) or (Wake, ndarray (R,), ndarray (R,)), optional
         The wake and bound circulation at ``t = 0`` (e.g. ``(result.wake, result.gamma[-1])`` of an
-        earlier run whose kinematics continue here).
+        earlier run whose kinematics continue here), and optionally the circulation one step before:
+        with it the run continues the second-order ``dGamma/dt`` from its first step, exactly as the
+        uninterrupted run (``(result.wake, result.gamma[-1], result.gamma[-2])``).
 
     Raises
     ------
@@ -466,15 +479,22 @@ def simulate_uvlm(
     Nt = len(lat.te_nodes)
     wake = Wake(nodes=np.zeros((1, Nt, 3)), gamma=np.zeros((0, T)))
     gamma = np.zeros(lat.n_rings)
+    gamma_before = None
     if restart is not None:
-        wake, gamma = restart
+        if len(restart) not in (2, 3):
+            raise AeroError(f"restart must be (wake, gamma) or (wake, gamma, gamma_before), got {len(restart)} items")
+        wake, gamma = restart[:2]
+        gamma_before = None if len(restart) == 2 else np.array(restart[2], dtype=float)
         wake = Wake(nodes=np.array(wake.nodes, dtype=float), gamma=np.array(wake.gamma, dtype=float))
         gamma = np.array(gamma, dtype=float)
         if wake.nodes.shape[1:] != (Nt, 3) or wake.gamma.shape[1:] != (T,) or gamma.shape != (lat.n_rings,):
             raise AeroError(
                 f"restart wake {wake.nodes.shape}/{wake.gamma.shape} or circulation {gamma.shape} does not fit the lattice"
             )
-    gamma_old = gamma
+    if gamma_before is not None and gamma_before.shape != gamma.shape:
+        raise AeroError(f"restart circulation before {gamma_before.shape} does not fit the lattice ({lat.n_rings},)")
+    gamma_old = gamma if gamma_before is None else gamma_before
+    first_order = 0 if gamma_before is not None else 2
     ts, gs, fs, ms, keep = [], [], [], [], []
     # the lattice at t = 0 is needed for the first wake row (no wake yet) and for free-wake convection
     needs_prev = wake.rows == 0 or options.wake is WakeModel.FREE
@@ -516,7 +536,7 @@ def simulate_uvlm(
         u_b = _velocity(geom.X_P, [_bound_segments(lat, geom, g_new)], lat.core)
         # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
         # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
-        g_dot = (g_new - gamma) / dt if n < 2 else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
+        g_dot = (g_new - gamma) / dt if n < first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
         loads = _loads(lat, geom, states, g_new, g_dot, U + u_w[R:], u_b, flight, options.pressure)
         gamma_old, gamma, geom_prev = gamma, g_new, geom
         if not np.all(np.isfinite(wake.nodes)):
