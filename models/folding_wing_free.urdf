@@ -6,6 +6,8 @@
   <link name="fuselage">
     <inertial><origin xyz="-0.2 0 0"/><mass value="4.0"/>
       <inertia ixx="0.02" iyy="0.3" izz="0.3" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual><origin xyz="-0.2 -0.07 0" rpy="0 0 0"/><geometry><box size="1.0 0.14 0.14"/></geometry>
+      <material name="fuselage_grey"><color rgba="0.55 0.58 0.62 1"/></material></visual>
   </link>
   <link name="segment1"/>
   <link name="segment2"/>

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -262,7 +263,7 @@ def _cmd_bench_rom(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from . import assembly, io, sim
+    from . import assembly, io, sim, viz
 
     try:
         spec = io.load_model(args.model)
@@ -273,18 +274,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except (io.ModelFileError, assembly.AssemblyError, sim.SimulationError) as exc:
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
-    if args.html:
-        print("pinflex simulate: --html needs the viewer, which is not available yet", file=sys.stderr)
-        return 2
     from tqdm import tqdm
 
-    bar = tqdm(total=int(round(opts.t_end / opts.dt)), unit="step", desc=spec.name, file=sys.stderr, leave=True)
+    n_steps = int(round(opts.t_end / opts.dt))
+    scene = None
+    if args.view:
+        scene = viz.MeshcatScene()
+        print(f"pinflex simulate: live view at {scene.url}", file=sys.stderr)
+    every = args.record_every or max(1, n_steps // 400)
+    recorder = None
+    if args.out or args.html or scene is not None:
+        recorder = viz.FrameRecorder(
+            system, every=every, on_frame=None if scene is None else (lambda rec, k: scene.show(rec.last_frame(), 0))
+        )
+    bar = tqdm(total=n_steps, unit="step", desc=spec.name, file=sys.stderr, leave=True)
 
     def progress(k, n):
         bar.update(k - bar.n)
 
     try:
-        res = sim.simulate(system, opts, out=args.out, progress=progress)
+        res = sim.simulate(system, opts, out=args.out, progress=progress, observer=recorder)
     except sim.SimulationError as exc:
         bar.close()
         print(f"pinflex simulate: {exc}", file=sys.stderr)
@@ -296,9 +305,54 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         f"(realtime factor {s['realtime_factor']:.3f}); max tip deflection {s['max_tip_deflection_m']:.4f} m; "
         f"energy_residual_rel {s['energy_residual_rel']:.2e}; {s['stopped_because']}"
     )
+    frames = recorder.frames() if recorder is not None else None
     if args.out:
-        print(f"  results in {args.out}/summary.json and {args.out}/history.csv")
+        out = Path(args.out)
+        frames.save(out / "frames.npz")
+        written = ["summary.json", "history.csv", "frames.npz"]
+        if not args.no_plots:
+            plots = viz.write_plots(res, system, out / "plots")
+            written.append(f"plots/ ({len(plots)} PNG)")
+        print(f"  results in {args.out}/: {', '.join(written)}")
+    if args.html:
+        path = viz.export_html(frames, args.html, title=f"{spec.name} (pinflex)")
+        print(f"  animation: {path} ({path.stat().st_size / 1e6:.1f} MB, plays offline)")
     return 0 if s["stopped_because"] == "t_end reached" else 1
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from . import assembly, io, sim, viz
+
+    target = Path(args.target)
+    if not target.exists():
+        print(f"pinflex view: {target}: no such results folder or model file", file=sys.stderr)
+        return 2
+    try:
+        if target.is_dir():
+            frames = viz.load_frames(target)
+        else:
+            system = assembly.build_system(io.load_model(str(target)))
+            frames = viz.reference_frames(system)
+    except (io.ModelFileError, assembly.AssemblyError, sim.SimulationError, viz.VizError) as exc:
+        print(f"pinflex view: {exc}", file=sys.stderr)
+        return 2
+    if args.html:
+        path = viz.export_html(frames, args.html, title=f"{target.name} (pinflex)")
+        print(f"pinflex view: {frames.n_frames} frames -> {path} ({path.stat().st_size / 1e6:.1f} MB, plays offline)")
+        return 0
+    scene = viz.MeshcatScene()
+    print(f"pinflex view: {frames.n_frames} frames at {scene.url} (Ctrl-C to stop)", file=sys.stderr)
+    try:
+        if frames.n_frames == 1:
+            scene.show(frames, 0)
+            if args.loops is None:
+                while True:
+                    time.sleep(1.0)
+        else:
+            scene.replay(frames, speed=args.speed, loops=args.loops)
+    except KeyboardInterrupt:
+        pass
+    return 0
 
 
 def _cmd_bench_lie(args: argparse.Namespace) -> int:
@@ -326,13 +380,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-end", type=float, default=1.0, help="end time (s)")
     p.add_argument("--dt", type=float, default=0.005, help="time step (s)")
     p.add_argument("--out", metavar="DIR", help="write summary.json and history.csv here")
-    p.add_argument("--html", metavar="FILE", help="self-contained animation (needs the viewer)")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained HTML animation of the run (plays offline)")
+    p.add_argument("--view", action="store_true", help="live meshcat view on 127.0.0.1 while the run goes")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots into DIR/plots")
+    p.add_argument(
+        "--record-every", type=int, metavar="N", help="record every N-th step for views (default: <= 400 frames)"
+    )
     p.add_argument("--no-aero", action="store_true", help="structure and joints only")
     p.add_argument("--no-gravity", action="store_true", help="ignore the model file's gravity")
     p.add_argument(
         "--full-order", action="store_true", help="ignore the reduction routes: every beam in nodal coordinates"
     )
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("view", help="meshcat view on 127.0.0.1 of a results folder (replay) or a model file")
+    p.add_argument("target", metavar="MODEL-or-RESULTS", help="a results folder of `pinflex simulate --out` or a model")
+    p.add_argument("--html", metavar="FILE", help="write the self-contained HTML animation instead of serving")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed (1 = real time)")
+    p.add_argument("--loops", type=int, help="replay this many times, then exit (default: until Ctrl-C)")
+    p.set_defaults(func=_cmd_view)
 
     verify = sub.add_parser("verify", help="verification studies").add_subparsers(dest="study", required=True)
     p = verify.add_parser("element", help="relative-log and section-coordinate convergence campaign")

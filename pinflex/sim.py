@@ -67,6 +67,7 @@ __all__ = [
     "elastic_coordinates",
     "JointRole",
     "joint_roles",
+    "StepSnapshot",
     "simulate",
 ]
 
@@ -138,6 +139,34 @@ class SimulationResult:
     joint_torques: list
     tip_deflection: list
     summary: dict
+    aero_force: list = field(default_factory=list)
+    """World resultant of the aerodynamic panel forces ``(3,)`` per step (N); zeros without aerodynamics."""
+    generalized_aero: list = field(default_factory=list)
+    """Aerodynamic generalized forces ``(nv + nr,)`` per step on ``(v, r_dot)`` (N, N m)."""
+
+
+@dataclass(frozen=True)
+class StepSnapshot:
+    """What an observer of :func:`simulate` sees after each accepted step (and at ``t = 0``).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    q_ext : ndarray
+        Configuration of the extended Pinocchio tree (``system.model``).
+    nodal : list of ndarray, each (N, 6)
+        Every component's nodal coordinates, root node included (zeros).
+    loads : pinflex.aero.uvlm.AeroLoads or None
+        The step's aerodynamic loads (its lattice geometry included); None without aerodynamics and at ``t = 0``.
+    wake : pinflex.aero.uvlm.Wake or None
+    """
+
+    t: float
+    q_ext: np.ndarray
+    nodal: list
+    loads: object = None
+    wake: object = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -326,7 +355,12 @@ def _angle(model, q, j) -> float:
 
 
 def simulate(
-    system: asm.System, options: SimulationOptions = SimulationOptions(), *, out: str | None = None, progress=None
+    system: asm.System,
+    options: SimulationOptions = SimulationOptions(),
+    *,
+    out: str | None = None,
+    progress=None,
+    observer=None,
 ) -> SimulationResult:
     """Run the coupled simulation (see the module notes); never raises on divergence: the summary says why it stopped.
 
@@ -337,6 +371,8 @@ def simulate(
     out : str, optional
         Directory for ``history.csv`` (written as the run goes) and ``summary.json``.
     progress : callable ``(step, n_steps) -> None``, optional
+    observer : callable ``(StepSnapshot) -> None``, optional
+        Called at ``t = 0`` and after every accepted step (e.g. :class:`pinflex.viz.FrameRecorder`).
 
     Raises
     ------
@@ -487,6 +523,7 @@ def simulate(
         return Qz
 
     res = SimulationResult([], [], [], [], [], [], [], [], [], [], [], [], [], {})
+    last_loads = [None, None]  # the accepted step's AeroLoads and Wake
     n_steps = int(round(o.t_end / o.dt))
     outdir = Path(out) if out else None
     csv = None
@@ -509,8 +546,14 @@ def simulate(
     coupling_counts = []
     jac, refresh, gam_hist = None, False, []  # the step Jacobian carried across steps; circulation history
 
-    def record(t, qv, vv, nod, tau, U):
+    def record(t, qv, vv, nod, tau, U, Qr):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
+        loads = last_loads[0]
+        res.aero_force.append(np.zeros(3) if loads is None else np.array(loads.total_force))
+        res.generalized_aero.append(np.array(Qr))
+        if observer is not None:
+            full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in xs]
+            observer(StepSnapshot(t=t, q_ext=q_e.copy(), nodal=full, loads=loads, wake=last_loads[1]))
         T_ = asm.kinetic_energy(system, data, q_e, v_e, xs, xds)
         B = asm.root_poses(system, data, q_e)
         defl = 0.0
@@ -555,7 +598,7 @@ def simulate(
             F0 = F0 + Mr[:, unknown] @ A0
         tau_prev = torques_of(F0, parts["S"])
         loads_prev = (parts["Qr"], parts["Gr"], parts["S"])
-        record(0.0, q, v, nod, tau_prev, parts["U"])
+        record(0.0, q, v, nod, tau_prev, parts["U"], parts["Qr"])
         s_prev = surface_states(nod) if lat is not None else None
         A = np.concatenate([a[free_v], ra])
         A_hist = [A]
@@ -683,6 +726,7 @@ def simulate(
             A1, st, nod1, F, parts, ur, its, failure = solve_step(A_pred.copy())
             coupling_counts.append(its)
             if ur is not None:
+                last_loads[:] = [ur.loads[-1], ur.wake]
                 gam_hist.append(ur.gamma[-1])
                 wake = (ur.wake, gam_hist[-1]) + ((gam_hist[-2],) if len(gam_hist) >= 2 else ())
                 s_prev = surface_states(nod1)
@@ -701,7 +745,7 @@ def simulate(
             A = A1
             A_hist = (A_hist + [A1])[-3:]
             loads_prev, tau_prev = (Qr, Gr, S), tau
-            record(t1, q, v, nod1, tau, parts["U"])
+            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"])
             if progress:
                 progress(n + 1, n_steps)
     except (ValueError, uv.AeroDivergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:

@@ -47,8 +47,9 @@ def test_bench_lie_contract(tmp_path):
 
 
 @pytest.mark.parametrize("script", sorted((ROOT / "examples").glob("*.py")), ids=lambda p: p.name)
-def test_example_runs(script, capsys, monkeypatch):
-    monkeypatch.setenv("PINFLEX_T_END", "0.02")  # the folding-wing run: a few steps
+def test_example_runs(script, capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("PINFLEX_T_END", "0.02")  # the folding-wing runs: a few steps
+    monkeypatch.setenv("PINFLEX_OUT", str(tmp_path))  # examples that write files write them here
     runpy.run_path(str(script), run_name="__main__")
     assert capsys.readouterr().out
 
