@@ -461,6 +461,55 @@ def _locate(att: Attachment, s, patch):
     return e, (s - beam.s[e]) / beam.lengths[e]
 
 
+_REFERENCE_CACHE_SIZE = 32
+
+
+def _reference_field(att: Attachment, patch, u, v, alpha: float):
+    """The state-independent part of :func:`evaluate_surface` at material points: chart values, element
+    and element coordinate, reference section pose ``G0`` and the offsets ``rho, rho_s, rho_w``
+    (eq:rho_reference). Cached on the attachment per point set and morphing parameter (read-only arrays):
+    a lattice evaluates the same material points at every step."""
+    key = (float(alpha), patch.tobytes(), u.tobytes(), v.tobytes())
+    cache = att.__dict__.get("_reference_field_cache")
+    if cache is None:
+        cache = {}
+        object.__setattr__(att, "_reference_field_cache", cache)
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    beam, chart, pf = att.beam, att.chart, att.planform
+    s, ups, D, rates = chart.evaluate(patch, u, v, alpha)
+    e, lam = _locate(att, s, patch)
+    d0 = beam.d0[e]
+    L = beam.lengths[e][:, None]
+    G0 = beam.reference_poses[e] @ lie.exp(lam[:, None] * d0)
+    R0, p0 = G0[:, :3, :3], G0[:, :3, 3]
+    k0 = d0 / L
+    if alpha != 0.0 and chart.morphing:
+        ur, vr = chart.reference_inverse(patch, s, ups, u, v)
+    else:
+        ur, vr = u, v
+    X0 = pf.surface(patch, ur, vr)
+    X0_u, X0_v = pf.tangents(patch, ur, vr)
+    _, _, D0, _ = chart.evaluate(patch, ur, vr, 0.0)
+    R0T = np.swapaxes(R0, -1, -2)
+    rho = _mv(R0T, X0 - p0)
+    lever0 = k0[:, :3] + np.cross(k0[:, 3:], rho)
+    rho_ur = _mv(R0T, X0_u) - D0[:, 0, 0, None] * lever0
+    rho_vr = _mv(R0T, X0_v) - D0[:, 0, 1, None] * lever0
+    D0inv = np.linalg.inv(D0)
+    rho_s = rho_ur * D0inv[:, 0, 0, None] + rho_vr * D0inv[:, 1, 0, None]
+    rho_w = rho_ur * D0inv[:, 0, 1, None] + rho_vr * D0inv[:, 1, 1, None]
+    out = (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w)
+    for arr in out:
+        if isinstance(arr, np.ndarray):
+            arr.flags.writeable = False
+    if len(cache) >= _REFERENCE_CACHE_SIZE:
+        cache.pop(next(iter(cache)))
+    cache[key] = out
+    return out
+
+
 def evaluate_surface(
     att: Attachment,
     patch,
@@ -495,30 +544,7 @@ def evaluate_surface(
     """
     patch, u, v = _points(att, patch, u, v)
     x, B = _state(att, nodal_coordinates, root_pose)
-    beam, chart, pf = att.beam, att.chart, att.planform
-    s, ups, D, rates = chart.evaluate(patch, u, v, alpha)
-    e, lam = _locate(att, s, patch)
-    # reference section field at s and the offset from the reference surface (eq:rho_reference)
-    d0 = beam.d0[e]
-    L = beam.lengths[e][:, None]
-    G0 = beam.reference_poses[e] @ lie.exp(lam[:, None] * d0)
-    R0, p0 = G0[:, :3, :3], G0[:, :3, 3]
-    k0 = d0 / L
-    if alpha != 0.0 and chart.morphing:
-        ur, vr = chart.reference_inverse(patch, s, ups, u, v)
-    else:
-        ur, vr = u, v
-    X0 = pf.surface(patch, ur, vr)
-    X0_u, X0_v = pf.tangents(patch, ur, vr)
-    _, _, D0, _ = chart.evaluate(patch, ur, vr, 0.0)
-    R0T = np.swapaxes(R0, -1, -2)
-    rho = _mv(R0T, X0 - p0)
-    lever0 = k0[:, :3] + np.cross(k0[:, 3:], rho)
-    rho_ur = _mv(R0T, X0_u) - D0[:, 0, 0, None] * lever0
-    rho_vr = _mv(R0T, X0_v) - D0[:, 0, 1, None] * lever0
-    D0inv = np.linalg.inv(D0)
-    rho_s = rho_ur * D0inv[:, 0, 0, None] + rho_vr * D0inv[:, 1, 0, None]
-    rho_w = rho_ur * D0inv[:, 0, 1, None] + rho_vr * D0inv[:, 1, 1, None]
+    s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w = _reference_field(att, patch, u, v, alpha)
     # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L
     xa, xb = x[e], x[e + 1]
     d, sig, _, Y = el.section_state(d0, xa, xb, lam)  # Y (n, 6, 12): section body variation

@@ -52,6 +52,7 @@ __all__ = [
     "pressure_range",
     "load_frames",
     "pressure_colors",
+    "legend_png",
     "MeshcatScene",
     "export_html",
     "write_plots",
@@ -421,6 +422,29 @@ def camera_view(frames: SceneFrames) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (lo + hi), size * np.array([-0.9, -0.9, 0.7])
 
 
+def legend_png(p_max: float) -> bytes:
+    """A PNG of the pressure colour bar over ``[-p_max, p_max]`` Pa (the meshcat view's legend)."""
+    import io as _io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.0, 0.95), dpi=100)
+    ramp = pressure_colors(np.linspace(-p_max, p_max, 256), p_max)[None]
+    ax.imshow(ramp, aspect="auto", extent=(-p_max, p_max, 0, 1))
+    ax.set_yticks([])
+    ax.set_xticks([-p_max, 0.0, p_max])
+    ax.set_xticklabels([f"{-p_max:.3g}", "0", f"+{p_max:.3g}"])
+    ax.set_title("pressure jump p_lower - p_upper (Pa)", fontsize=10)
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def pressure_colors(p: np.ndarray, p_max: float) -> np.ndarray:
     """RGB ``(..., 3)`` of pressure jumps ``p`` on a diverging map over ``[-p_max, p_max]`` (blue-grey-red)."""
     s = np.clip(np.asarray(p, dtype=float) / p_max, -1.0, 1.0)
@@ -450,6 +474,24 @@ class MeshcatScene:
             vis = meshcat.Visualizer(zmq_url=None)
         self.vis = vis
         self._drawn = False
+        self._legend_range = None
+        self._running_range = 0.0
+
+    def _legend(self, frames: SceneFrames, k: int, p_max: float) -> None:
+        """The pressure colour bar as a textured panel beside the aircraft (redrawn when its range changes)."""
+        import meshcat.geometry as g
+
+        if self._legend_range is not None and abs(p_max - self._legend_range) <= 0.25 * self._legend_range:
+            return
+        self._legend_range = p_max
+        target, offset = camera_view(frames)
+        size = float(np.linalg.norm(offset)) / 1.47
+        w, h = 0.5 * size, 0.12 * size
+        tex = g.ImageTexture(g.PngImage(legend_png(p_max)))
+        self.vis["pinflex"]["legend"].set_object(g.Box([w, 1e-3, h]), g.MeshBasicMaterial(map=tex))
+        H = np.eye(4)
+        H[:3, 3] = target + np.array([0.0, -0.45 * size, 0.45 * size])
+        self.vis["pinflex"]["legend"].set_transform(H)
 
     @property
     def url(self) -> str:
@@ -481,8 +523,12 @@ class MeshcatScene:
             self._static(L)
             self._drawn = True
         root = self.vis["pinflex"]
-        p_max = pressure_range(frames) if p_max is None else p_max
+        if p_max is None:  # live: the range grows with the run
+            p = np.abs(frames.pressure[k])
+            self._running_range = max(self._running_range, float(np.percentile(p, 99)) if p.size else 0.0)
+            p_max = max(self._running_range, 1e-3)
         if L.n_rings:
+            self._legend(frames, k, p_max)
             X = frames.nodes[k].astype(float)
             verts = X[L.triangles].reshape(-1, 3)
             col = np.repeat(pressure_colors(frames.pressure[k], p_max), 6, axis=0)

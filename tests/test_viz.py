@@ -180,6 +180,8 @@ def test_meshcat_scene_sends_the_aircraft(short_run):
     assert "/pinflex/surfaces" in paths and "/pinflex/wake" in paths
     assert {f"/pinflex/beams/{b}/line" for b in fr.layout.beams} <= paths
     assert {"/pinflex/joints/fold1", "/pinflex/joints/fold2"} <= paths
+    legend = [c for kind, p, c in log if kind == "object" and p == "/pinflex/legend"][0]
+    assert legend["object"]["images"][0]["url"].startswith("data:image/png;base64,")  # the colour bar
     surf = [c for kind, p, c in log if kind == "object" and p == "/pinflex/surfaces"][0]
     geom = surf["object"]["geometries"][0]["data"]["attributes"]
     n_floats = len(geom["position"]["array"].data) // 4  # msgpack float32 extension
