@@ -544,7 +544,7 @@ def simulate(
     # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
     round_off = 100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0])
     coupling_counts = []
-    jac, refresh, gam_hist = None, False, []  # the step Jacobian carried across steps; circulation history
+    jac, jac_exact, refresh, gam_hist = None, False, False, []  # the carried step Jacobian; circulation history
 
     def record(t, qv, vv, nod, tau, U, Qr):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
@@ -646,14 +646,21 @@ def simulate(
                 Jm = T.T @ parts["M"] @ T + 0.5 * o.dt * C + 0.25 * o.dt**2 * K
                 return Jm[np.ix_(unknown, unknown)]
 
-            def exact_jacobian(Av, resid):
-                """The step residual's Jacobian by forward differences (one evaluation per unknown)."""
-                h = 1e-7 * max(1.0, float(np.abs(Av).max()))
+            def exact_jacobian(Av, resid, nod1, parts, floor):
+                """The step residual's Jacobian by forward differences (one evaluation per unknown).
+
+                Each unknown's step lifts its own column above the residual's round-off floor: stiff
+                elastic forces carry an absolute noise of about ``floor`` (N), so a light coordinate's
+                step is ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, at least
+                ``1e-7 max(1, |A|)``.
+                """
+                diag = np.abs(np.diag(structural_jacobian(nod1, parts)))
+                h = np.maximum(1e-7 * max(1.0, float(np.abs(Av).max())), 1e3 * floor / np.maximum(diag, 1e-300))
                 Jx = np.empty((len(unknown), len(unknown)))
                 for i in range(len(unknown)):
                     e = Av.copy()
-                    e[i] += h
-                    Jx[:, i] = (evaluate(e)[2][unknown] - resid) / h
+                    e[i] += h[i]
+                    Jx[:, i] = (evaluate(e)[2][unknown] - resid) / h[i]
                 return Jx
 
             def solve_step(Av):
@@ -661,14 +668,15 @@ def simulate(
 
                 Starts from the carried Jacobian (exact by forward differences for up to
                 ``_EXACT_UNKNOWNS`` unknowns, the structure's tangent above), refreshed at the first
-                step and after a step that needed more than three evaluations; Broyden's rank-one
+                step and after a step that needed more than three evaluations (above ``_EXACT_UNKNOWNS``,
+                an exact Jacobian once computed is kept until it stalls); Broyden's rank-one
                 updates correct it within the step. Where an iterate does not halve the residual,
                 the step returns to its best iterate with the structure's own tangent, then with the
                 exact Jacobian (a heavy chain on a light port makes the inertia's configuration
                 dependence dominant). Returns ``(A, state, extended state, F, parts, UVLM result,
                 evaluations, failure)``.
                 """
-                nonlocal jac, refresh
+                nonlocal jac, jac_exact, refresh
                 best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
                 J = None
                 for _ in range(o.max_iterations):
@@ -686,12 +694,14 @@ def simulate(
                         refresh = its > 3
                         return Av, st, nod1, F, parts, ur, count, None
                     if J is None:
-                        if jac is None or refresh:
+                        # a large system keeps a carried exact Jacobian: the stall path below renews it
+                        if jac is None or (refresh and (len(unknown) <= _EXACT_UNKNOWNS or not jac_exact)):
                             if len(unknown) <= _EXACT_UNKNOWNS:
-                                jac, exact = exact_jacobian(Av, resid), True
+                                jac, exact = exact_jacobian(Av, resid, nod1, parts, floor), True
                                 count += len(unknown)
                             else:
                                 jac, refreshed = structural_jacobian(nod1, parts), True
+                            jac_exact = exact
                             refresh = False
                         J = jac.copy()
                     elif best is not None and size > 0.5 * best[0]:
@@ -699,11 +709,11 @@ def simulate(
                         if not refreshed:
                             J, refreshed = structural_jacobian(nod1, parts), True
                         elif not exact:
-                            J, exact = exact_jacobian(Av, resid), True
+                            J, exact = exact_jacobian(Av, resid, nod1, parts, floor), True
                             count += len(unknown)
                         else:
                             break
-                        jac = J.copy()
+                        jac, jac_exact = J.copy(), exact
                     else:  # Broyden's rank-one correction from the last step taken
                         dA, dr = Av - prev[0], resid - prev[1]
                         J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)

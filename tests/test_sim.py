@@ -129,6 +129,20 @@ def test_suddenly_applied_gravity_doubles_the_static_deflection(full_order):
     assert res.summary["energy_residual_rel"] < 1e-5 and res.work_gravity[-1] > 0
 
 
+def test_full_order_folding_wing_with_aerodynamics_converges_and_tracks_its_route():
+    # 108 nodal unknowns under stiff axial forces: the coupled step's difference Jacobian must lift its
+    # columns above the elastic round-off (a fixed 1e-7 step stalled at step 2 before); the full-order
+    # wing then follows its H2 route (3 modes per segment) to within the route's truncation
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    runs = {fo: sim.simulate(system, sim.SimulationOptions(t_end=0.05, full_order=fo)) for fo in (False, True)}
+    full, route = runs[True], runs[False]
+    assert full.summary["stopped_because"] == "t_end reached" and len(full.t) == 11
+    assert set(full.summary["components"].values()) == {"full"}
+    assert full.summary["coupling_iterations_mean"] < 60  # not an exact Jacobian (108 evaluations) every step
+    assert full.tip_deflection[-1] == pytest.approx(route.tip_deflection[-1], rel=0.15)
+    assert full.tip_deflection[-1] > 1e-4
+
+
 def _world_momentum(system, res, i):
     """Total momentum of the aircraft in the world frame at record ``i`` (from Pinocchio's free-flyer rows)."""
     comps = sim.elastic_coordinates(system)
