@@ -489,8 +489,13 @@ class MeshcatScene:
         w, h = 0.5 * size, 0.12 * size
         tex = g.ImageTexture(g.PngImage(legend_png(p_max)))
         self.vis["pinflex"]["legend"].set_object(g.Box([w, 1e-3, h]), g.MeshBasicMaterial(map=tex))
+        # the panel's -y face towards the camera, its x along the screen's horizontal
+        n = -offset / np.linalg.norm(offset)
+        ex = np.cross(n, [0.0, 0.0, 1.0])
+        ex /= np.linalg.norm(ex)
         H = np.eye(4)
-        H[:3, 3] = target + np.array([0.0, -0.45 * size, 0.45 * size])
+        H[:3, :3] = np.column_stack([ex, n, np.cross(ex, n)])
+        H[:3, 3] = target + 0.45 * size * np.cross(ex, n) - 0.2 * size * ex
         self.vis["pinflex"]["legend"].set_transform(H)
 
     @property
@@ -521,6 +526,12 @@ class MeshcatScene:
         L = frames.layout
         if not self._drawn:
             self._static(L)
+            target, offset = camera_view(frames)  # the view of the HTML player
+            H = np.eye(4)
+            H[:3, 3] = target
+            self.vis["/Cameras/default"].set_transform(H)
+            pos = [float(offset[0]), float(offset[2]), float(-offset[1])]  # the camera frame is y-up
+            self.vis["/Cameras/default/rotated/<object>"].set_property("position", pos)
             self._drawn = True
         root = self.vis["pinflex"]
         if p_max is None:  # live: the range grows with the run

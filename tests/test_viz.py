@@ -159,7 +159,7 @@ class _Recorder:
         self.log, self.path = log, path
 
     def __getitem__(self, key):
-        return _Recorder(self.log, self.path + (key,))
+        return _Recorder(self.log, self.path + tuple(key.strip("/").split("/")))
 
     def set_object(self, geometry, material=None):
         from meshcat.commands import SetObject
@@ -168,7 +168,10 @@ class _Recorder:
 
     def set_transform(self, matrix):
         assert np.asarray(matrix).shape == (4, 4) and np.all(np.isfinite(matrix))
-        self.log.append(("transform", "/".join(self.path), None))
+        self.log.append(("transform", "/".join(self.path), np.array(matrix)))
+
+    def set_property(self, key, value):
+        self.log.append(("property", "/".join(self.path), (key, value)))
 
 
 def test_meshcat_scene_sends_the_aircraft(short_run):
@@ -182,6 +185,16 @@ def test_meshcat_scene_sends_the_aircraft(short_run):
     assert {"/pinflex/joints/fold1", "/pinflex/joints/fold2"} <= paths
     legend = [c for kind, p, c in log if kind == "object" and p == "/pinflex/legend"][0]
     assert legend["object"]["images"][0]["url"].startswith("data:image/png;base64,")  # the colour bar
+    # the camera of the HTML player: pivot at the target, position in meshcat's y-up camera frame
+    target, offset = vz.camera_view(fr)
+    pivot = [c for kind, p, c in log if kind == "transform" and p == "/Cameras/default"][0]
+    np.testing.assert_allclose(pivot[:3, 3], target)
+    prop = [c for kind, p, c in log if kind == "property" and p == "/Cameras/default/rotated/<object>"][0]
+    assert prop[0] == "position"
+    np.testing.assert_allclose(prop[1], [offset[0], offset[2], -offset[1]])
+    # the legend panel faces the camera
+    H = [c for kind, p, c in log if kind == "transform" and p == "/pinflex/legend"][0]
+    np.testing.assert_allclose(H[:3, 1], -offset / np.linalg.norm(offset), atol=1e-12)
     surf = [c for kind, p, c in log if kind == "object" and p == "/pinflex/surfaces"][0]
     geom = surf["object"]["geometries"][0]["data"]["attributes"]
     n_floats = len(geom["position"]["array"].data) // 4  # msgpack float32 extension
