@@ -43,6 +43,7 @@ __all__ = [
     "elastic_sizes",
     "system_mass_matrix",
     "system_bias_forces",
+    "system_inertial_terms",
     "kinetic_energy",
     "gravity_forces",
 ]
@@ -407,9 +408,14 @@ def component_inertia(beam, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     -------
     M_BB (6, 6), M_Bx (6, 6N), M_xx (6N, 6N)
     """
+    G, Y, w = _sections(beam, x)
+    return _inertia_blocks(beam, G, Y, w)
+
+
+def _inertia_blocks(beam, G, Y, w):
+    """:func:`component_inertia` from the section poses, Jacobians and weights of :func:`_sections`."""
     from . import lie
 
-    G, Y, w = _sections(beam, x)
     A = lie.Ad(lie.inverse(G))  # (E, g, 6, 6)
     M = beam.mass[:, None]  # (E, 1, 6, 6)
     MA, MY = M @ A, M @ Y
@@ -427,12 +433,16 @@ def component_inertia(beam, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _rigid_tree(system: System):
-    """The tree without gravity (bias forces here are inertial; gravity is a load)."""
+    """The tree without gravity and its data (bias forces here are inertial; gravity is a load), built once."""
     import pinocchio as pin
 
-    m = pin.Model(system.model)
-    m.gravity = pin.Motion.Zero()
-    return m
+    cached = system.__dict__.get("_rigid_tree_cache")
+    if cached is None or cached[0] is not system.model:
+        m = pin.Model(system.model)
+        m.gravity = pin.Motion.Zero()
+        cached = (system.model, m, m.createData())
+        object.__setattr__(system, "_rigid_tree_cache", cached)
+    return cached[1], cached[2]
 
 
 def elastic_sizes(system: System) -> list[int]:
@@ -459,9 +469,18 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     ``M = M_tree + sum_i [[J_i^T M_BB J_i, J_i^T M_Bx], [M_xB J_i, M_xx]]`` with the tree's own
     links from ``pin.crba`` and the components' blocks of :func:`component_inertia`.
     """
-    import pinocchio as pin
 
     q, _ = _check(system, q)
+    blocks = [
+        component_inertia(system.spec.beams[c.name].model, x) for c, x in zip(system.components, _split(system, xs))
+    ]
+    return _assemble_mass(system, data, q, blocks)
+
+
+def _assemble_mass(system: System, data, q, blocks) -> np.ndarray:
+    """The system mass matrix from each component's ``(M_BB, M_Bx, M_xx)``."""
+    import pinocchio as pin
+
     model = system.model
     nv = model.nv
     sizes = elastic_sizes(system)
@@ -470,8 +489,7 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     M[:nv, :nv] = np.triu(Mt) + np.triu(Mt, 1).T
     J = root_jacobians(system, data, q)
     off = nv
-    for k, (c, x) in enumerate(zip(system.components, _split(system, xs))):
-        M_BB, M_Bx, M_xx = component_inertia(system.spec.beams[c.name].model, x)
+    for k, (M_BB, M_Bx, M_xx) in enumerate(blocks):
         n = sizes[k]
         M[:nv, :nv] += J[k].T @ M_BB @ J[k]
         M[:nv, off : off + n] = J[k].T @ M_Bx[:, 6:]
@@ -491,6 +509,17 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
     section Jacobian along ``x_dot`` (step ``fd_step`` of the largest nodal rate). The tree's own
     links come from ``pin.rnea(q, v, 0)``.
     """
+    return _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=False)[0]
+
+
+def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: float = 1e-5):
+    """``(M, b)``: :func:`system_mass_matrix` and :func:`system_bias_forces` at one state, sharing
+    each component's section evaluation (the coupled step needs both at every iterate)."""
+    b, blocks = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True)
+    return _assemble_mass(system, data, _check(system, q)[0], blocks), b
+
+
+def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     import pinocchio as pin
 
     from . import lie
@@ -499,8 +528,8 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
     model = system.model
     nv = model.nv
     sizes = elastic_sizes(system)
-    tree = _rigid_tree(system)
-    tdata = tree.createData()
+    tree, tdata = _rigid_tree(system)
+    blocks = []
     b = np.zeros(nv + sum(sizes))
     b[:nv] = pin.rnea(tree, tdata, q, v, np.zeros(nv))
     J = root_jacobians(system, data, q)
@@ -514,6 +543,8 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
         # the state and, when the component moves, its two neighbours along x_dot: one batch
         Gs, Ys, w = _sections(beam, np.stack([x, x + h * xd, x - h * xd]) if moving else x[None])
         G, Y = Gs[0], Ys[0]
+        if with_mass:
+            blocks.append(_inertia_blocks(beam, G, Y, w))
         A = lie.Ad(lie.inverse(G))
         VB = J[k] @ v
         aB = pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector  # J_dot v
@@ -538,7 +569,7 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
         n = sizes[k]
         b[off : off + n] = fx[1:].reshape(-1)
         off += n
-    return b
+    return b, blocks
 
 
 def kinetic_energy(system: System, data, q, v, xs, xdots) -> float:

@@ -105,6 +105,13 @@ class MonomialBasis:
             self._tables[key] = S
         return self._tables[key]
 
+    def product_table_t(self, da: int, db: int) -> sp.csr_matrix:
+        """The transpose of :meth:`product_table` in CSR form (block ``da+db`` rows, pair columns)."""
+        key = ("T", da, db)
+        if key not in self._tables:
+            self._tables[key] = self.product_table(da, db).T.tocsr()
+        return self._tables[key]
+
     def derivative_map(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(src, dst, factor)`` with ``d/dz_i z^src = factor * z^dst``."""
         if i not in self._deriv:
@@ -399,12 +406,13 @@ def _mul(f: Poly, g: Poly) -> Poly:
     out = np.zeros((F.shape[0], b.size))
     flo, fhi = f.degree_range()
     glo, ghi = g.degree_range()
+    FT, GT = np.ascontiguousarray(F.T), np.ascontiguousarray(G.T)  # (size, rows): contiguous outer products
     for da in range(flo, fhi + 1):
-        Fa = F[:, b.block(da)]
+        Fa = FT[b.block(da)]
         for db in range(glo, min(ghi, b.degree - da) + 1):
-            Gb = G[:, b.block(db)]
-            outer = (Fa[:, :, None] * Gb[:, None, :]).reshape(F.shape[0], -1)
-            out[:, b.block(da + db)] += (b.product_table(da, db).T @ outer.T).T
+            Gb = GT[b.block(db)]
+            outer = (Fa[:, None, :] * Gb[None, :, :]).reshape(-1, F.shape[0])  # (pairs, rows)
+            out[:, b.block(da + db)] += (b.product_table_t(da, db) @ outer).T
     return Poly(b, out.reshape(shape + (b.size,)))
 
 

@@ -15,7 +15,8 @@ Equations (Euler-Lagrange-d'Alembert, on the unknown rows, with ``T = diag(I, J_
 
     ``T^T ( M(z) z_ddot + b(z, z_dot) + [0; grad_x U] - Q_aero - Q_gravity - Q_joints ) = 0``
 
-with :func:`pinflex.assembly.system_mass_matrix`, :func:`pinflex.assembly.system_bias_forces`,
+with :func:`pinflex.assembly.system_mass_matrix` and :func:`pinflex.assembly.system_bias_forces` (one
+batch: :func:`pinflex.assembly.system_inertial_terms`),
 the strain-energy gradient ``dexp_{-x_k}^T f_k``, the aerodynamic loads pulled back through the
 attachment, gravity (:func:`pinflex.assembly.gravity_forces`) and the spring-damper joints'
 ``-k (theta - rest) - c theta_dot``; the same rows at the prescribed joints are the actuator
@@ -470,8 +471,7 @@ def simulate(
     def forces(qv, vv, av, rav, nod, Qz):
         """Reduced residual ``T^T (M z_ddot + b + grad U - Q - G) - S`` (nv + nr) and its parts."""
         xs, xds, Ys, q_e, v_e, T, offset = nod
-        M = asm.system_mass_matrix(system, data, q_e, xs)
-        b = asm.system_bias_forces(system, data, q_e, v_e, xs, xds)
+        M, b = asm.system_inertial_terms(system, data, q_e, v_e, xs, xds)
         g, U = _elastic_gradient(comps, xs)
         G = asm.gravity_forces(system, data, q_e, xs, g_vec) if use_gravity else np.zeros(nv_e + nx)
         S = joint_loads(qv, vv)
@@ -546,7 +546,7 @@ def simulate(
     coupling_counts = []
     jac, jac_exact, refresh, gam_hist = None, False, False, []  # the carried step Jacobian; circulation history
 
-    def record(t, qv, vv, nod, tau, U, Qr):
+    def record(t, qv, vv, nod, tau, U, Qr, M):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
         loads = last_loads[0]
         res.aero_force.append(np.zeros(3) if loads is None else np.array(loads.total_force))
@@ -554,7 +554,8 @@ def simulate(
         if observer is not None:
             full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in xs]
             observer(StepSnapshot(t=t, q_ext=q_e.copy(), nodal=full, loads=loads, wake=last_loads[1]))
-        T_ = asm.kinetic_energy(system, data, q_e, v_e, xs, xds)
+        zd = np.concatenate([v_e] + [x_.reshape(-1) for x_ in xds])
+        T_ = float(0.5 * zd @ M @ zd)  # asm.kinetic_energy with the step's mass matrix
         B = asm.root_poses(system, data, q_e)
         defl = 0.0
         for k, ec in enumerate(comps):
@@ -598,7 +599,7 @@ def simulate(
             F0 = F0 + Mr[:, unknown] @ A0
         tau_prev = torques_of(F0, parts["S"])
         loads_prev = (parts["Qr"], parts["Gr"], parts["S"])
-        record(0.0, q, v, nod, tau_prev, parts["U"], parts["Qr"])
+        record(0.0, q, v, nod, tau_prev, parts["U"], parts["Qr"], parts["M"])
         s_prev = surface_states(nod) if lat is not None else None
         A = np.concatenate([a[free_v], ra])
         A_hist = [A]
@@ -755,7 +756,7 @@ def simulate(
             A = A1
             A_hist = (A_hist + [A1])[-3:]
             loads_prev, tau_prev = (Qr, Gr, S), tau
-            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"])
+            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"], parts["M"])
             if progress:
                 progress(n + 1, n_steps)
     except (ValueError, uv.AeroDivergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:

@@ -276,3 +276,14 @@ def test_power_identity_through_the_ports():
     assert abs(dT - zd @ b_z) < 1e-6 * abs(dT)
     # and without the port's T_dot term the identity fails: the test sees the chain's coupling
     assert abs(dT - zd @ (Tf.T @ b)) > 1e-4 * abs(dT)
+    # the simulator's one-batch evaluation gives the same two terms
+    M1, b1 = asm.system_inertial_terms(system, data, q_e, v_e, xs, xd)
+    assert np.abs(M1 - M).max() <= 1e-14 * np.abs(M).max()
+    assert np.abs(b1 - b).max() <= 1e-14 * np.abs(b).max()
+    assert asm.kinetic_energy(system, data, q_e, v_e, xs, xd) == pytest.approx(
+        0.5
+        * np.concatenate([v_e] + [y.reshape(-1) for y in xd])
+        @ M1
+        @ np.concatenate([v_e] + [y.reshape(-1) for y in xd]),
+        rel=1e-14,
+    )
