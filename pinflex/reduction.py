@@ -252,15 +252,25 @@ def bases_from_matrices(model: bm.BeamModel, phi: np.ndarray, psi: np.ndarray) -
 # --------------------------------------------------------------------------------------------
 
 
+_CARD_CACHE: dict[tuple, el.ElementCard] = {}
+_CARD_CACHE_SIZE = 256
+
+
 def _cards(model: bm.BeamModel) -> list[el.ElementCard]:
-    """Degree-5 cards of the elements, built once per distinct reference ``d0``."""
-    cache: dict[tuple, el.ElementCard] = {}
+    """Degree-5 cards of the elements, built once per distinct reference ``d0`` in the process (a route's
+    construction pulls the same cards back several times; the cards' arrays are read-only)."""
     out = []
     for d0 in model.d0:
-        key = tuple(np.round(d0, 14))
-        if key not in cache:
-            cache[key] = el.build_card(d0, CARD_DEGREE)
-        out.append(cache[key])
+        key = (tuple(np.round(d0, 14)), CARD_DEGREE)
+        card = _CARD_CACHE.get(key)
+        if card is None:
+            card = el.build_card(d0, CARD_DEGREE)
+            for arr in (card.d0, card.delta_d.coeffs, card.chi.coeffs, card.increment.coeffs, card.reversion.coeffs):
+                arr.flags.writeable = False
+            if len(_CARD_CACHE) >= _CARD_CACHE_SIZE:
+                _CARD_CACHE.pop(next(iter(_CARD_CACHE)))
+            _CARD_CACHE[key] = card
+        out.append(card)
     return out
 
 

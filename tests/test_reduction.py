@@ -247,3 +247,18 @@ def test_polynomial_node_position_is_the_pose_translation(fixture, routes):
     assert errs[1] < 1e-10 and errs[0] / errs[1] > 60  # O(q^7): the chart is truncated at degree 6
     with pytest.raises(rd.ReductionError, match="not a free node"):
         route.node_position(0)
+
+
+def test_element_cards_are_built_once_per_reference_and_read_only(fixture):
+    # the route's pullbacks share one card per distinct d0 in the process; a card equals a fresh build
+    from pinflex import element as el
+
+    model = fixture[0]
+    other = beam.straight_beam("table1 again", 1.0, 8, table1_section())
+    cards, again = rd._cards(model), rd._cards(other)
+    assert all(c is cards[0] for c in cards + again)  # a straight beam: one reference d0
+    fresh = el.build_card(model.d0[0], rd.CARD_DEGREE)
+    np.testing.assert_array_equal(cards[0].delta_d.coeffs, fresh.delta_d.coeffs)
+    np.testing.assert_array_equal(cards[0].reversion.coeffs, fresh.reversion.coeffs)
+    with pytest.raises(ValueError, match="read-only"):
+        cards[0].delta_d.coeffs[0, 0] = 1.0
