@@ -469,7 +469,6 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     ``M = M_tree + sum_i [[J_i^T M_BB J_i, J_i^T M_Bx], [M_xB J_i, M_xx]]`` with the tree's own
     links from ``pin.crba`` and the components' blocks of :func:`component_inertia`.
     """
-
     q, _ = _check(system, q)
     blocks = [
         component_inertia(system.spec.beams[c.name].model, x) for c, x in zip(system.components, _split(system, xs))

@@ -652,11 +652,12 @@ def simulate(
 
                 Each unknown's step lifts its own column above the residual's round-off floor: stiff
                 elastic forces carry an absolute noise of about ``floor`` (N), so a light coordinate's
-                step is ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, at least
-                ``1e-7 max(1, |A|)``.
+                step is ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, within
+                ``[1e-7, 1e-2] max(1, |A|)``.
                 """
                 diag = np.abs(np.diag(structural_jacobian(nod1, parts)))
-                h = np.maximum(1e-7 * max(1.0, float(np.abs(Av).max())), 1e3 * floor / np.maximum(diag, 1e-300))
+                size = max(1.0, float(np.abs(Av).max()))
+                h = np.clip(1e3 * floor / np.maximum(diag, 1e-300), 1e-7 * size, 1e-2 * size)
                 Jx = np.empty((len(unknown), len(unknown)))
                 for i in range(len(unknown)):
                     e = Av.copy()
