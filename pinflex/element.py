@@ -470,6 +470,20 @@ def _mm(A, B, C):
 
 
 @numba.njit(cache=True)
+def _mm_se3(A, B, C):
+    """``C = A @ B`` for block upper-triangular 6 x 6 matrices ``[[X, Y], [0, Z]]`` (adjoints, dexp and their
+    products): four 3 x 3 products instead of a full 6 x 6 one; ``C`` must not alias ``A`` or ``B``."""
+    for i in range(3):
+        for j in range(3):
+            c11, c12, c22 = 0.0, 0.0, 0.0
+            for k in range(3):
+                c11 += A[i, k] * B[k, j]
+                c12 += A[i, k] * B[k, j + 3] + A[i, k + 3] * B[k + 3, j + 3]
+                c22 += A[i + 3, k + 3] * B[k + 3, j + 3]
+            C[i, j], C[i, j + 3], C[i + 3, j + 3], C[i + 3, j] = c11, c12, c22, 0.0
+
+
+@numba.njit(cache=True)
 def _Ad_into(H, out):
     """``Ad(H) = [[R, p^ R], [0, R]]`` of one pose into ``out (6, 6)``."""
     p1, p2, p3 = H[0, 3], H[1, 3], H[2, 3]
@@ -493,7 +507,6 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info):
     M4, M5, M6, M7 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
     di, sgi, sqi = np.empty(6), np.empty(6), np.empty((6, 12))
     t = np.empty(6)
-    Yl = np.empty((6, 12))
     for i in range(lam.shape[0]):
         li = lam[i]
         # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
@@ -557,22 +570,26 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info):
         for a in range(6):
             for b in range(6):
                 M4[a, b] *= li
+        # every factor is block upper-triangular (adjoints and dexp of se(3)), so are the products
         # J_a = -M0 M1 M2 (into M7), J_b = M0 M3 (into M1)
-        _mm(M0, M1, M7)
-        _mm(M7, M2, M1)  # M1 <- M0 M1 M2 (= -J_a)
-        _mm(M0, M3, M7)  # M7 <- J_b
+        _mm_se3(M0, M1, M7)
+        _mm_se3(M7, M2, M1)  # M1 <- M0 M1 M2 (= -J_a)
+        _mm_se3(M0, M3, M7)  # M7 <- J_b
         # Y_a = M5 M2 - M4 (M0 M1 M2), Y_b = M4 J_b
-        _mm(M5, M2, M0)
-        _mm(M4, M1, M3)
-        _mm(M4, M7, M2)
+        _mm_se3(M5, M2, M0)
+        _mm_se3(M4, M1, M3)
+        _mm_se3(M4, M7, M2)
         for a in range(6):
             for b in range(6):
-                Yl[a, b] = M0[a, b] - M3[a, b]
-                Yl[a, b + 6] = M2[a, b]
+                M0[a, b] -= M3[a, b]  # Y_a
+                Y[i, a, b] = M0[a, b]
+                Y[i, a, b + 6] = M2[a, b]
+        # sigma_q = dexp_inv(-sigma) [Y_a, Y_b]
+        _mm_se3(M6, M0, M3)
+        _mm_se3(M6, M2, M1)
         for a in range(6):
-            for b in range(12):
-                Y[i, a, b] = Yl[a, b]
-        _mm(M6, Yl, sqi)
+            for b in range(6):
+                sqi[a, b], sqi[a, b + 6] = M3[a, b], M1[a, b]
         for a in range(6):
             d[i, a], sig[i, a] = di[a], sgi[a]
             for b in range(12):
