@@ -464,6 +464,21 @@ def _locate(att: Attachment, s, patch):
 _REFERENCE_CACHE_SIZE = 32
 
 
+_SAME_SECTION = 1e-12  # element coordinates closer than this on one element are one section
+
+
+def _distinct_sections(e, lam):
+    """``(first, inverse)``: one representative point per distinct section ``(e, lam)`` and the map back.
+
+    The points of a chordwise line share their beam section (on an unswept planform all of them), so
+    the section maps are evaluated once per section and spread to its points; element coordinates
+    within :data:`_SAME_SECTION` (round-off of the chart) count as one section.
+    """
+    key = e.astype(float) * 4.0 + np.round(lam / _SAME_SECTION) * _SAME_SECTION
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
+
+
 def _reference_field(att: Attachment, patch, u, v, alpha: float):
     """The state-independent part of :func:`evaluate_surface` at material points: chart values, element
     and element coordinate, reference section pose ``G0`` and the offsets ``rho, rho_s, rho_w``
@@ -500,7 +515,8 @@ def _reference_field(att: Attachment, patch, u, v, alpha: float):
     D0inv = np.linalg.inv(D0)
     rho_s = rho_ur * D0inv[:, 0, 0, None] + rho_vr * D0inv[:, 1, 0, None]
     rho_w = rho_ur * D0inv[:, 0, 1, None] + rho_vr * D0inv[:, 1, 1, None]
-    out = (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w)
+    sections = _distinct_sections(e, lam)
+    out = (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w, sections)
     for arr in out:
         if isinstance(arr, np.ndarray):
             arr.flags.writeable = False
@@ -544,12 +560,14 @@ def evaluate_surface(
     """
     patch, u, v = _points(att, patch, u, v)
     x, B = _state(att, nodal_coordinates, root_pose)
-    s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w = _reference_field(att, patch, u, v, alpha)
-    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L
+    s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w, (first, inverse) = _reference_field(att, patch, u, v, alpha)
+    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section
     xa, xb = x[e], x[e + 1]
-    d, sig, _, Y = el.section_state(d0, xa, xb, lam)  # Y (n, 6, 12): section body variation
+    ef = e[first]
+    d, sig, _, Y = el.section_state(d0[first], x[ef], x[ef + 1], lam[first])  # Y (., 6, 12): section variation
+    Gc = (G0[first] @ lie.exp(sig))[inverse]
+    d, Y = d[inverse], Y[inverse]
     k = d / L
-    Gc = G0 @ lie.exp(sig)
     R, p = Gc[:, :3, :3], Gc[:, :3, 3]
     Xc = p + _mv(R, rho)
     Xs_c = _mv(R, k[:, :3] + np.cross(k[:, 3:], rho) + rho_s)

@@ -260,3 +260,34 @@ def test_batched_equals_per_point(configs):
         one = at.evaluate_surface(att, patch[k], u[k], v[k], x, B, jacobians=True)
         np.testing.assert_allclose(one.X[0], ev.X[k], atol=1e-15)
         np.testing.assert_allclose(one.dn_x[0], ev.dn_x[k], atol=1e-13 * np.abs(ev.dn_x).max())
+
+
+def test_points_sharing_a_section_evaluate_it_once_with_the_same_result(monkeypatch):
+    # a lattice's chordwise lines share their beam section: the section maps run once per section
+    from pathlib import Path
+
+    from pinflex import io
+    from pinflex.aero import lattice as la
+
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    att, _ = spec.surfaces["wing2"]
+    lat = la.build_lattice([att])
+    sites = (lat.nodes, lat.operator, lat.pressure)
+    patch, u, v = (np.concatenate([getattr(s, k) for s in sites]) for k in ("patch", "u", "v"))
+    rng = np.random.default_rng(4)
+    x, B, _ = random_state(att, rng)
+    xd = rng.standard_normal(x.shape)
+    ev = at.evaluate_surface(att, patch, u, v, x, B)
+    Xd = at.surface_velocity(att, patch, u, v, x, xd, B, np.arange(6.0), evaluation=ev)
+    first, inverse = at._distinct_sections(ev.element, ev.lam)
+    assert len(patch) == 83 and len(first) == 19  # 7 node lines, 6 strips of operator and of pressure sites
+    assert np.all(np.abs(ev.lam[first][inverse] - ev.lam) < 1e-12) and np.all(ev.element[first][inverse] == ev.element)
+    # every point on its own section: the same fields to round-off
+    monkeypatch.setattr(at, "_distinct_sections", lambda e, lam: (np.arange(len(e)), np.arange(len(e))))
+    att_fresh = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf").surfaces["wing2"][0]
+    own = at.evaluate_surface(att_fresh, patch, u, v, x, B)
+    for name in ("X", "normal", "X_u", "X_v", "section_jacobian", "section_pose"):
+        a_, b_ = getattr(ev, name), getattr(own, name)
+        np.testing.assert_allclose(a_, b_, atol=1e-13 * max(1.0, np.abs(b_).max()), err_msg=name)
+    Xd_own = at.surface_velocity(att_fresh, patch, u, v, x, xd, B, np.arange(6.0), evaluation=own)
+    np.testing.assert_allclose(Xd, Xd_own, atol=1e-12 * np.abs(Xd_own).max())
