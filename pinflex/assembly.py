@@ -463,38 +463,133 @@ def _split(system: System, xs):
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class _SectionBatch:
+    """Every component's quadrature sections as one flat batch ``S`` (built once per System).
+
+    Sections run component by component, element by element, Gauss point by Gauss point; nodes are
+    the components' nodal arrays stacked (root nodes included).
+    """
+
+    comp: np.ndarray  # (S,) component of each section
+    start: np.ndarray  # (n_comp,) first section of each component (for np.add.reduceat)
+    node_a: np.ndarray  # (S,) stacked index of the section's element start node (end node: + 1)
+    d0: np.ndarray  # (S, 6) reference relative logs
+    lam: np.ndarray  # (S,) element coordinates
+    G_ref: np.ndarray  # (S, 4, 4) reference section poses G_a^0 Exp(lam d0) in the component frame
+    mass: np.ndarray  # (S, 6, 6) section mass matrices
+    weight: np.ndarray  # (S,) quadrature weights (m)
+    dof: np.ndarray  # (S, 12) stacked nodal coordinates of the section's element
+    node_offsets: np.ndarray  # (n_comp + 1,)
+    free: np.ndarray  # stacked indices of the free nodes (every node but each component's root), in order
+
+
+def _section_batch(system: System) -> _SectionBatch:
+    from . import lie
+
+    cached = system.__dict__.get("_section_batch_cache")
+    if cached is not None:
+        return cached
+    beams = [system.spec.beams[c.name].model for c in system.components]
+    g = len(_LAMBDA)
+    node_offsets = np.cumsum([0] + [b.n_nodes for b in beams])
+    comp, node_a, d0, lam, G_ref, mass, weight = [], [], [], [], [], [], []
+    for k, beam in enumerate(beams):
+        E = beam.n_elements
+        comp.append(np.full(E * g, k))
+        node_a.append(np.repeat(node_offsets[k] + np.arange(E), g))
+        d0.append(np.repeat(beam.d0, g, axis=0))
+        lam.append(np.tile(_LAMBDA, E))
+        G_ref.append(
+            (beam.reference_poses[:-1, None] @ lie.exp(_LAMBDA[None, :, None] * beam.d0[:, None])).reshape(-1, 4, 4)
+        )
+        mass.append(np.repeat(beam.mass, g, axis=0))
+        weight.append((_WEIGHT[None, :] * beam.lengths[:, None]).reshape(-1))
+    comp = np.concatenate(comp) if beams else np.zeros(0, dtype=int)
+    node_a = np.concatenate(node_a) if beams else np.zeros(0, dtype=int)
+    counts = np.bincount(comp, minlength=len(beams)) if beams else np.zeros(0, dtype=int)
+    batch = _SectionBatch(
+        comp=comp,
+        start=np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int),
+        node_a=node_a,
+        d0=np.concatenate(d0) if beams else np.zeros((0, 6)),
+        lam=np.concatenate(lam) if beams else np.zeros(0),
+        G_ref=np.concatenate(G_ref) if beams else np.zeros((0, 4, 4)),
+        mass=np.concatenate(mass) if beams else np.zeros((0, 6, 6)),
+        weight=np.concatenate(weight) if beams else np.zeros(0),
+        dof=6 * node_a[:, None] + np.arange(12)[None, :],
+        node_offsets=node_offsets,
+        free=np.setdiff1d(np.arange(node_offsets[-1]), node_offsets[:-1]),
+    )
+    for arr in vars(batch).values():
+        arr.flags.writeable = False
+    object.__setattr__(system, "_section_batch_cache", batch)
+    return batch
+
+
+def _batch_sections(batch: _SectionBatch, X):
+    """Section poses ``G (S, 4, 4)`` (state 0) and Jacobians ``Y (n, S, 6, 12)`` of stacked nodal states ``X (n, Ntot, 6)``."""
+    from . import element as el
+    from . import lie
+
+    n, S = X.shape[0], len(batch.lam)
+    _, sig, _, Y = el.section_state(
+        np.broadcast_to(batch.d0, (n, S, 6)), X[:, batch.node_a], X[:, batch.node_a + 1],
+        np.broadcast_to(batch.lam, (n, S)),
+    )  # fmt: skip
+    return batch.G_ref @ lie.exp(sig[0]), Y
+
+
+def _batch_inertia(system: System, batch: _SectionBatch, A, Y, J):
+    """The components' inertia blocks, assembled on ``z``: ``M_tree`` excluded (see :func:`_with_tree_mass`)."""
+    nv = system.model.nv
+    w = batch.weight[:, None, None]
+    MA, MY = batch.mass @ A, batch.mass @ Y
+    At, Yt = np.swapaxes(A, -1, -2) * w, np.swapaxes(Y, -1, -2) * w
+    n6 = 6 * int(batch.node_offsets[-1])
+    M_BB = np.add.reduceat(At @ MA, batch.start, axis=0)  # (n_comp, 6, 6)
+    M_Bx = np.zeros((6, n6))
+    np.add.at(M_Bx, (slice(None), batch.dof), np.swapaxes(At @ MY, 0, 1))
+    M_xx = np.zeros((n6, n6))
+    np.add.at(M_xx, (batch.dof[:, :, None], batch.dof[:, None, :]), Yt @ MY)
+    free = (6 * batch.free[:, None] + np.arange(6)).reshape(-1)
+    M = np.zeros((nv + len(free),) * 2)
+    M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
+    M[:nv, :nv] = np.einsum("kai,kab,kbj->ij", J, M_BB, J)
+    for k in range(len(J)):
+        cols = slice(6 * int(batch.node_offsets[k]), 6 * int(batch.node_offsets[k + 1]))
+        own = np.flatnonzero((free >= cols.start) & (free < cols.stop))
+        M[:nv, nv + own] = J[k].T @ M_Bx[:, free[own]]
+    M[nv:, :nv] = M[:nv, nv:].T
+    Mf = M_xx[np.ix_(free, free)]
+    M[nv:, nv:] = 0.5 * (Mf + Mf.T)
+    return M
+
+
 def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     """Mass matrix of ``z = (q_pin, x_1, ..., x_m)`` (free-node coordinates of each component).
 
     ``M = M_tree + sum_i [[J_i^T M_BB J_i, J_i^T M_Bx], [M_xB J_i, M_xx]]`` with the tree's own
-    links from ``pin.crba`` and the components' blocks of :func:`component_inertia`.
+    links from ``pin.crba`` and the components' blocks of :func:`component_inertia` (all components'
+    sections in one batch).
     """
+    from . import lie
+
     q, _ = _check(system, q)
-    blocks = [
-        component_inertia(system.spec.beams[c.name].model, x) for c, x in zip(system.components, _split(system, xs))
-    ]
-    return _assemble_mass(system, data, q, blocks)
+    batch = _section_batch(system)
+    X = np.concatenate(_split(system, xs))[None] if system.components else np.zeros((1, 0, 6))
+    G, Y = _batch_sections(batch, X)
+    J = root_jacobians(system, data, q)
+    return _with_tree_mass(system, data, q, _batch_inertia(system, batch, lie.Ad(lie.inverse(G)), Y[0], J))
 
 
-def _assemble_mass(system: System, data, q, blocks) -> np.ndarray:
-    """The system mass matrix from each component's ``(M_BB, M_Bx, M_xx)``."""
+def _with_tree_mass(system: System, data, q, M):
+    """``M`` plus the tree's own links (``pin.crba``, upper triangle mirrored)."""
     import pinocchio as pin
 
-    model = system.model
-    nv = model.nv
-    sizes = elastic_sizes(system)
-    M = np.zeros((nv + sum(sizes),) * 2)
-    Mt = pin.crba(model, data, q)
-    M[:nv, :nv] = np.triu(Mt) + np.triu(Mt, 1).T
-    J = root_jacobians(system, data, q)
-    off = nv
-    for k, (M_BB, M_Bx, M_xx) in enumerate(blocks):
-        n = sizes[k]
-        M[:nv, :nv] += J[k].T @ M_BB @ J[k]
-        M[:nv, off : off + n] = J[k].T @ M_Bx[:, 6:]
-        M[off : off + n, :nv] = M[:nv, off : off + n].T
-        M[off : off + n, off : off + n] = M_xx[6:, 6:]
-        off += n
+    nv = system.model.nv
+    Mt = pin.crba(system.model, data, q)
+    M[:nv, :nv] += np.triu(Mt) + np.triu(Mt, 1).T
     return M
 
 
@@ -513,12 +608,14 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
 
 def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: float = 1e-5):
     """``(M, b)``: :func:`system_mass_matrix` and :func:`system_bias_forces` at one state, sharing
-    each component's section evaluation (the coupled step needs both at every iterate)."""
-    b, blocks = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True)
-    return _assemble_mass(system, data, _check(system, q)[0], blocks), b
+    the section evaluation (the coupled step needs both at every iterate)."""
+    b, M = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True)
+    return M, b
 
 
 def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
+    """``(b, M or None)``: every component's sections in one batch, with each moving component's two
+    neighbours along its ``x_dot`` for the central difference of ``Y``."""
     import pinocchio as pin
 
     from . import lie
@@ -526,49 +623,53 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     q, v = _check(system, q, v)
     model = system.model
     nv = model.nv
-    sizes = elastic_sizes(system)
     tree, tdata = _rigid_tree(system)
-    blocks = []
-    b = np.zeros(nv + sum(sizes))
+    batch = _section_batch(system)
+    b = np.zeros(nv + 6 * len(batch.free))
     b[:nv] = pin.rnea(tree, tdata, q, v, np.zeros(nv))
     J = root_jacobians(system, data, q)
+    M = _with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None
+    if not system.components:
+        return b, M
     pin.forwardKinematics(model, data, q, v, np.zeros(nv))
     pin.updateFramePlacements(model, data)
-    off = nv
-    for k, (c, x, xd) in enumerate(zip(system.components, _split(system, xs), _split(system, xdots))):
-        beam = system.spec.beams[c.name].model
-        h = fd_step / max(np.abs(xd).max(), 1e-300)
-        moving = bool(np.abs(xd).max() > 0)
-        # the state and, when the component moves, its two neighbours along x_dot: one batch
-        Gs, Ys, w = _sections(beam, np.stack([x, x + h * xd, x - h * xd]) if moving else x[None])
-        G, Y = Gs[0], Ys[0]
-        if with_mass:
-            blocks.append(_inertia_blocks(beam, G, Y, w))
-        A = lie.Ad(lie.inverse(G))
-        VB = J[k] @ v
-        aB = pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector  # J_dot v
-        xe = np.concatenate([xd[:-1], xd[1:]], axis=1)[:, None, :]  # (E, 1, 12) element rates
-        rel = np.einsum("egij,egj->egi", Y, np.broadcast_to(xe, Y.shape[:2] + (12,)))
-        if moving:
-            Ydot_xd = np.einsum("egij,egj->egi", (Ys[1] - Ys[2]) / (2 * h), np.broadcast_to(xe, Y.shape[:2] + (12,)))
-        else:
-            Ydot_xd = np.zeros_like(rel)
-        AV = np.einsum("egij,j->egi", A, VB)
-        xi = AV + rel
-        acc = np.einsum("egij,j->egi", A, aB) - np.einsum("egij,egj->egi", lie.ad(rel), AV) + Ydot_xd
-        M = beam.mass[:, None]
-        Mxi = np.einsum("egij,egj->egi", np.broadcast_to(M, A.shape), xi)
-        f = np.einsum("egij,egj->egi", np.broadcast_to(M, A.shape), acc) - np.einsum("egji,egj->egi", lie.ad(xi), Mxi)
-        f = f * w[..., None]
-        b[:nv] += J[k].T @ np.einsum("egji,egj->i", A, f)
-        fe = np.einsum("egji,egj->ei", Y, f)  # (E, 12)
-        fx = np.zeros((beam.n_nodes, 6))
-        np.add.at(fx, np.arange(beam.n_elements), fe[:, :6])
-        np.add.at(fx, np.arange(1, beam.n_nodes), fe[:, 6:])
-        n = sizes[k]
-        b[off : off + n] = fx[1:].reshape(-1)
-        off += n
-    return b, blocks
+    X, XD = np.concatenate(_split(system, xs)), np.concatenate(_split(system, xdots))
+    nodes = np.diff(batch.node_offsets)
+    rate = np.maximum.reduceat(np.abs(XD).max(axis=1), batch.node_offsets[:-1])  # per component
+    moving = rate > 0
+    h = np.where(moving, fd_step / np.maximum(rate, 1e-300), 0.0)  # per component
+    if moving.any():
+        step = np.repeat(h, nodes)[:, None] * XD
+        G, Ys = _batch_sections(batch, np.stack([X, X + step, X - step]))
+    else:
+        G, Ys = _batch_sections(batch, X[None])
+    Y = Ys[0]
+    A = lie.Ad(lie.inverse(G))
+    if with_mass:
+        M += _batch_inertia(system, batch, A, Y, J)
+    VB = np.einsum("kij,j->ki", J, v)[batch.comp]
+    aB = np.array(
+        [pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
+    )[batch.comp]  # J_dot v
+    xe = np.concatenate([XD[batch.node_a], XD[batch.node_a + 1]], axis=1)[..., None]  # (S, 12, 1) element rates
+    rel = (Y @ xe)[..., 0]
+    AV = (A @ VB[..., None])[..., 0]
+    xi = AV + rel
+    acc = (A @ aB[..., None])[..., 0] - (lie.ad(rel) @ AV[..., None])[..., 0]
+    if moving.any():
+        inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
+        acc += ((Ys[1] - Ys[2]) @ xe)[..., 0] * inv2h[:, None]
+    Mxi = (batch.mass @ xi[..., None])[..., 0]
+    f = (batch.mass @ acc[..., None])[..., 0] - (np.swapaxes(lie.ad(xi), -1, -2) @ Mxi[..., None])[..., 0]
+    f = f * batch.weight[:, None]
+    root = np.add.reduceat((np.swapaxes(A, -1, -2) @ f[..., None])[..., 0], batch.start, axis=0)
+    b[:nv] += np.einsum("kji,kj->i", J, root)
+    fe = (np.swapaxes(Y, -1, -2) @ f[..., None])[..., 0]  # (S, 12)
+    fx = np.zeros((int(batch.node_offsets[-1]), 6))
+    np.add.at(fx, batch.node_a, fe[:, :6])
+    np.add.at(fx, batch.node_a + 1, fe[:, 6:])
+    b[nv:] = fx[batch.free].reshape(-1)
+    return b, M
 
 
 def kinetic_energy(system: System, data, q, v, xs, xdots) -> float:

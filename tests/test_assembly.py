@@ -181,6 +181,23 @@ def test_inertial_forces_satisfy_the_power_identity_in_deformed_motion(free_wing
 
     dT = (T(h) - T(-h)) / (2 * h)
     assert abs(dT - np.concatenate([v] + xd) @ b) < 1e-7 * abs(dT)
+    # one component at rest in its deformed state (its sections skip the difference of Y in the batch)
+    xd[0] = np.zeros_like(xd[0])
+    b = asm.system_bias_forces(free_wing, data, q, v, xs, xd)
+    dT = (T(h) - T(-h)) / (2 * h)
+    assert abs(dT - np.concatenate([v] + xd) @ b) < 1e-7 * abs(dT)
+    # the batched mass matrix holds each beam's own blocks (component_inertia, beam by beam)
+    M = asm.system_mass_matrix(free_wing, data, q, xs)
+    nv, off = free_wing.model.nv, free_wing.model.nv
+    J = asm.root_jacobians(free_wing, data, q)
+    for k, c in enumerate(free_wing.components):
+        beam = free_wing.spec.beams[c.name].model
+        xk = np.concatenate([np.zeros((1, 6)), xs[k].reshape(-1, 6)])
+        _, M_Bx, M_xx = asm.component_inertia(beam, xk)
+        n = sizes[k]
+        np.testing.assert_allclose(M[off : off + n, off : off + n], M_xx[6:, 6:], atol=1e-13 * np.abs(M_xx).max())
+        np.testing.assert_allclose(M[:nv, off : off + n], J[k].T @ M_Bx[:, 6:], atol=1e-13 * np.abs(M_Bx).max())
+        off += n
     # and the component blocks are the beam's own mass in nodal coordinates
     from scipy.linalg import block_diag
 
