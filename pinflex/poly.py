@@ -79,6 +79,10 @@ class MonomialBasis:
     def __repr__(self) -> str:
         return f"MonomialBasis(nvars={self.nvars}, degree={self.degree}, size={self.size})"
 
+    def __reduce__(self):
+        # a pickled polynomial comes back on the shared basis (arithmetic requires the same object)
+        return (basis, (self.nvars, self.degree))
+
     def block(self, k: int) -> slice:
         """Slice of the monomials of total degree ``k``."""
         return slice(int(self.offsets[k]), int(self.offsets[k + 1]))

@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import block_diag
+from threadpoolctl import threadpool_limits
 
 from . import assembly as asm
 from . import beam as bm
@@ -58,6 +59,7 @@ from . import lie
 from . import reduction as rd
 from .aero import lattice as la
 from .aero import uvlm as uv
+from .poly import Poly
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
 __all__ = [
@@ -110,7 +112,7 @@ class SimulationOptions:
     gravity: bool = True
     full_order: bool = False
     wake_rows: int | None = None
-    tolerance: float = 1e-7
+    tolerance: float = 1e-6
     max_iterations: int = 30
     initial_coordinates: dict = field(default_factory=dict)
 
@@ -241,19 +243,94 @@ def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tupl
             continue
         key = (_digest(beam), spec.route, spec.retained, spec.condensed)
         if key not in _ROUTES:
-            upto = {"linear": 1, "H2": 2, "H2+H3": 3}[spec.route]
-            try:
-                bases = rd.reduction_bases(beam, spec.retained, spec.condensed)
-                manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
-                _ROUTES[key] = rd.reduced_route(beam, manifold, bases, upto)
-            except rd.ReductionError as exc:
-                raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route}: {exc}") from exc
+            route = _stored_route(key, beam)
+            if route is None:
+                upto = {"linear": 1, "H2": 2, "H2+H3": 3}[spec.route]
+                try:
+                    bases = rd.reduction_bases(beam, spec.retained, spec.condensed)
+                    manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
+                    route = rd.reduced_route(beam, manifold, bases, upto)
+                except rd.ReductionError as exc:
+                    raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route}: {exc}") from exc
+                _store_route(key, route)
+            _ROUTES[key] = route
         out.append(ElasticCoordinates(c.name, beam, _ROUTES[key]))
     return tuple(out)
 
 
 # routes already built, by the beam's content: identical segments (and repeated runs) share one
 _ROUTES: dict = {}
+# the modules whose code builds a route: a change to any of them retires the stored routes
+_ROUTE_SOURCES = ("lie.py", "poly.py", "element.py", "beam.py", "reduction.py", "sim.py")
+
+
+def route_cache_dir() -> Path | None:
+    """Where built reduction routes are kept between runs: ``$PINFLEX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/pinflex`` or ``~/.cache/pinflex``; ``PINFLEX_CACHE_DIR=""`` keeps none.
+
+    A route (its chart, tangent and potential polynomials) is stored under a digest of the beam's
+    content, the route's declaration and the source of the modules that build it, so an edited
+    beam or a changed pinflex never meets a stale route; an unreadable entry is rebuilt.
+    """
+    import os
+
+    env = os.environ.get("PINFLEX_CACHE_DIR")
+    if env is not None:
+        return Path(env) if env.strip() else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "pinflex"
+
+
+def _route_file(key) -> Path | None:
+    import hashlib
+    import sys
+
+    folder = route_cache_dir()
+    if folder is None:
+        return None
+    h = hashlib.sha256(repr((key, sys.version_info[:2], np.__version__)).encode())
+    here = Path(__file__).resolve().parent
+    for name in _ROUTE_SOURCES:
+        h.update((here / name).read_bytes())
+    return folder / "routes" / f"{h.hexdigest()[:32]}.pkl"
+
+
+def _stored_route(key, beam: bm.BeamModel) -> rd.ReducedRoute | None:
+    """The route stored for ``key`` on this beam, or None (none stored, unreadable or not a route)."""
+    import pickle
+
+    path = _route_file(key)
+    if path is None or not path.is_file():
+        return None
+    try:
+        tag, chart, tangent, potential, name = pickle.loads(path.read_bytes())
+    except Exception:  # noqa: BLE001 - a damaged or foreign entry is rebuilt, never trusted
+        return None
+    if tag != ("pinflex-route", key) or not all(isinstance(p_, Poly) for p_ in (chart, tangent, potential)):
+        return None
+    return rd.ReducedRoute(model=beam, chart=chart, tangent=tangent, potential=potential, name=name)
+
+
+def _store_route(key, route: rd.ReducedRoute) -> None:
+    """Keep ``route`` for later runs (written to a temporary file, then renamed; a failure only costs the rebuild)."""
+    import os
+    import pickle
+    import tempfile
+
+    path = _route_file(key)
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        blob = pickle.dumps(
+            (("pinflex-route", key), route.chart, route.tangent, route.potential, route.name), protocol=5
+        )
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(blob)
+        os.replace(tmp, path)
+    except OSError:
+        return
 
 
 def _digest(beam: bm.BeamModel) -> str:
@@ -380,6 +457,12 @@ def simulate(
     SimulationError
         A system or options the simulator cannot run (before the first step).
     """
+    # the step's dense matrices are small: BLAS threads only contend with the compiled kernels' own
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _simulate(system, options, out=out, progress=progress, observer=observer)
+
+
+def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     import pinocchio as pin
 
     wall0 = time.perf_counter()

@@ -45,3 +45,17 @@ def group_difference(pose_fn, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
         minus = lie.log(G0inv @ pose_fn(x - e))
         cols.append((plus - minus) / (2 * eps))
     return np.stack(cols, axis=-1)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _route_cache(tmp_path_factory):
+    """Tests keep built reduction routes in their own folder, never in the user's cache."""
+    import os
+
+    old = os.environ.get("PINFLEX_CACHE_DIR")
+    os.environ["PINFLEX_CACHE_DIR"] = str(tmp_path_factory.mktemp("pinflex_cache"))
+    yield
+    if old is None:
+        os.environ.pop("PINFLEX_CACHE_DIR", None)
+    else:
+        os.environ["PINFLEX_CACHE_DIR"] = old

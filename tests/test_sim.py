@@ -202,3 +202,49 @@ def test_strain_energy_of_each_component_ignores_the_free_flying_root():
         for k, (ec, x) in enumerate(zip(comps, xs)):
             world = B[k] @ bm.poses_from_coordinates(ec.beam, np.vstack([np.zeros(6), x]))
             assert bm.strain_energy(ec.beam, world) == pytest.approx(own[k], rel=1e-11)
+
+
+def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monkeypatch):
+    from pinflex import poly
+    from pinflex import reduction as rd
+
+    monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(sim, "_ROUTES", {})
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    built = sim.elastic_coordinates(system)
+    files = sorted((tmp_path / "routes").glob("*.pkl"))
+    assert len(files) == 1  # three identical segments share one route
+    q = np.array([0.03, -0.02, 0.01])
+
+    def unbuildable(*args, **kwargs):
+        raise AssertionError("the stored route was not used")
+
+    build = rd.reduction_bases
+    monkeypatch.setattr(sim, "_ROUTES", {})
+    monkeypatch.setattr(rd, "reduction_bases", unbuildable)
+    loaded = sim.elastic_coordinates(system)  # a later run: read back, not rebuilt
+    for a, b in zip(built, loaded):
+        assert b.route.model is loaded[0].beam and b.route.name == a.route.name  # identical segments share it
+        for part in ("chart", "tangent", "potential"):
+            pa, pb = getattr(a.route, part), getattr(b.route, part)
+            assert pb.basis is poly.basis(3, pa.basis.degree)  # the shared basis: arithmetic works
+            np.testing.assert_array_equal(pb.coeffs, pa.coeffs)
+        np.testing.assert_array_equal(b.route.chart(q), a.route.chart(q))
+    # a damaged entry is rebuilt and rewritten; an edited beam gets its own entry
+    files[0].write_bytes(b"not a route")
+    monkeypatch.setattr(sim, "_ROUTES", {})
+    monkeypatch.setattr(rd, "reduction_bases", build)
+    rebuilt = sim.elastic_coordinates(system)
+    np.testing.assert_array_equal(rebuilt[0].route.chart.coeffs, built[0].route.chart.coeffs)
+    assert sim._stored_route(next(iter(sim._ROUTES)), system.spec.beams["spar1"].model) is not None
+    stiffer = io.loads_model(
+        (MODELS / "folding_wing.urdf").read_text().replace('E="70e9"', 'E="71e9"'), str(MODELS / "stiffer.urdf")
+    )
+    sim.elastic_coordinates(asm.build_system(stiffer))
+    assert len(list((tmp_path / "routes").glob("*.pkl"))) == 2
+    # PINFLEX_CACHE_DIR="" keeps nothing
+    monkeypatch.setenv("PINFLEX_CACHE_DIR", "")
+    monkeypatch.setattr(sim, "_ROUTES", {})
+    assert sim.route_cache_dir() is None
+    sim.elastic_coordinates(system)
+    assert len(list((tmp_path / "routes").glob("*.pkl"))) == 2
