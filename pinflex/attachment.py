@@ -54,6 +54,11 @@ __all__ = [
     "station_chart",
     "wing_beam",
     "SurfaceEvaluation",
+    "PointSet",
+    "point_set",
+    "evaluate_points",
+    "point_velocities",
+    "pullback_point_set",
     "evaluate_surface",
     "surface_velocity",
     "PulledBackForce",
@@ -515,8 +520,7 @@ def _reference_field(att: Attachment, patch, u, v, alpha: float):
     D0inv = np.linalg.inv(D0)
     rho_s = rho_ur * D0inv[:, 0, 0, None] + rho_vr * D0inv[:, 1, 0, None]
     rho_w = rho_ur * D0inv[:, 0, 1, None] + rho_vr * D0inv[:, 1, 1, None]
-    sections = _distinct_sections(e, lam)
-    out = (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w, sections)
+    out = (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w)
     for arr in out:
         if isinstance(arr, np.ndarray):
             arr.flags.writeable = False
@@ -524,6 +528,205 @@ def _reference_field(att: Attachment, patch, u, v, alpha: float):
         cache.pop(next(iter(cache)))
     cache[key] = out
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class PointSet:
+    """Material points on one or several attached surfaces with their state-independent fields (Model).
+
+    Built once by :func:`point_set` (a lattice evaluates the same points at every step) and evaluated
+    for the surfaces' states by :func:`evaluate_points`, :func:`point_velocities` and
+    :func:`pullback_point_set` in one batch over all surfaces; the section maps run once per distinct
+    beam section. Points are stored surface by surface.
+
+    Attributes
+    ----------
+    attachments : tuple of Attachment
+    bounds : ndarray of int, shape (k + 1,)
+        Points ``bounds[i]:bounds[i + 1]`` lie on surface ``i``.
+    surface, patch : ndarray of int, shape (n,)
+    u, v : ndarray, shape (n,)
+    alpha : tuple of float
+        Morphing parameter of each surface's chart.
+    node_offsets : ndarray of int, shape (k + 1,)
+        Surface ``i``'s beam nodes are rows ``node_offsets[i]:node_offsets[i + 1]`` of the stacked
+        nodal arrays.
+    """
+
+    attachments: tuple
+    bounds: np.ndarray
+    surface: np.ndarray
+    patch: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    alpha: tuple
+    node_offsets: np.ndarray
+    fields: tuple = field(repr=False)  # (s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w), all points
+    node_a: np.ndarray = field(repr=False)  # (n,) stacked start node of each point's element
+    first: np.ndarray = field(repr=False)  # a representative point of every distinct section
+    inverse: np.ndarray = field(repr=False)  # each point's section in ``first``
+
+    @property
+    def n_points(self) -> int:
+        return len(self.u)
+
+
+def point_set(attachments, patches, us, vs, alphas=None) -> PointSet:
+    """The :class:`PointSet` of material points ``(patch, u, v)`` on each surface (one array triple per surface)."""
+    atts = tuple(attachments)
+    alphas = tuple(0.0 for _ in atts) if alphas is None else tuple(float(a) for a in alphas)
+    if not (len(patches) == len(us) == len(vs) == len(alphas) == len(atts)):
+        raise AttachmentError(f"need points and a morphing parameter for each of the {len(atts)} surfaces")
+    pts = [_points(att, p_, u_, v_) for att, p_, u_, v_ in zip(atts, patches, us, vs)]
+    refs = [_reference_field(att, *pt, a) for att, pt, a in zip(atts, pts, alphas)]
+    counts = [len(pt[0]) for pt in pts]
+    bounds = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    node_offsets = np.concatenate([[0], np.cumsum([att.beam.n_nodes for att in atts])]).astype(int)
+    surface = np.repeat(np.arange(len(atts)), counts)
+    fields_ = tuple(np.concatenate([r[k] for r in refs]) for k in range(12))
+    node_a = node_offsets[surface] + fields_[4]
+    first, inverse = _distinct_sections(node_a, fields_[5])
+    out = PointSet(
+        attachments=atts, bounds=bounds, surface=surface, patch=np.concatenate([pt[0] for pt in pts]),
+        u=np.concatenate([pt[1] for pt in pts]), v=np.concatenate([pt[2] for pt in pts]), alpha=alphas,
+        node_offsets=node_offsets, fields=fields_, node_a=node_a, first=first, inverse=inverse,
+    )  # fmt: skip
+    for arr in (out.bounds, out.surface, out.patch, out.u, out.v, out.node_offsets, out.node_a, *fields_):
+        arr.flags.writeable = False
+    return out
+
+
+def _stacked_states(ps: PointSet, nodal_coordinates, root_poses):
+    """Stacked nodal coordinates ``(sum N, 6)`` and root poses ``(k, 4, 4)``, each surface's checked."""
+    k = len(ps.attachments)
+    xs = [None] * k if nodal_coordinates is None else list(nodal_coordinates)
+    Bs = [None] * k if root_poses is None else list(root_poses)
+    if len(xs) != k or len(Bs) != k:
+        raise AttachmentError(f"need nodal coordinates and a root pose for each of the {k} surfaces")
+    states = [_state(att, x, B) for att, x, B in zip(ps.attachments, xs, Bs)]
+    return np.concatenate([st[0] for st in states]), np.stack([st[1] for st in states])
+
+
+def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, jacobians: bool = False):
+    """:func:`evaluate_surface` of every surface of a :class:`PointSet` in one batch.
+
+    Parameters
+    ----------
+    ps : PointSet
+    nodal_coordinates : list of ndarray (N_i, 6), optional
+        Each surface's beam nodal coordinates; default the reference (zeros).
+    root_poses : list of ndarray (4, 4), optional
+        Each surface's component root pose in the world; default identity.
+    jacobians : bool
+        Also compute ``J_B, J_x, J_alpha`` and the normal variations.
+
+    Returns
+    -------
+    SurfaceEvaluation
+        All points, surface by surface (``ps.bounds``).
+    """
+    x, B = _stacked_states(ps, nodal_coordinates, root_poses)
+    s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w = ps.fields
+    first, inverse = ps.first, ps.inverse
+    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section
+    na = ps.node_a[first]
+    d, sig, _, Y = el.section_state(d0[first], x[na], x[na + 1], lam[first])  # Y (., 6, 12): section variation
+    Gc = (G0[first] @ lie.exp(sig))[inverse]
+    d, Y = d[inverse], Y[inverse]
+    k = d / L
+    R, p = Gc[:, :3, :3], Gc[:, :3, 3]
+    Xc = p + _mv(R, rho)
+    Xs_c = _mv(R, k[:, :3] + np.cross(k[:, 3:], rho) + rho_s)
+    Xw_c = _mv(R, rho_w)
+    Xu_c = Xs_c * D[:, 0, 0, None] + Xw_c * D[:, 1, 0, None]
+    Xv_c = Xs_c * D[:, 0, 1, None] + Xw_c * D[:, 1, 1, None]
+    Bp = B[ps.surface]  # (n, 4, 4)
+    RB, pB = Bp[:, :3, :3], Bp[:, :3, 3]
+    X = _mv(RB, Xc) + pB
+    X_s, X_w, X_u, X_v = (_mv(RB, A) for A in (Xs_c, Xw_c, Xu_c, Xv_c))
+    c = np.cross(X_u, X_v)
+    area = np.linalg.norm(c, axis=-1)
+    bad = np.flatnonzero(~(area > 0))
+    if bad.size:
+        i = bad[0]
+        j = int(ps.surface[i])
+        raise AttachmentError(
+            f"surface {ps.attachments[j].name!r}, patch {ps.patch[i]}: degenerate surface at point "
+            f"{i - ps.bounds[j]} (u, v) = ({ps.u[i]:.6g}, {ps.v[i]:.6g}), |X_u x X_v| = {area[i]:.3e}"
+        )
+    n = c / area[:, None]
+    a = np.stack([X_u, X_v], axis=1)
+    g = np.einsum("nai,nbi->nab", a, a)
+    dual = np.einsum("nab,nbi->nai", np.linalg.inv(g), a)
+    out = SurfaceEvaluation(
+        X=X, X_u=X_u, X_v=X_v, X_s=X_s, X_upsilon=X_w, normal=n, area_density=area, metric=g, dual=dual,
+        rho=rho, s=s, upsilon=ups, element=e, lam=lam, section_pose=Bp @ Gc, component_pose=Gc,
+        section_jacobian=Y, chart_rates=rates,
+    )  # fmt: skip
+    if jacobians:
+        I3 = np.broadcast_to(np.eye(3), (len(X), 3, 3))
+        out.J_B = RB @ np.concatenate([I3, -_skew(Xc)], axis=-1)
+        out.J_x = RB @ R @ np.concatenate([I3, -_skew(rho)], axis=-1) @ Y
+        out.J_alpha = X_s * rates[:, 0, None] + X_w * rates[:, 1, None]
+        # normal variation (eq:normal_variation, eq:cross_variation) from dX_u, dX_v
+        Ja, Jb = el.relative_log_jacobians(d0, x[ps.node_a], x[ps.node_a + 1])
+        dk = np.concatenate([Ja, Jb], axis=-1) / L[:, :, None]  # (n, 6, 12)
+        dk_lever = dk[:, :3] - _skew(rho) @ dk[:, 3:]
+        dXu = RB @ R @ (-_skew(_mv(np.swapaxes(R, -1, -2), Xu_c)) @ Y[:, 3:] + D[:, 0, 0, None, None] * dk_lever)
+        dXv = RB @ R @ (-_skew(_mv(np.swapaxes(R, -1, -2), Xv_c)) @ Y[:, 3:] + D[:, 0, 1, None, None] * dk_lever)
+        dc = -_skew(X_v) @ dXu + _skew(X_u) @ dXv
+        P = (np.eye(3) - n[:, :, None] * n[:, None, :]) / area[:, None, None]
+        out.dn_x = P @ dc
+        out.darea_x = np.einsum("ni,nij->nj", n, dc)
+        out.dn_B = np.concatenate([np.zeros((len(X), 3, 3)), -_skew(n) @ RB], axis=-1)
+    return out
+
+
+def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twists=None, alpha_rates=None):
+    """:func:`surface_velocity` of every surface of a :class:`PointSet` in one batch.
+
+    Parameters
+    ----------
+    ev : SurfaceEvaluation
+        :func:`evaluate_points` of the same points and state.
+    nodal_rates : list of ndarray (N_i, 6)
+    root_twists : list of ndarray (6,), optional
+        Body twists ``V_B`` of the roots (m/s, rad/s); default zero.
+    alpha_rates : list of float, optional
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        World velocity of the points (m/s).
+    """
+    k = len(ps.attachments)
+    xd, VB = [], []
+    for i, att in enumerate(ps.attachments):
+        r = np.asarray(nodal_rates[i], dtype=float)
+        if r.shape != (att.beam.n_nodes, 6) or not np.all(np.isfinite(r)):
+            raise AttachmentError(
+                f"surface {att.name!r}: nodal rates must be finite with shape ({att.beam.n_nodes}, 6)"
+            )
+        V = np.zeros(6) if root_twists is None or root_twists[i] is None else np.asarray(root_twists[i], dtype=float)
+        if V.shape != (6,) or not np.all(np.isfinite(V)):
+            raise AttachmentError(f"surface {att.name!r}: root twist must be a finite (6,) vector, got {V}")
+        xd.append(r), VB.append(V)
+    xd = np.concatenate(xd)
+    ad = np.zeros(k) if alpha_rates is None else np.asarray(alpha_rates, dtype=float)
+    xi = _mv(lie.Ad(lie.inverse(ev.component_pose)), np.stack(VB)[ps.surface]) + _mv(
+        ev.section_jacobian, np.concatenate([xd[ps.node_a], xd[ps.node_a + 1]], axis=-1)
+    )
+    Rw = ev.section_pose[:, :3, :3]
+    vS, wS = _mv(Rw, xi[:, :3]), _mv(Rw, xi[:, 3:])
+    Xdot = vS + np.cross(wS, _mv(Rw, ev.rho))
+    if np.any(ad):
+        rates, a_ = ev.chart_rates, ad[ps.surface][:, None]
+        Xdot = Xdot + a_ * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None])
+    return Xdot
+
+
+def _single(att: Attachment, patch, u, v, alpha: float) -> PointSet:
+    return point_set([att], [patch], [u], [v], [alpha])
 
 
 def evaluate_surface(
@@ -558,60 +761,7 @@ def evaluate_surface(
     -------
     SurfaceEvaluation
     """
-    patch, u, v = _points(att, patch, u, v)
-    x, B = _state(att, nodal_coordinates, root_pose)
-    s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w, (first, inverse) = _reference_field(att, patch, u, v, alpha)
-    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section
-    xa, xb = x[e], x[e + 1]
-    ef = e[first]
-    d, sig, _, Y = el.section_state(d0[first], x[ef], x[ef + 1], lam[first])  # Y (., 6, 12): section variation
-    Gc = (G0[first] @ lie.exp(sig))[inverse]
-    d, Y = d[inverse], Y[inverse]
-    k = d / L
-    R, p = Gc[:, :3, :3], Gc[:, :3, 3]
-    Xc = p + _mv(R, rho)
-    Xs_c = _mv(R, k[:, :3] + np.cross(k[:, 3:], rho) + rho_s)
-    Xw_c = _mv(R, rho_w)
-    Xu_c = Xs_c * D[:, 0, 0, None] + Xw_c * D[:, 1, 0, None]
-    Xv_c = Xs_c * D[:, 0, 1, None] + Xw_c * D[:, 1, 1, None]
-    RB, pB = B[:3, :3], B[:3, 3]
-    X = Xc @ RB.T + pB
-    X_s, X_w, X_u, X_v = (A @ RB.T for A in (Xs_c, Xw_c, Xu_c, Xv_c))
-    c = np.cross(X_u, X_v)
-    area = np.linalg.norm(c, axis=-1)
-    bad = np.flatnonzero(~(area > 0))
-    if bad.size:
-        raise AttachmentError(
-            f"surface {att.name!r}, patch {patch[bad[0]]}: degenerate surface at point {bad[0]} "
-            f"(u, v) = ({u[bad[0]]:.6g}, {v[bad[0]]:.6g}), |X_u x X_v| = {area[bad[0]]:.3e}"
-        )
-    n = c / area[:, None]
-    a = np.stack([X_u, X_v], axis=1)
-    g = np.einsum("nai,nbi->nab", a, a)
-    dual = np.einsum("nab,nbi->nai", np.linalg.inv(g), a)
-    W = B @ Gc
-    out = SurfaceEvaluation(
-        X=X, X_u=X_u, X_v=X_v, X_s=X_s, X_upsilon=X_w, normal=n, area_density=area, metric=g, dual=dual,
-        rho=rho, s=s, upsilon=ups, element=e, lam=lam, section_pose=W, component_pose=Gc, section_jacobian=Y,
-        chart_rates=rates,
-    )  # fmt: skip
-    if jacobians:
-        I3 = np.broadcast_to(np.eye(3), (len(X), 3, 3))
-        out.J_B = RB @ np.concatenate([I3, -_skew(Xc)], axis=-1)
-        out.J_x = RB @ R @ np.concatenate([I3, -_skew(rho)], axis=-1) @ Y
-        out.J_alpha = X_s * rates[:, 0, None] + X_w * rates[:, 1, None]
-        # normal variation (eq:normal_variation, eq:cross_variation) from dX_u, dX_v
-        Ja, Jb = el.relative_log_jacobians(d0, xa, xb)
-        dk = np.concatenate([Ja, Jb], axis=-1) / L[:, :, None]  # (n, 6, 12)
-        dk_lever = dk[:, :3] - _skew(rho) @ dk[:, 3:]
-        dXu = RB @ R @ (-_skew(_mv(np.swapaxes(R, -1, -2), Xu_c)) @ Y[:, 3:] + D[:, 0, 0, None, None] * dk_lever)
-        dXv = RB @ R @ (-_skew(_mv(np.swapaxes(R, -1, -2), Xv_c)) @ Y[:, 3:] + D[:, 0, 1, None, None] * dk_lever)
-        dc = -_skew(X_v) @ dXu + _skew(X_u) @ dXv
-        P = (np.eye(3) - n[:, :, None] * n[:, None, :]) / area[:, None, None]
-        out.dn_x = P @ dc
-        out.darea_x = np.einsum("ni,nij->nj", n, dc)
-        out.dn_B = np.concatenate([np.zeros((len(X), 3, 3)), -_skew(n) @ RB], axis=-1)
-    return out
+    return evaluate_points(_single(att, patch, u, v, alpha), [nodal_coordinates], [root_pose], jacobians=jacobians)
 
 
 def surface_velocity(
@@ -648,23 +798,9 @@ def surface_velocity(
     ndarray, shape (n, 3)
         World velocity of the material points (m/s).
     """
-    ev = evaluate_surface(att, patch, u, v, nodal_coordinates, root_pose, alpha) if evaluation is None else evaluation
-    xd = np.asarray(nodal_rates, dtype=float)
-    if xd.shape != (att.beam.n_nodes, 6) or not np.all(np.isfinite(xd)):
-        raise AttachmentError(f"surface {att.name!r}: nodal rates must be finite with shape ({att.beam.n_nodes}, 6)")
-    VB = np.zeros(6) if root_twist is None else np.asarray(root_twist, dtype=float)
-    if VB.shape != (6,) or not np.all(np.isfinite(VB)):
-        raise AttachmentError(f"surface {att.name!r}: root twist must be a finite (6,) vector, got {VB}")
-    xi = _mv(lie.Ad(lie.inverse(ev.component_pose)), VB) + _mv(
-        ev.section_jacobian, np.concatenate([xd[ev.element], xd[ev.element + 1]], axis=-1)
-    )
-    Rw = ev.section_pose[:, :3, :3]
-    vS, wS = _mv(Rw, xi[:, :3]), _mv(Rw, xi[:, 3:])
-    Xdot = vS + np.cross(wS, _mv(Rw, ev.rho))
-    if alpha_rate:
-        rates = ev.chart_rates
-        Xdot = Xdot + alpha_rate * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None])
-    return Xdot
+    ps = _single(att, patch, u, v, alpha)
+    ev = evaluate_points(ps, [nodal_coordinates], [root_pose]) if evaluation is None else evaluation
+    return point_velocities(ps, ev, [nodal_rates], [root_twist], [alpha_rate])
 
 
 @dataclass
@@ -709,23 +845,41 @@ def pullback_point_forces(
     :func:`surface_velocity`, so ``sum f . X_dot = Q_B . V_B + Q_x . x_dot + Q_alpha alpha_dot``.
     ``evaluation`` is :func:`evaluate_surface` of the same points and state, if already computed.
     """
-    if evaluation is None:
-        evaluation = evaluate_surface(att, patch, u, v, nodal_coordinates, root_pose, alpha)
-    ev = evaluation
+    ps = _single(att, patch, u, v, alpha)
+    ev = evaluate_points(ps, [nodal_coordinates], [root_pose]) if evaluation is None else evaluation
+    return pullback_point_set(ps, ev, forces)[0]
+
+
+def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces) -> list:
+    """:func:`pullback_point_forces` of every surface of a :class:`PointSet` in one batch.
+
+    ``ev`` is :func:`evaluate_points` of the same points and state, ``forces (n, 3)`` world point
+    forces (N); returns one :class:`PulledBackForce` per surface.
+    """
     f = np.asarray(forces, dtype=float)
     if f.shape != ev.X.shape or not np.all(np.isfinite(f)):
-        raise AttachmentError(f"surface {att.name!r}: forces must be finite with shape {ev.X.shape}, got {f.shape}")
+        names = ", ".join(repr(a.name) for a in ps.attachments)
+        raise AttachmentError(f"surface {names}: forces must be finite with shape {ev.X.shape}, got {f.shape}")
     Rw = ev.section_pose[:, :3, :3]
     fS = np.einsum("nji,nj->ni", Rw, f)
     w = np.concatenate([fS, np.cross(ev.rho, fS)], axis=-1)
     Qloc = np.einsum("nij,ni->nj", ev.section_jacobian, w)  # (n, 12)
-    Qx = np.zeros((att.beam.n_nodes, 6))
-    np.add.at(Qx, ev.element, Qloc[:, :6])
-    np.add.at(Qx, ev.element + 1, Qloc[:, 6:])
-    QB = np.einsum("nij,ni->j", lie.Ad(lie.inverse(ev.component_pose)), w)
+    Qx = np.zeros((int(ps.node_offsets[-1]), 6))
+    np.add.at(Qx, ps.node_a, Qloc[:, :6])
+    np.add.at(Qx, ps.node_a + 1, Qloc[:, 6:])
+    k = len(ps.attachments)
+    QB, Qa = np.zeros((k, 6)), np.zeros(k)
+    np.add.at(QB, ps.surface, np.einsum("nij,ni->nj", lie.Ad(lie.inverse(ev.component_pose)), w))
     rates = ev.chart_rates
-    Qa = float(np.sum(f * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None])))
-    return PulledBackForce(root=QB, nodal=Qx, alpha=Qa, section_wrenches=w)
+    np.add.at(Qa, ps.surface, np.sum(f * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None]), axis=1))
+    out = []
+    for i in range(k):
+        pts = slice(ps.bounds[i], ps.bounds[i + 1])
+        nodes = slice(ps.node_offsets[i], ps.node_offsets[i + 1])
+        out.append(
+            PulledBackForce(root=QB[i].copy(), nodal=Qx[nodes].copy(), alpha=float(Qa[i]), section_wrenches=w[pts])
+        )
+    return out
 
 
 def dense_elastic_jacobian(ev: SurfaceEvaluation, n_nodes: int, which: str = "J_x") -> np.ndarray:

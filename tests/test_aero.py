@@ -227,3 +227,33 @@ def test_verify_aero_study_meets_the_issue_gates():
     assert data["bernoulli_vs_kp_rigid"] < 1e-8 and data["power_identity_rel_error"] < 1e-10
     ref = data["steady_reference"]["values"]
     assert ref["4"] == pytest.approx(3.612, abs=2e-3) and ref["16"] == pytest.approx(5.271, abs=3e-3)
+
+
+def test_generalized_loads_of_several_deformed_surfaces_match_the_per_surface_pullback():
+    import dataclasses
+    from pathlib import Path
+
+    from pinflex import io
+
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    atts = [att for att, _ in spec.surfaces.values()]
+    rng = np.random.default_rng(2)
+    B = [np.eye(4) for _ in atts]
+    for i in range(3):
+        B[i][:3, 3] = [0.0, 0.6 * i, 0.0]
+    lat = la.build_lattice(atts, root_poses=B)
+    states = [
+        uv.SurfaceState(x=np.vstack([np.zeros(6), 0.01 * rng.standard_normal((att.beam.n_nodes - 1, 6))]), B=B[i])
+        for i, att in enumerate(atts)
+    ]
+    loads = uv.solve_steady(lat, uv.FlightCondition(velocity=(20.0, 0.0, 1.0), density=1.225), states)
+    batch = loads.generalized()
+    fresh = dataclasses.replace(loads, geometry=None).generalized()  # evaluated anew
+    p = lat.pressure
+    for si, (att, st) in enumerate(zip(atts, states)):
+        s = np.flatnonzero(p.surface == si)
+        one = at.pullback_point_forces(att, p.patch[s], p.u[s], p.v[s], loads.forces[s], st.x, st.B)
+        for q in (batch[si], fresh[si]):
+            np.testing.assert_allclose(q.root, one.root, atol=1e-12 * np.abs(one.root).max())
+            np.testing.assert_allclose(q.nodal, one.nodal, atol=1e-12 * np.abs(one.nodal).max())
+        assert np.abs(one.nodal).max() > 0.01  # the surfaces carry load

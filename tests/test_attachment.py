@@ -291,3 +291,37 @@ def test_points_sharing_a_section_evaluate_it_once_with_the_same_result(monkeypa
         np.testing.assert_allclose(a_, b_, atol=1e-13 * max(1.0, np.abs(b_).max()), err_msg=name)
     Xd_own = at.surface_velocity(att_fresh, patch, u, v, x, xd, B, np.arange(6.0), evaluation=own)
     np.testing.assert_allclose(Xd, Xd_own, atol=1e-12 * np.abs(Xd_own).max())
+
+
+def test_point_set_over_several_surfaces_equals_each_surface_alone():
+    # the lattice's one batch over all surfaces: evaluation, velocities and force pullback per surface
+    from pathlib import Path
+
+    from pinflex import io
+
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    atts = [att for att, _ in spec.surfaces.values()]
+    rng = np.random.default_rng(11)
+    pts = [random_points(att, rng, 15 + 5 * i) for i, att in enumerate(atts)]
+    states = [random_state(att, rng)[:2] for att in atts]
+    xds = [rng.standard_normal((att.beam.n_nodes, 6)) for att in atts]
+    VBs = [rng.standard_normal(6) for _ in atts]
+    ps = at.point_set(atts, *zip(*pts))
+    assert list(ps.bounds) == [0, 15, 35, 60]
+    ev = at.evaluate_points(ps, [s_[0] for s_ in states], [s_[1] for s_ in states], jacobians=True)
+    V = at.point_velocities(ps, ev, xds, VBs)
+    f = rng.standard_normal((ps.n_points, 3))
+    Q = at.pullback_point_set(ps, ev, f)
+    for i, (att, (patch, u, v), (x, B)) in enumerate(zip(atts, pts, states)):
+        part = slice(ps.bounds[i], ps.bounds[i + 1])
+        one = at.evaluate_surface(att, patch, u, v, x, B, jacobians=True)
+        for name in ("X", "normal", "dual", "section_pose", "J_x", "J_B", "dn_x"):
+            np.testing.assert_allclose(getattr(ev, name)[part], getattr(one, name), atol=1e-13, err_msg=name)
+        np.testing.assert_allclose(V[part], at.surface_velocity(att, patch, u, v, x, xds[i], B, VBs[i]), atol=1e-12)
+        q1 = at.pullback_point_forces(att, patch, u, v, f[part], x, B)
+        np.testing.assert_allclose(Q[i].root, q1.root, atol=1e-12)
+        np.testing.assert_allclose(Q[i].nodal, q1.nodal, atol=1e-12)
+        # duality on each surface: sum f . X_dot = Q_B . V_B + Q_x . x_dot
+        assert np.sum(f[part] * V[part]) == pytest.approx(Q[i].root @ VBs[i] + np.sum(Q[i].nodal * xds[i]), rel=1e-12)
+    with pytest.raises(at.AttachmentError, match="nodal rates"):
+        at.point_velocities(ps, ev, xds[:2] + [np.zeros((2, 6))], VBs)

@@ -170,8 +170,8 @@ class LatticeGeometry:
     X_u: np.ndarray
     X_v: np.ndarray
     dual: np.ndarray
-    pressure_evaluations: list | None = field(default=None, repr=False)
-    """Per surface, the attachment's evaluation at its pressure sites (reused by the load pullback)."""
+    pressure_evaluation: tuple | None = field(default=None, repr=False)
+    """``(PointSet, SurfaceEvaluation)`` of the pressure sites of all surfaces (reused by the load pullback)."""
 
 
 def _states(lat: Lattice, states) -> list[SurfaceState]:
@@ -191,31 +191,69 @@ def _rates_or_zero(att, st: SurfaceState):
     return x, xd, VB
 
 
+_POINT_SETS = 8  # point sets kept per lattice (one per set of morphing parameters)
+
+
+def _lattice_points(lat: Lattice, alphas: tuple):
+    """The lattice's material points as attachment point sets: ``(all, pressure, scatter)``, built once per
+    lattice and morphing parameters. ``all`` holds, surface by surface, its nodes, operator sites and
+    pressure sites; ``scatter`` maps them back to the lattice's arrays."""
+    cache = lat.__dict__.get("_point_sets")
+    if cache is None:
+        cache = {}
+        object.__setattr__(lat, "_point_sets", cache)
+    hit = cache.get(alphas)
+    if hit is not None:
+        return hit
+    patches, us, vs, dst = [], [], [], {"N": [], "O": [], "P": []}
+    src = {"N": [], "O": [], "P": []}
+    offset = 0
+    for si in range(len(lat.surfaces)):
+        parts = (("N", lat.nodes), ("O", lat.operator), ("P", lat.pressure))
+        idx = [np.flatnonzero(site.surface == si) for _, site in parts]
+        for (key, _), sel in zip(parts, idx):
+            dst[key].append(sel)
+            src[key].append(offset + np.arange(len(sel)))
+            offset += len(sel)
+        patches.append(np.concatenate([site.patch[sel] for (_, site), sel in zip(parts, idx)]))
+        us.append(np.concatenate([site.u[sel] for (_, site), sel in zip(parts, idx)]))
+        vs.append(np.concatenate([site.v[sel] for (_, site), sel in zip(parts, idx)]))
+    everything = at.point_set(lat.surfaces, patches, us, vs, alphas)
+    scatter = {k: (np.concatenate(dst[k]), np.concatenate(src[k])) for k in dst}
+    s_P = [np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))]
+    p = lat.pressure
+    pressure = at.point_set(
+        lat.surfaces, [p.patch[s] for s in s_P], [p.u[s] for s in s_P], [p.v[s] for s in s_P], alphas
+    )
+    if len(cache) >= _POINT_SETS:
+        cache.pop(next(iter(cache)))
+    cache[alphas] = (everything, pressure, scatter)
+    return cache[alphas]
+
+
 def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
-    """Evaluate nodes and sites of the lattice for the surfaces' states (one batched call per surface and site set)."""
+    """Evaluate nodes and sites of the lattice for the surfaces' states (one batch over all surfaces and sites)."""
     states = _states(lat, states)
     R, N = lat.n_rings, lat.n_nodes
-    out = {k: np.empty((R, 3)) for k in ("X_O", "n_O", "V_O", "X_P", "n_P", "V_P", "X_u", "X_v")}
-    nodes, dA, dual = np.empty((N, 3)), np.empty(R), np.empty((R, 2, 3))
-    pressure_evaluations = []
-    for si, (att, st) in enumerate(zip(lat.surfaces, states)):  # per surface: nodes and both site sets in one batch
-        x, xd, VB = _rates_or_zero(att, st)
-        sel = np.flatnonzero(lat.nodes.surface == si)
-        s_O = np.flatnonzero(lat.operator.surface == si)
-        s_P = np.flatnonzero(lat.pressure.surface == si)
-        sets = ((lat.nodes, sel), (lat.operator, s_O), (lat.pressure, s_P))
-        patch, u, v = (np.concatenate([getattr(site, k)[idx] for site, idx in sets]) for k in ("patch", "u", "v"))
-        ev = at.evaluate_surface(att, patch, u, v, x, st.B, st.alpha)
-        V = at.surface_velocity(att, patch, u, v, x, xd, st.B, VB, st.alpha, st.alpha_dot, evaluation=ev)
-        n0, n1 = len(sel), len(sel) + len(s_O)
-        nodes[sel] = ev.X[:n0]
-        for key, s, part in (("O", s_O, slice(n0, n1)), ("P", s_P, slice(n1, None))):
-            out["X_" + key][s], out["n_" + key][s], out["V_" + key][s] = ev.X[part], ev.normal[part], V[part]
-        part = slice(n1, None)
-        dA[s_P] = ev.area_density[part] * lat.panel_du[s_P] * lat.panel_dv[s_P]
-        dual[s_P], out["X_u"][s_P], out["X_v"][s_P] = ev.dual[part], ev.X_u[part], ev.X_v[part]
-        pressure_evaluations.append(ev.take(part))
-    return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, pressure_evaluations=pressure_evaluations, **out)
+    ps, ps_P, scatter = _lattice_points(lat, tuple(float(st.alpha) for st in states))
+    xs, xds, VBs = zip(*[_rates_or_zero(att, st) for att, st in zip(lat.surfaces, states)])
+    ev = at.evaluate_points(ps, xs, [st.B for st in states])
+    V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
+    nodes = np.empty((N, 3))
+    d, s_ = scatter["N"]
+    nodes[d] = ev.X[s_]
+    out = {}
+    for key in ("O", "P"):
+        d, s_ = scatter[key]
+        for name, arr in (("X_", ev.X), ("n_", ev.normal), ("V_", V)):
+            out[name + key] = np.empty((R, 3))
+            out[name + key][d] = arr[s_]
+    d, s_ = scatter["P"]
+    dA, dual, X_u, X_v = np.empty(R), np.empty((R, 2, 3)), np.empty((R, 3)), np.empty((R, 3))
+    dA[d] = ev.area_density[s_] * lat.panel_du[d] * lat.panel_dv[d]
+    dual[d], X_u[d], X_v[d] = ev.dual[s_], ev.X_u[s_], ev.X_v[s_]
+    pressure = (ps_P, ev.take(s_))  # the pressure sites surface by surface: the pressure point set's order
+    return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, X_u=X_u, X_v=X_v, pressure_evaluation=pressure, **out)
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -353,19 +391,15 @@ class AeroLoads:
     def generalized(self) -> list:
         """The panel forces pulled back through the attachment (eq:force_pullback, eq:aero_work): one
         :class:`pinflex.attachment.PulledBackForce` (root, nodal, morphing) per surface."""
-        lat, out = self.lattice, []
-        for si, (att, st) in enumerate(zip(lat.surfaces, self.states)):
-            s = np.flatnonzero(lat.pressure.surface == si)
-            x, _, _ = _rates_or_zero(att, st)
-            p = lat.pressure
-            evs = None if self.geometry is None else self.geometry.pressure_evaluations
-            ev = None if evs is None else evs[si]
-            out.append(
-                at.pullback_point_forces(
-                    att, p.patch[s], p.u[s], p.v[s], self.forces[s], x, st.B, st.alpha, evaluation=ev
-                )
-            )
-        return out
+        lat = self.lattice
+        if self.geometry is not None and self.geometry.pressure_evaluation is not None:
+            ps, ev = self.geometry.pressure_evaluation
+        else:
+            _, ps, _ = _lattice_points(lat, tuple(float(st.alpha) for st in self.states))
+            xs = [_rates_or_zero(att, st)[0] for att, st in zip(lat.surfaces, self.states)]
+            ev = at.evaluate_points(ps, xs, [st.B for st in self.states])
+        s_P = np.concatenate([np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))])
+        return at.pullback_point_set(ps, ev, self.forces[s_P])
 
 
 def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureForm) -> np.ndarray:
