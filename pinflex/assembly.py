@@ -482,6 +482,11 @@ class _SectionBatch:
     dof: np.ndarray  # (S, 12) stacked nodal coordinates of the section's element
     node_offsets: np.ndarray  # (n_comp + 1,)
     free: np.ndarray  # stacked indices of the free nodes (every node but each component's root), in order
+    element_comp: np.ndarray  # (E,) component of each element (sections are E blocks of the Gauss points)
+    xx_keep: np.ndarray  # (E * 144,) entries of the elements' (12, 12) blocks between free coordinates
+    xx_index: np.ndarray  # their flat index in the free-coordinate block M_xx
+    bx_keep: np.ndarray  # (E * 12,) element coordinates that are free
+    bx_index: np.ndarray  # their index among the free coordinates
 
 
 def _section_batch(system: System) -> _SectionBatch:
@@ -508,6 +513,12 @@ def _section_batch(system: System) -> _SectionBatch:
     comp = np.concatenate(comp) if beams else np.zeros(0, dtype=int)
     node_a = np.concatenate(node_a) if beams else np.zeros(0, dtype=int)
     counts = np.bincount(comp, minlength=len(beams)) if beams else np.zeros(0, dtype=int)
+    free = np.setdiff1d(np.arange(node_offsets[-1]), node_offsets[:-1])
+    position = np.full(6 * int(node_offsets[-1]), -1)  # each stacked nodal coordinate among the free ones
+    position[(6 * free[:, None] + np.arange(6)).reshape(-1)] = np.arange(6 * len(free))
+    dof = 6 * node_a[:, None] + np.arange(12)[None, :]
+    col = position[dof[::g]]  # (E, 12)
+    pair = (col[:, :, None] >= 0) & (col[:, None, :] >= 0)
     batch = _SectionBatch(
         comp=comp,
         start=np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int),
@@ -517,9 +528,14 @@ def _section_batch(system: System) -> _SectionBatch:
         G_ref=np.concatenate(G_ref) if beams else np.zeros((0, 4, 4)),
         mass=np.concatenate(mass) if beams else np.zeros((0, 6, 6)),
         weight=np.concatenate(weight) if beams else np.zeros(0),
-        dof=6 * node_a[:, None] + np.arange(12)[None, :],
+        dof=dof,
         node_offsets=node_offsets,
-        free=np.setdiff1d(np.arange(node_offsets[-1]), node_offsets[:-1]),
+        free=free,
+        element_comp=comp[::g],
+        xx_keep=np.flatnonzero(pair.reshape(-1)),
+        xx_index=(col[:, :, None] * (6 * len(free)) + col[:, None, :])[pair],
+        bx_keep=np.flatnonzero(col.reshape(-1) >= 0),
+        bx_index=col.reshape(-1)[col.reshape(-1) >= 0],
     )
     for arr in vars(batch).values():
         arr.flags.writeable = False
@@ -546,23 +562,23 @@ def _batch_inertia(system: System, batch: _SectionBatch, A, Y, J):
     w = batch.weight[:, None, None]
     MA, MY = batch.mass @ A, batch.mass @ Y
     At, Yt = np.swapaxes(A, -1, -2) * w, np.swapaxes(Y, -1, -2) * w
-    n6 = 6 * int(batch.node_offsets[-1])
+    nf = 6 * len(batch.free)
+    M = np.zeros((nv + nf,) * 2)
     M_BB = np.add.reduceat(At @ MA, batch.start, axis=0)  # (n_comp, 6, 6)
-    M_Bx = np.zeros((6, n6))
-    np.add.at(M_Bx, (slice(None), batch.dof), np.swapaxes(At @ MY, 0, 1))
-    M_xx = np.zeros((n6, n6))
-    np.add.at(M_xx, (batch.dof[:, :, None], batch.dof[:, None, :]), Yt @ MY)
-    free = (6 * batch.free[:, None] + np.arange(6)).reshape(-1)
-    M = np.zeros((nv + len(free),) * 2)
     M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
     M[:nv, :nv] = np.einsum("kai,kab,kbj->ij", J, M_BB, J)
-    for k in range(len(J)):
-        cols = slice(6 * int(batch.node_offsets[k]), 6 * int(batch.node_offsets[k + 1]))
-        own = np.flatnonzero((free >= cols.start) & (free < cols.stop))
-        M[:nv, nv + own] = J[k].T @ M_Bx[:, free[own]]
-    M[nv:, :nv] = M[:nv, nv:].T
-    Mf = M_xx[np.ix_(free, free)]
-    M[nv:, nv:] = 0.5 * (Mf + Mf.T)
+    # element blocks (Gauss points summed) on the free coordinates (components do not share any)
+    g = len(_LAMBDA)
+    Bx = (At @ MY).reshape(-1, g, 6, 12).sum(axis=1)  # (E, 6, 12)
+    JBx = (np.swapaxes(J[batch.element_comp], -1, -2) @ Bx).transpose(0, 2, 1).reshape(12 * len(Bx), nv)
+    M_xB = np.zeros((nf, nv))
+    np.add.at(M_xB, batch.bx_index, JBx[batch.bx_keep])
+    M[nv:, :nv] = M_xB
+    M[:nv, nv:] = M_xB.T
+    xx_e = (Yt @ MY).reshape(-1, g, 12, 12).sum(axis=1)
+    xx = np.bincount(batch.xx_index, weights=xx_e.reshape(-1)[batch.xx_keep], minlength=nf * nf)
+    xx = xx.reshape(nf, nf)
+    M[nv:, nv:] = 0.5 * (xx + xx.T)
     return M
 
 

@@ -215,17 +215,36 @@ class ElasticCoordinates:
             ``(dJ_h/dt) r_dot``; a central difference along ``r_dot``, exact because ``J_h`` is a
             polynomial of degree at most 2.
         """
-        if self.route is None:
-            x = r.reshape(-1, 6)
-            return x, r_dot.reshape(-1, 6), np.eye(self.n_nodal), np.zeros(self.n_nodal)
-        x = self.route.chart(r)
-        J = self.route.tangent(r)
-        h = 1.0 / max(np.abs(r_dot).max(), 1e-300)
-        if np.abs(r_dot).max() > 0:
-            c = (self.route.tangent(r + h * r_dot) - self.route.tangent(r - h * r_dot)) @ r_dot / (2 * h)
+        return expand_all([self], [r], [r_dot])[0]
+
+
+def expand_all(comps, rs, r_dots) -> list:
+    """:meth:`ElasticCoordinates.expand` of several components; those on one route share its
+    polynomial evaluations (one batch of points per route)."""
+    out = [None] * len(comps)
+    groups: dict = {}
+    for k, ec in enumerate(comps):
+        r, rd = np.asarray(rs[k], dtype=float), np.asarray(r_dots[k], dtype=float)
+        if ec.route is None:
+            out[k] = (r.reshape(-1, 6), rd.reshape(-1, 6), np.eye(ec.n_nodal), np.zeros(ec.n_nodal))
         else:
-            c = np.zeros(self.n_nodal)
-        return x.reshape(-1, 6), (J @ r_dot).reshape(-1, 6), J, c
+            groups.setdefault(id(ec.route), (ec.route, []))[1].append((k, r, rd))
+    for route, members in groups.values():
+        r = np.array([m[1] for m in members])
+        rd = np.array([m[2] for m in members])
+        size = np.abs(rd).max(axis=1)
+        h = np.where(size > 0, 1.0 / np.maximum(size, 1e-300), 0.0)[:, None]
+        x = route.chart(r)
+        J = route.tangent(np.concatenate([r, r + h * rd, r - h * rd]))  # (3P, 6n, m)
+        P = len(members)
+        for i, (k, _, _) in enumerate(members):
+            Jk = J[i]
+            if size[i] > 0:
+                c = (J[P + i] - J[2 * P + i]) @ rd[i] / (2 * h[i, 0])
+            else:
+                c = np.zeros(Jk.shape[0])
+            out[k] = (x[i].reshape(-1, 6), (Jk @ rd[i]).reshape(-1, 6), Jk, c)
+    return out
 
 
 def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple:
@@ -527,10 +546,11 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     def nodal(qv, vv, rv, rdv):
         """The extended state: ``(xs, xds, Ys, q_ext, v_ext, T, offset)`` with ``z_ext_dot = T [v; r_dot]``
         and ``z_ext_ddot = T [a; r_ddot] + offset``."""
-        xs, xds, Ys, cs = [], [], [], []
-        for k, ec in enumerate(comps):
-            x_, xd_, Y_, c_ = ec.expand(rv[roffs[k] : roffs[k + 1]], rdv[roffs[k] : roffs[k + 1]])
-            xs.append(x_), xds.append(xd_), Ys.append(Y_), cs.append(c_)
+        parts = expand_all(
+            comps, [rv[roffs[k] : roffs[k + 1]] for k in range(len(comps))],
+            [rdv[roffs[k] : roffs[k + 1]] for k in range(len(comps))],
+        )  # fmt: skip
+        xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
         q_e, v_e, Tp, tdot = asm.extended_state(system, qv, vv, xs, xds)
         Y = block_diag(*Ys) if comps else np.zeros((0, 0))
         c = np.concatenate(cs) if comps else np.zeros(0)
