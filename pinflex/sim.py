@@ -426,16 +426,64 @@ def _set_angle(model, q, j, theta):
 # ---------------------------------------------------------------------------------------------
 
 
-def _elastic_gradient(comps, xs):
-    """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy."""
-    g, U = [], 0.0
-    for ec, x in zip(comps, xs):
-        xf = np.concatenate([np.zeros((1, 6)), x])
-        P = bm.poses_from_coordinates(ec.beam, xf)
-        f = bm.internal_force(ec.beam, P)
-        g.append(np.einsum("kji,kj->ki", lie.dexp(-xf), f)[1:].reshape(-1))
-        U += bm.strain_energy(ec.beam, P)
-    return np.concatenate(g) if g else np.zeros(0), U
+@dataclass(frozen=True, eq=False)
+class _ElasticBatch:
+    """Every component's elements as one batch for the strain-energy gradient (built once per run)."""
+
+    d0: np.ndarray  # (E, 6)
+    stiffness: np.ndarray  # (E, 6, 6)
+    lengths: np.ndarray  # (E,)
+    node_a: np.ndarray  # (E,) stacked start node of each element (end node: + 1)
+    element: np.ndarray  # (E,) the element's index on its beam
+    comp: np.ndarray  # (E,)
+    names: tuple  # component names
+    n_nodes: int
+    free: np.ndarray  # stacked free nodes (every node but each component's root)
+
+
+def _elastic_batch(comps) -> _ElasticBatch:
+    beams = [ec.beam for ec in comps]
+    offs = np.cumsum([0] + [b.n_nodes for b in beams])
+    cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape)  # noqa: E731
+    return _ElasticBatch(
+        d0=cat([b.d0 for b in beams], (0, 6)),
+        stiffness=cat([b.stiffness for b in beams], (0, 6, 6)),
+        lengths=cat([b.lengths for b in beams], (0,)),
+        node_a=cat([offs[k] + np.arange(b.n_elements) for k, b in enumerate(beams)], (0,)).astype(int),
+        element=cat([np.arange(b.n_elements) for b in beams], (0,)).astype(int),
+        comp=cat([np.full(b.n_elements, k) for k, b in enumerate(beams)], (0,)).astype(int),
+        names=tuple(ec.name for ec in comps),
+        n_nodes=int(offs[-1]),
+        free=np.setdiff1d(np.arange(offs[-1]), offs[:-1]).astype(int),
+    )
+
+
+def _elastic_gradient(batch: _ElasticBatch, xs):
+    """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy.
+
+    Per element ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))`` (eq:d_exact), ``g = K (d - d0) / L``, the
+    nodal right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g``
+    (:func:`pinflex.beam.internal_force`), then ``dexp_{-x}^T f`` on the coordinates; all
+    components' elements in one batch.
+    """
+    if not len(batch.d0):
+        return np.zeros(0), 0.0
+    X = np.concatenate([np.concatenate([np.zeros((1, 6)), x]) for x in xs])
+    d = lie.log(lie.exp(-X[batch.node_a]) @ lie.exp(batch.d0) @ lie.exp(X[batch.node_a + 1]))
+    jump = np.linalg.norm(d[:, 3:] - batch.d0[:, 3:], axis=-1)
+    if np.any(jump > np.pi):
+        i = int(np.argmax(jump))
+        raise bm.BeamInputError(
+            f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}: relative rotation left the log "
+            f"chart around its reference ({jump[i]:.3f} rad from d0); refine the mesh"
+        )
+    dd = d - batch.d0
+    g = (batch.stiffness @ dd[..., None])[..., 0] / batch.lengths[:, None]
+    f = np.zeros((batch.n_nodes, 6))
+    f[batch.node_a] -= (np.swapaxes(lie.dexp_inv(d), -1, -2) @ g[..., None])[..., 0]
+    f[batch.node_a + 1] += (np.swapaxes(lie.dexp_inv(-d), -1, -2) @ g[..., None])[..., 0]
+    grad = (np.swapaxes(lie.dexp(-X), -1, -2) @ f[..., None])[..., 0]
+    return grad[batch.free].reshape(-1), float(0.5 * np.sum(dd * g))
 
 
 def _elastic_stiffness(ec, x):
@@ -494,6 +542,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     roles = joint_roles(system)
     comps = elastic_coordinates(system, full_order=o.full_order)
     sizes = [ec.size for ec in comps]
+    elastic_batch = _elastic_batch(comps)
     roffs = np.cumsum([0] + sizes)
     nr = int(roffs[-1])
     noffs = np.cumsum([0] + [ec.n_nodal for ec in comps])
@@ -575,7 +624,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         """Reduced residual ``T^T (M z_ddot + b + grad U - Q - G) - S`` (nv + nr) and its parts."""
         xs, xds, Ys, q_e, v_e, T, offset = nod
         M, b = asm.system_inertial_terms(system, data, q_e, v_e, xs, xds)
-        g, U = _elastic_gradient(comps, xs)
+        g, U = _elastic_gradient(elastic_batch, xs)
         G = asm.gravity_forces(system, data, q_e, xs, g_vec) if use_gravity else np.zeros(nv_e + nx)
         S = joint_loads(qv, vv)
         zdd = T @ np.concatenate([av, rav]) + offset

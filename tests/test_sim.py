@@ -248,3 +248,41 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
     assert sim.route_cache_dir() is None
     sim.elastic_coordinates(system)
     assert len(list((tmp_path / "routes").glob("*.pkl"))) == 2
+
+
+def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
+    from pinflex import lie
+
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    comps = sim.elastic_coordinates(system, full_order=True)
+    batch = sim._elastic_batch(comps)
+    rng = np.random.default_rng(8)
+    xs = [0.05 * rng.standard_normal((ec.beam.n_nodes - 1, 6)) for ec in comps]
+    g, U = sim._elastic_gradient(batch, xs)
+    off, U_ref = 0, 0.0
+    for ec, x in zip(comps, xs):
+        xf = np.concatenate([np.zeros((1, 6)), x])
+        P = bm.poses_from_coordinates(ec.beam, xf)
+        ref = np.einsum("kji,kj->ki", lie.dexp(-xf), bm.internal_force(ec.beam, P))[1:].reshape(-1)
+        n = ec.n_nodal
+        np.testing.assert_allclose(g[off : off + n], ref, atol=1e-10 * np.abs(ref).max())
+        U_ref += bm.strain_energy(ec.beam, P)
+        off += n
+    assert U == pytest.approx(U_ref, rel=1e-12)
+    # against central differences of U in the coordinates of the middle segment
+    h = 1e-6
+    for i in rng.choice(comps[1].n_nodal, 6, replace=False):
+        e = np.zeros(comps[1].n_nodal)
+        e[i] = h
+        Up = sim._elastic_gradient(batch, [xs[0], xs[1] + e.reshape(-1, 6), xs[2]])[1]
+        Um = sim._elastic_gradient(batch, [xs[0], xs[1] - e.reshape(-1, 6), xs[2]])[1]
+        assert (Up - Um) / (2 * h) == pytest.approx(g[comps[0].n_nodal + i], rel=1e-6, abs=1e-6 * np.abs(g).max())
+    # an element whose relative rotation leaves the log chart around its (curved) reference is named
+    import dataclasses
+
+    d0 = batch.d0.copy()
+    d0[comps[0].beam.n_elements + 2, 3:] = [0.0, 0.0, 2.5]  # element 2 of the middle segment, 2.5 rad
+    bent = [np.zeros_like(x) for x in xs]
+    bent[1][2, 3:] = [0.0, 0.0, 1.0]  # its end node turned by 1 rad more: 3.5 rad wraps to -2.78
+    with pytest.raises(bm.BeamInputError, match=r"beam 'spar2', element 2: relative rotation left the log chart"):
+        sim._elastic_gradient(dataclasses.replace(batch, d0=d0), bent)
