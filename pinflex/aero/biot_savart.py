@@ -26,9 +26,24 @@ __all__ = ["segment_velocity", "segment_normalwash_matrix"]
 _INV4PI = 1.0 / (4.0 * np.pi)
 
 
+@numba.njit(cache=True)
+def _segment_terms(A, B, core2):
+    """Per segment: ``r0 = b - a`` and ``delta^2 |r0|^2``, shape ``(4, S)``."""
+    S = A.shape[1]
+    E = np.empty((4, S))
+    for j in range(S):
+        e0, e1, e2 = B[0, j] - A[0, j], B[1, j] - A[1, j], B[2, j] - A[2, j]
+        E[0, j], E[1, j], E[2, j] = e0, e1, e2
+        E[3, j] = core2 * (e0 * e0 + e1 * e1 + e2 * e2)
+    return E
+
+
 @numba.njit(cache=True, parallel=True, fastmath=True)
 def _velocity(x, A, B, g, core2):
+    # r0 . (r1/|r1| - r2/|r2|) = r0 . (r1 |r2| - r2 |r1|) / (|r1| |r2|): one division per pair; a point
+    # on an end point has r1 = 0 (or r2 = 0), so the numerator vanishes and the guard gives zero
     n, S = x.shape[0], A.shape[1]
+    E = _segment_terms(A, B, core2)
     out = np.zeros((n, 3))
     for i in numba.prange(n):
         x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
@@ -41,11 +56,10 @@ def _velocity(x, A, B, g, core2):
             c0 = r11 * r22 - r12 * r21
             c1 = r12 * r20 - r10 * r22
             c2 = r10 * r21 - r11 * r20
-            i1 = 1.0 / np.sqrt(r10 * r10 + r11 * r11 + r12 * r12 + 1e-300)
-            i2 = 1.0 / np.sqrt(r20 * r20 + r21 * r21 + r22 * r22 + 1e-300)
-            e0, e1, e2 = B[0, j] - A[0, j], B[1, j] - A[1, j], B[2, j] - A[2, j]
-            dot = e0 * (r10 * i1 - r20 * i2) + e1 * (r11 * i1 - r21 * i2) + e2 * (r12 * i1 - r22 * i2)
-            k = g[j] * dot / (c0 * c0 + c1 * c1 + c2 * c2 + core2 * (e0 * e0 + e1 * e1 + e2 * e2) + 1e-300)
+            n1 = np.sqrt(r10 * r10 + r11 * r11 + r12 * r12)
+            n2 = np.sqrt(r20 * r20 + r21 * r21 + r22 * r22)
+            num = E[0, j] * (r10 * n2 - r20 * n1) + E[1, j] * (r11 * n2 - r21 * n1) + E[2, j] * (r12 * n2 - r22 * n1)
+            k = g[j] * num / (n1 * n2 * (c0 * c0 + c1 * c1 + c2 * c2 + E[3, j]) + 1e-300)
             s0 += k * c0
             s1 += k * c1
             s2 += k * c2
@@ -84,6 +98,7 @@ def _velocity_single(x, A, B, g, core2):
 @numba.njit(cache=True, parallel=True, fastmath=True)
 def _normalwash(x, nrm, A, B, owner, sign, n_cols, core2):
     n, S = x.shape[0], A.shape[1]
+    E = _segment_terms(A, B, core2)
     out = np.zeros((n, n_cols))
     for i in numba.prange(n):
         x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
@@ -95,11 +110,10 @@ def _normalwash(x, nrm, A, B, owner, sign, n_cols, core2):
             c0 = r11 * r22 - r12 * r21
             c1 = r12 * r20 - r10 * r22
             c2 = r10 * r21 - r11 * r20
-            i1 = 1.0 / np.sqrt(r10 * r10 + r11 * r11 + r12 * r12 + 1e-300)
-            i2 = 1.0 / np.sqrt(r20 * r20 + r21 * r21 + r22 * r22 + 1e-300)
-            e0, e1, e2 = B[0, j] - A[0, j], B[1, j] - A[1, j], B[2, j] - A[2, j]
-            dot = e0 * (r10 * i1 - r20 * i2) + e1 * (r11 * i1 - r21 * i2) + e2 * (r12 * i1 - r22 * i2)
-            k = dot / (c0 * c0 + c1 * c1 + c2 * c2 + core2 * (e0 * e0 + e1 * e1 + e2 * e2) + 1e-300)
+            n1 = np.sqrt(r10 * r10 + r11 * r11 + r12 * r12)
+            n2 = np.sqrt(r20 * r20 + r21 * r21 + r22 * r22)
+            num = E[0, j] * (r10 * n2 - r20 * n1) + E[1, j] * (r11 * n2 - r21 * n1) + E[2, j] * (r12 * n2 - r22 * n1)
+            k = num / (n1 * n2 * (c0 * c0 + c1 * c1 + c2 * c2 + E[3, j]) + 1e-300)
             w[j] = k * (c0 * m0 + c1 * m1 + c2 * m2)
         for j in range(S):
             for k in range(owner.shape[1]):
