@@ -439,7 +439,10 @@ def section_state(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     d, sig = np.empty((n, 6)), np.empty((n, 6))
     sig_q, Y = np.empty((n, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
-    _section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info)
+    if n >= _PARALLEL_SECTIONS:
+        _section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
+    else:
+        _section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
     if np.any(status):
         i = int(np.argmax(status != 0))
         if status[i] == _CHART_JUMP:
@@ -498,16 +501,27 @@ def _Ad_into(H, out):
         out[2, j + 3] = -p2 * r1 + p1 * r2
 
 
+_PARALLEL_SECTIONS = 48  # from this many sections a batch is split over the threads
+
+
+@numba.njit(cache=True, parallel=True)
+def _section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks):
+    """:func:`_section_kernel` on ``chunks`` contiguous chunks of the sections (one per thread)."""
+    n = lam.shape[0]
+    for c in numba.prange(chunks):
+        _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, c * n // chunks, (c + 1) * n // chunks)
+
+
 @numba.njit(cache=True)
-def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info):
-    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators, section by section."""
+def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
+    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators for sections ``lo:hi``."""
     S = np.empty((11, 3, 3))
     E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
     M0, M1, M2, M3 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
     M4, M5, M6, M7 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
     di, sgi, sqi = np.empty(6), np.empty(6), np.empty((6, 12))
     t = np.empty(6)
-    for i in range(lam.shape[0]):
+    for i in range(lo, hi):
         li = lam[i]
         # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
         for k in range(6):

@@ -175,6 +175,25 @@ def test_section_state_is_the_three_maps_in_one_batch(rng, d0):
         np.testing.assert_allclose(sig_q[i], fd, atol=1e-8)
 
 
+def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0):
+    n = 3 * el._PARALLEL_SECTIONS + 1
+    qa, qb = 0.3 * rng.normal(size=(2, n, 6))
+    lam = rng.uniform(0.0, 1.0, size=n)
+    d, sig, sig_q, Y = el.section_state(d0, qa, qb, lam)  # the threaded kernel
+    flat = [np.ascontiguousarray(np.broadcast_to(a, (n, 6))) for a in (d0, qa, qb)]
+    out = [np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6, 12)), np.empty((n, 6, 12))]
+    status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
+    el._section_kernel(*flat, lam, *out, status, info, 0, n)  # one thread, in order
+    for a, b in zip((d, sig, sig_q, Y), out):
+        np.testing.assert_array_equal(a, b)
+    # an element leaving the chart deep in the batch is reported at its own index
+    d_near = np.broadcast_to(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0]), (n, 6)).copy()
+    qb_bad = np.zeros((n, 6))
+    qb_bad[n - 7, 5] = 0.15
+    with pytest.raises(lie.LogBranchError, match=f"flat batch index {n - 7}"):
+        el.section_state(d_near, np.zeros((n, 6)), qb_bad, np.full(n, 0.5))
+
+
 # ---------------------------------------------------------------- anchored construction
 
 
