@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+import numba
 import numpy as np
 
 from . import beam as bm
@@ -607,6 +608,57 @@ def _stacked_states(ps: PointSet, nodal_coordinates, root_poses):
     return np.concatenate([st[0] for st in states]), np.stack([st[1] for st in states])
 
 
+@numba.njit(cache=True)
+def _surface_kernel(Gc, k, rho, rho_s, rho_w, D, B, surface, comp, world, normal, area, g, dual, W):
+    """Point by point: ``X_c = p + R rho``, ``X_,s = R (kappa_v + kappa_w x rho + rho_,s)``, ``X_,upsilon =
+    R rho_,upsilon`` and the chain rule to ``X_,u, X_,v`` (eq:current_surface, eq:Xs, eq:Xupsilon,
+    eq:surface_chain_rule) in the component frame (``comp``), the same in the world through the root
+    pose (``world``), ``c = X_,u x X_,v``, the area density ``|c|``, the normal ``c / |c|``
+    (eq:surface_normal), the metric and dual basis (eq:metric) and the section pose ``B G_S``."""
+    t = np.empty(3)
+    for i in range(k.shape[0]):
+        lev = (
+            k[i, 0] + k[i, 4] * rho[i, 2] - k[i, 5] * rho[i, 1] + rho_s[i, 0],
+            k[i, 1] + k[i, 5] * rho[i, 0] - k[i, 3] * rho[i, 2] + rho_s[i, 1],
+            k[i, 2] + k[i, 3] * rho[i, 1] - k[i, 4] * rho[i, 0] + rho_s[i, 2],
+        )
+        for r in range(3):
+            comp[0, i, r] = Gc[i, r, 3] + Gc[i, r, 0] * rho[i, 0] + Gc[i, r, 1] * rho[i, 1] + Gc[i, r, 2] * rho[i, 2]
+            comp[1, i, r] = Gc[i, r, 0] * lev[0] + Gc[i, r, 1] * lev[1] + Gc[i, r, 2] * lev[2]
+            comp[2, i, r] = Gc[i, r, 0] * rho_w[i, 0] + Gc[i, r, 1] * rho_w[i, 1] + Gc[i, r, 2] * rho_w[i, 2]
+        for r in range(3):
+            comp[3, i, r] = comp[1, i, r] * D[i, 0, 0] + comp[2, i, r] * D[i, 1, 0]
+            comp[4, i, r] = comp[1, i, r] * D[i, 0, 1] + comp[2, i, r] * D[i, 1, 1]
+        b = surface[i]
+        for f in range(5):
+            for r in range(3):
+                t[r] = B[b, r, 0] * comp[f, i, 0] + B[b, r, 1] * comp[f, i, 1] + B[b, r, 2] * comp[f, i, 2]
+            for r in range(3):
+                world[f, i, r] = t[r] + (B[b, r, 3] if f == 0 else 0.0)
+        u0, u1, u2 = world[3, i, 0], world[3, i, 1], world[3, i, 2]
+        v0, v1, v2 = world[4, i, 0], world[4, i, 1], world[4, i, 2]
+        c0, c1, c2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        a = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        area[i] = a
+        inv = 1.0 / a if a > 0 else 0.0
+        normal[i, 0], normal[i, 1], normal[i, 2] = c0 * inv, c1 * inv, c2 * inv
+        guu, guv, gvv = u0 * u0 + u1 * u1 + u2 * u2, u0 * v0 + u1 * v1 + u2 * v2, v0 * v0 + v1 * v1 + v2 * v2
+        g[i, 0, 0], g[i, 0, 1], g[i, 1, 0], g[i, 1, 1] = guu, guv, guv, gvv
+        det = guu * gvv - guv * guv
+        idet = 1.0 / det if det != 0 else 0.0
+        for r in range(3):
+            dual[i, 0, r] = (gvv * world[3, i, r] - guv * world[4, i, r]) * idet
+            dual[i, 1, r] = (-guv * world[3, i, r] + guu * world[4, i, r]) * idet
+        for r in range(4):
+            for col in range(4):
+                W[i, r, col] = (
+                    B[b, r, 0] * Gc[i, 0, col]
+                    + B[b, r, 1] * Gc[i, 1, col]
+                    + B[b, r, 2] * Gc[i, 2, col]
+                    + B[b, r, 3] * Gc[i, 3, col]
+                )
+
+
 def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, jacobians: bool = False):
     """:func:`evaluate_surface` of every surface of a :class:`PointSet` in one batch.
 
@@ -634,18 +686,21 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
     Gc = (G0[first] @ lie.exp(sig))[inverse]
     d, Y = d[inverse], Y[inverse]
     k = d / L
-    R, p = Gc[:, :3, :3], Gc[:, :3, 3]
-    Xc = p + _mv(R, rho)
-    Xs_c = _mv(R, k[:, :3] + np.cross(k[:, 3:], rho) + rho_s)
-    Xw_c = _mv(R, rho_w)
-    Xu_c = Xs_c * D[:, 0, 0, None] + Xw_c * D[:, 1, 0, None]
-    Xv_c = Xs_c * D[:, 0, 1, None] + Xw_c * D[:, 1, 1, None]
-    Bp = B[ps.surface]  # (n, 4, 4)
-    RB, pB = Bp[:, :3, :3], Bp[:, :3, 3]
-    X = _mv(RB, Xc) + pB
-    X_s, X_w, X_u, X_v = (_mv(RB, A) for A in (Xs_c, Xw_c, Xu_c, Xv_c))
-    c = np.cross(X_u, X_v)
-    area = np.linalg.norm(c, axis=-1)
+    n_pts = len(k)
+    # component-frame point and tangents (Xc, X_s, X_upsilon, X_u, X_v), world ones, normal, area, metric, dual
+    comp, world = np.empty((5, n_pts, 3)), np.empty((5, n_pts, 3))
+    normal, area, g, dual, W = (
+        np.empty((n_pts, 3)),
+        np.empty(n_pts),
+        np.empty((n_pts, 2, 2)),
+        np.empty((n_pts, 2, 3)),
+        np.empty((n_pts, 4, 4)),
+    )
+    _surface_kernel(
+        np.ascontiguousarray(Gc), k, rho, rho_s, rho_w, D, B, ps.surface, comp, world, normal, area, g, dual, W
+    )
+    Xc, _, _, Xu_c, Xv_c = comp
+    X, X_s, X_w, X_u, X_v = world
     bad = np.flatnonzero(~(area > 0))
     if bad.size:
         i = bad[0]
@@ -654,16 +709,14 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
             f"surface {ps.attachments[j].name!r}, patch {ps.patch[i]}: degenerate surface at point "
             f"{i - ps.bounds[j]} (u, v) = ({ps.u[i]:.6g}, {ps.v[i]:.6g}), |X_u x X_v| = {area[i]:.3e}"
         )
-    n = c / area[:, None]
-    a = np.stack([X_u, X_v], axis=1)
-    g = np.einsum("nai,nbi->nab", a, a)
-    dual = np.einsum("nab,nbi->nai", np.linalg.inv(g), a)
+    n = normal
     out = SurfaceEvaluation(
         X=X, X_u=X_u, X_v=X_v, X_s=X_s, X_upsilon=X_w, normal=n, area_density=area, metric=g, dual=dual,
-        rho=rho, s=s, upsilon=ups, element=e, lam=lam, section_pose=Bp @ Gc, component_pose=Gc,
+        rho=rho, s=s, upsilon=ups, element=e, lam=lam, section_pose=W, component_pose=Gc,
         section_jacobian=Y, chart_rates=rates,
     )  # fmt: skip
     if jacobians:
+        RB, R = B[ps.surface][:, :3, :3], Gc[:, :3, :3]
         I3 = np.broadcast_to(np.eye(3), (len(X), 3, 3))
         out.J_B = RB @ np.concatenate([I3, -_skew(Xc)], axis=-1)
         out.J_x = RB @ R @ np.concatenate([I3, -_skew(rho)], axis=-1) @ Y
