@@ -601,7 +601,9 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         )  # fmt: skip
         xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
         q_e, v_e, Tp, tdot = asm.extended_state(system, qv, vv, xs, xds)
-        Y = block_diag(*Ys) if comps else np.zeros((0, 0))
+        Y = np.zeros((nx, nr))
+        for k, Yk in enumerate(Ys):
+            Y[noffs[k] : noffs[k + 1], roffs[k] : roffs[k + 1]] = Yk
         c = np.concatenate(cs) if comps else np.zeros(0)
         T = np.zeros((nv_e + nx, nv + nr))
         T[:nv_e, :nv] = Tp[:, :nv]

@@ -560,11 +560,11 @@ def simulate_uvlm(
             nodes, gam = nodes[: options.max_wake_rows + 1], gam[: options.max_wake_rows]
         wake = Wake(nodes=nodes, gamma=gam)
         if lu is None or not rigid:
-            lu = lu_factor(_bound_aic(lat, geom))
+            lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
         R = lat.n_rings
         u_w = _velocity(np.concatenate([geom.X_O, geom.X_P]), [_wake_segments(lat, wake)], lat.core)
         b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
-        g_new = lu_solve(lu, b)
+        g_new = lu_solve(lu, b, check_finite=False)
         if not np.all(np.isfinite(g_new)):
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
         u_b = _velocity(geom.X_P, [_bound_segments(lat, geom, g_new)], lat.core)
