@@ -735,6 +735,72 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
     return out
 
 
+@numba.njit(cache=True)
+def _velocity_kernel(Gc, W, rho, Y, xd, node_a, VB, surface, out):
+    """``X_dot = v_S + w_S x (R_w rho)`` with the section twist ``Ad(G_S^-1) V_B + Y [x_a_dot; x_b_dot]``
+    (eq:surface_velocity), written as ``R_B (v_B + w_B x X_c) + R_w (e_v + e_w x rho)``, ``e = Y x_dot``,
+    ``R_B = R_w R^T`` and ``X_c = p + R rho``."""
+    for i in range(rho.shape[0]):
+        a, b = node_a[i], surface[i]
+        e = np.zeros(6)
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += Y[i, r, c] * xd[a, c] + Y[i, r, c + 6] * xd[a + 1, c]
+            e[r] = acc
+        Xc = np.empty(3)
+        for r in range(3):
+            Xc[r] = Gc[i, r, 3] + Gc[i, r, 0] * rho[i, 0] + Gc[i, r, 1] * rho[i, 1] + Gc[i, r, 2] * rho[i, 2]
+        w0, w1, w2 = VB[b, 3], VB[b, 4], VB[b, 5]
+        rig = (
+            VB[b, 0] + w1 * Xc[2] - w2 * Xc[1],
+            VB[b, 1] + w2 * Xc[0] - w0 * Xc[2],
+            VB[b, 2] + w0 * Xc[1] - w1 * Xc[0],
+        )
+        ela = (
+            e[0] + e[4] * rho[i, 2] - e[5] * rho[i, 1],
+            e[1] + e[5] * rho[i, 0] - e[3] * rho[i, 2],
+            e[2] + e[3] * rho[i, 1] - e[4] * rho[i, 0],
+        )
+        for r in range(3):
+            acc = 0.0
+            for c in range(3):
+                RB = W[i, r, 0] * Gc[i, c, 0] + W[i, r, 1] * Gc[i, c, 1] + W[i, r, 2] * Gc[i, c, 2]  # (R_w R^T)[r, c]
+                acc += RB * rig[c] + W[i, r, c] * ela[c]
+            out[i, r] = acc
+
+
+@numba.njit(cache=True)
+def _pullback_kernel(Gc, W, rho, Y, f, node_a, surface, wrench, Qx, QB):
+    """Section wrenches ``w = [R_w^T f; rho x R_w^T f]`` (eq:section_wrench), ``Q_x += Y^T w`` on the
+    element's end nodes and ``Q_B += Ad(G_S^-1)^T w = [R f_S; p x R f_S + R m_S]`` (eq:force_pullback)."""
+    for i in range(rho.shape[0]):
+        a, b = node_a[i], surface[i]
+        for r in range(3):
+            wrench[i, r] = W[i, 0, r] * f[i, 0] + W[i, 1, r] * f[i, 1] + W[i, 2, r] * f[i, 2]
+        wrench[i, 3] = rho[i, 1] * wrench[i, 2] - rho[i, 2] * wrench[i, 1]
+        wrench[i, 4] = rho[i, 2] * wrench[i, 0] - rho[i, 0] * wrench[i, 2]
+        wrench[i, 5] = rho[i, 0] * wrench[i, 1] - rho[i, 1] * wrench[i, 0]
+        for c in range(6):
+            qa, qb = 0.0, 0.0
+            for r in range(6):
+                qa += Y[i, r, c] * wrench[i, r]
+                qb += Y[i, r, c + 6] * wrench[i, r]
+            Qx[a, c] += qa
+            Qx[a + 1, c] += qb
+        Rf, Rm = np.empty(3), np.empty(3)
+        for r in range(3):
+            Rf[r] = Gc[i, r, 0] * wrench[i, 0] + Gc[i, r, 1] * wrench[i, 1] + Gc[i, r, 2] * wrench[i, 2]
+            Rm[r] = Gc[i, r, 0] * wrench[i, 3] + Gc[i, r, 1] * wrench[i, 4] + Gc[i, r, 2] * wrench[i, 5]
+        p0, p1, p2 = Gc[i, 0, 3], Gc[i, 1, 3], Gc[i, 2, 3]
+        QB[b, 0] += Rf[0]
+        QB[b, 1] += Rf[1]
+        QB[b, 2] += Rf[2]
+        QB[b, 3] += p1 * Rf[2] - p2 * Rf[1] + Rm[0]
+        QB[b, 4] += p2 * Rf[0] - p0 * Rf[2] + Rm[1]
+        QB[b, 5] += p0 * Rf[1] - p1 * Rf[0] + Rm[2]
+
+
 def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twists=None, alpha_rates=None):
     """:func:`surface_velocity` of every surface of a :class:`PointSet` in one batch.
 
@@ -766,12 +832,11 @@ def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twis
         xd.append(r), VB.append(V)
     xd = np.concatenate(xd)
     ad = np.zeros(k) if alpha_rates is None else np.asarray(alpha_rates, dtype=float)
-    xi = _mv(lie.Ad(lie.inverse(ev.component_pose)), np.stack(VB)[ps.surface]) + _mv(
-        ev.section_jacobian, np.concatenate([xd[ps.node_a], xd[ps.node_a + 1]], axis=-1)
-    )
-    Rw = ev.section_pose[:, :3, :3]
-    vS, wS = _mv(Rw, xi[:, :3]), _mv(Rw, xi[:, 3:])
-    Xdot = vS + np.cross(wS, _mv(Rw, ev.rho))
+    Xdot = np.empty((ps.n_points, 3))
+    _velocity_kernel(
+        np.ascontiguousarray(ev.component_pose), np.ascontiguousarray(ev.section_pose), np.ascontiguousarray(ev.rho),
+        np.ascontiguousarray(ev.section_jacobian), xd, ps.node_a, np.stack(VB), ps.surface, Xdot,
+    )  # fmt: skip
     if np.any(ad):
         rates, a_ = ev.chart_rates, ad[ps.surface][:, None]
         Xdot = Xdot + a_ * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None])
@@ -913,16 +978,12 @@ def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces) -> list:
     if f.shape != ev.X.shape or not np.all(np.isfinite(f)):
         names = ", ".join(repr(a.name) for a in ps.attachments)
         raise AttachmentError(f"surface {names}: forces must be finite with shape {ev.X.shape}, got {f.shape}")
-    Rw = ev.section_pose[:, :3, :3]
-    fS = np.einsum("nji,nj->ni", Rw, f)
-    w = np.concatenate([fS, np.cross(ev.rho, fS)], axis=-1)
-    Qloc = np.einsum("nij,ni->nj", ev.section_jacobian, w)  # (n, 12)
-    Qx = np.zeros((int(ps.node_offsets[-1]), 6))
-    np.add.at(Qx, ps.node_a, Qloc[:, :6])
-    np.add.at(Qx, ps.node_a + 1, Qloc[:, 6:])
     k = len(ps.attachments)
-    QB, Qa = np.zeros((k, 6)), np.zeros(k)
-    np.add.at(QB, ps.surface, np.einsum("nij,ni->nj", lie.Ad(lie.inverse(ev.component_pose)), w))
+    w, Qx, QB, Qa = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6)), np.zeros(k)
+    _pullback_kernel(
+        np.ascontiguousarray(ev.component_pose), np.ascontiguousarray(ev.section_pose), np.ascontiguousarray(ev.rho),
+        np.ascontiguousarray(ev.section_jacobian), np.ascontiguousarray(f), ps.node_a, ps.surface, w, Qx, QB,
+    )  # fmt: skip
     rates = ev.chart_rates
     np.add.at(Qa, ps.surface, np.sum(f * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None]), axis=1))
     out = []
