@@ -549,11 +549,12 @@ def _batch_sections(batch: _SectionBatch, X):
     from . import lie
 
     n, S = X.shape[0], len(batch.lam)
-    _, sig, _, Y = el.section_state(
-        np.broadcast_to(batch.d0, (n, S, 6)), X[:, batch.node_a], X[:, batch.node_a + 1],
-        np.broadcast_to(batch.lam, (n, S)),
+    _, sig, _, Y = el.section_batch(
+        np.ascontiguousarray(np.broadcast_to(batch.d0, (n, S, 6)).reshape(-1, 6)),
+        X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6),
+        np.ascontiguousarray(np.broadcast_to(batch.lam, (n, S)).reshape(-1)),
     )  # fmt: skip
-    return batch.G_ref @ lie.exp(sig[0]), Y
+    return batch.G_ref @ lie.exp(sig[:S]), Y.reshape(n, S, 6, 12)
 
 
 def _batch_inertia(system: System, batch: _SectionBatch, A, Y, J):

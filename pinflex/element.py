@@ -50,6 +50,7 @@ __all__ = [
     "section_coordinate_rate",
     "section_coordinate_jacobian",
     "section_state",
+    "section_batch",
     "section_operators",
     "se3_structure_constants",
     "poly_bracket",
@@ -435,7 +436,26 @@ def section_state(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     d0, qa, qb, lam, lead = _section_inputs(d0, qa, qb, lam)
     flat = [np.ascontiguousarray(np.broadcast_to(a_, lead + (6,)).reshape(-1, 6)) for a_ in (d0, qa, qb)]
     lam_f = np.ascontiguousarray(np.broadcast_to(lam, lead).reshape(-1))
-    n = lam_f.shape[0]
+    d, sig, sig_q, Y = section_batch(*flat, lam_f)
+    return d.reshape(lead + (6,)), sig.reshape(lead + (6,)), sig_q.reshape(lead + (6, 12)), Y.reshape(lead + (6, 12))
+
+
+def section_batch(d0, qa, qb, lam):
+    """:func:`section_state` of a flat batch whose inputs are already checked (the assembly's and the
+    attachment's section batches: references of a built beam, finite nodal coordinates).
+
+    Parameters
+    ----------
+    d0, qa, qb : ndarray, shape (n, 6), C-contiguous float64
+    lam : ndarray, shape (n,), C-contiguous float64
+
+    Returns
+    -------
+    d, sigma (n, 6) and sigma_q, Y (n, 6, 12), as :func:`section_state`.
+    """
+    n = lam.shape[0]
+    lam_f = lam
+    flat = (d0, qa, qb)
     d, sig = np.empty((n, 6)), np.empty((n, 6))
     sig_q, Y = np.empty((n, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
@@ -455,7 +475,7 @@ def section_state(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
             f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within 1e-10 of pi: "
             "the principal logarithm is not unique there"
         )
-    return d.reshape(lead + (6,)), sig.reshape(lead + (6,)), sig_q.reshape(lead + (6, 12)), Y.reshape(lead + (6, 12))
+    return d, sig, sig_q, Y
 
 
 _CHART_JUMP = 9
