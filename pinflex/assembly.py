@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -557,30 +558,139 @@ def _batch_sections(batch: _SectionBatch, X):
     return batch.G_ref @ lie.exp(sig[:S]), Y.reshape(n, S, 6, 12)
 
 
-def _batch_inertia(system: System, batch: _SectionBatch, A, Y, J):
-    """The components' inertia blocks, assembled on ``z``: ``M_tree`` excluded (see :func:`_with_tree_mass`)."""
+@numba.njit(cache=True)
+def _section_terms(G, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, VB, aB, XD, M_BB, Bx, xx, root, fx):
+    """Section by section: ``A = Ad(G_S^-1)``, the inertia sums ``w A^T M A`` (per component),
+    ``w A^T M Y`` and ``w Y^T M Y`` (per element), and the Euler-Poincare force (eq:EP)
+    ``f = w (M xi_dot - ad_xi^T M xi)`` with ``xi = A V_B + Y x_e``,
+    ``xi_dot = A a_B - ad_{Y x_e} A V_B + (Y_+ - Y_-) x_e / (2 h)``, pulled back to the root
+    (``A^T f``, per component) and to the element's end nodes (``Y^T f``)."""
+    A = np.zeros((6, 6))
+    MA, MY = np.empty((6, 6)), np.empty((6, 12))
+    xe, rel, AV, xi, acc, Mxi, f = (np.empty(12), np.empty(6), np.empty(6), np.empty(6), np.empty(6),
+                                    np.empty(6), np.empty(6))  # fmt: skip
+    for s in range(G.shape[0]):
+        k, e, na, w = comp[s], s // g, node_a[s], weight[s]
+        # A = Ad(G^-1) = [[R^T, -R^T p^], [0, R^T]]
+        for i in range(3):
+            for j in range(3):
+                A[i, j] = G[s, j, i]
+                A[i + 3, j + 3] = G[s, j, i]
+        p0, p1, p2 = G[s, 0, 3], G[s, 1, 3], G[s, 2, 3]
+        for i in range(3):  # -R^T p^: row i is -(R[:, i])^T p^ = (p x R[:, i])^T
+            r0, r1, r2 = G[s, 0, i], G[s, 1, i], G[s, 2, i]
+            A[i, 3] = p1 * r2 - p2 * r1
+            A[i, 4] = p2 * r0 - p0 * r2
+            A[i, 5] = p0 * r1 - p1 * r0
+        for i in range(6):
+            for j in range(6):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += mass[s, i, m] * A[m, j]
+                MA[i, j] = acc_
+            for j in range(12):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += mass[s, i, m] * Y[s, m, j]
+                MY[i, j] = acc_
+        for i in range(6):
+            for j in range(6):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += A[m, i] * MA[m, j]
+                M_BB[k, i, j] += w * acc_
+            for j in range(12):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += A[m, i] * MY[m, j]
+                Bx[e, i, j] += w * acc_
+        for i in range(12):
+            for j in range(12):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += Y[s, m, i] * MY[m, j]
+                xx[e, i, j] += w * acc_
+        # the Euler-Poincare force of the section
+        for j in range(6):
+            xe[j], xe[j + 6] = XD[na, j], XD[na + 1, j]
+        for i in range(6):
+            r_, d_, av, ab = 0.0, 0.0, 0.0, 0.0
+            for j in range(12):
+                r_ += Y[s, i, j] * xe[j]
+                d_ += (Yp[s, i, j] - Ym[s, i, j]) * xe[j]
+            for j in range(6):
+                av += A[i, j] * VB[k, j]
+                ab += A[i, j] * aB[k, j]
+            rel[i], AV[i] = r_, av
+            acc[i] = ab + d_ * inv2h[s]
+        for i in range(6):
+            xi[i] = AV[i] + rel[i]
+        # - ad_rel AV = -[w_r x AV_v + v_r x AV_w; w_r x AV_w]
+        acc[0] -= rel[4] * AV[2] - rel[5] * AV[1] + rel[1] * AV[5] - rel[2] * AV[4]
+        acc[1] -= rel[5] * AV[0] - rel[3] * AV[2] + rel[2] * AV[3] - rel[0] * AV[5]
+        acc[2] -= rel[3] * AV[1] - rel[4] * AV[0] + rel[0] * AV[4] - rel[1] * AV[3]
+        acc[3] -= rel[4] * AV[5] - rel[5] * AV[4]
+        acc[4] -= rel[5] * AV[3] - rel[3] * AV[5]
+        acc[5] -= rel[3] * AV[4] - rel[4] * AV[3]
+        for i in range(6):
+            m1, m2 = 0.0, 0.0
+            for j in range(6):
+                m1 += mass[s, i, j] * xi[j]
+                m2 += mass[s, i, j] * acc[j]
+            Mxi[i], f[i] = m1, m2
+        # - ad_xi^T M xi = [w x m_v; v x m_v + w x m_w]
+        f[0] += xi[4] * Mxi[2] - xi[5] * Mxi[1]
+        f[1] += xi[5] * Mxi[0] - xi[3] * Mxi[2]
+        f[2] += xi[3] * Mxi[1] - xi[4] * Mxi[0]
+        f[3] += xi[1] * Mxi[2] - xi[2] * Mxi[1] + xi[4] * Mxi[5] - xi[5] * Mxi[4]
+        f[4] += xi[2] * Mxi[0] - xi[0] * Mxi[2] + xi[5] * Mxi[3] - xi[3] * Mxi[5]
+        f[5] += xi[0] * Mxi[1] - xi[1] * Mxi[0] + xi[3] * Mxi[4] - xi[4] * Mxi[3]
+        for i in range(6):
+            f[i] *= w
+        for j in range(6):
+            acc_ = 0.0
+            for i in range(6):
+                acc_ += A[i, j] * f[i]
+            root[k, j] += acc_
+        for j in range(6):
+            fa, fb = 0.0, 0.0
+            for i in range(6):
+                fa += Y[s, i, j] * f[i]
+                fb += Y[s, i, j + 6] * f[i]
+            fx[na, j] += fa
+            fx[na + 1, j] += fb
+
+
+def _batch_terms(system: System, batch: _SectionBatch, G, Ys, inv2h, VB, aB, XD, J, with_mass: bool):
+    """``(M or None, b)`` of the components (the tree's own links excluded) from the section batch."""
     nv = system.model.nv
-    w = batch.weight[:, None, None]
-    MA, MY = batch.mass @ A, batch.mass @ Y
-    At, Yt = np.swapaxes(A, -1, -2) * w, np.swapaxes(Y, -1, -2) * w
+    S, n_comp, E = len(batch.lam), len(system.components), len(batch.element_comp)
+    M_BB, Bx, xx = np.zeros((n_comp, 6, 6)), np.zeros((E, 6, 12)), np.zeros((E, 12, 12))
+    root, fx = np.zeros((n_comp, 6)), np.zeros((int(batch.node_offsets[-1]), 6))
+    Y = Ys[0]
+    Yp, Ym = (Ys[1], Ys[2]) if len(Ys) == 3 else (Y, Y)
+    _section_terms(
+        np.ascontiguousarray(G), Y, Yp, Ym, inv2h, batch.mass, batch.weight, batch.comp, batch.node_a,
+        S // max(E, 1), VB, aB, XD, M_BB, Bx, xx, root, fx,
+    )  # fmt: skip
+    b = np.zeros(nv + 6 * len(batch.free))
+    b[:nv] = np.einsum("kji,kj->i", J, root)
+    b[nv:] = fx[batch.free].reshape(-1)
+    if not with_mass:
+        return None, b
     nf = 6 * len(batch.free)
     M = np.zeros((nv + nf,) * 2)
-    M_BB = np.add.reduceat(At @ MA, batch.start, axis=0)  # (n_comp, 6, 6)
     M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
     M[:nv, :nv] = np.einsum("kai,kab,kbj->ij", J, M_BB, J)
-    # element blocks (Gauss points summed) on the free coordinates (components do not share any)
-    g = len(_LAMBDA)
-    Bx = (At @ MY).reshape(-1, g, 6, 12).sum(axis=1)  # (E, 6, 12)
-    JBx = (np.swapaxes(J[batch.element_comp], -1, -2) @ Bx).transpose(0, 2, 1).reshape(12 * len(Bx), nv)
+    # element blocks on the free coordinates (components do not share any)
+    JBx = (np.swapaxes(J[batch.element_comp], -1, -2) @ Bx).transpose(0, 2, 1).reshape(12 * E, nv)
     M_xB = np.zeros((nf, nv))
     np.add.at(M_xB, batch.bx_index, JBx[batch.bx_keep])
     M[nv:, :nv] = M_xB
     M[:nv, nv:] = M_xB.T
-    xx_e = (Yt @ MY).reshape(-1, g, 12, 12).sum(axis=1)
-    xx = np.bincount(batch.xx_index, weights=xx_e.reshape(-1)[batch.xx_keep], minlength=nf * nf)
-    xx = xx.reshape(nf, nf)
+    xx = np.bincount(batch.xx_index, weights=xx.reshape(-1)[batch.xx_keep], minlength=nf * nf).reshape(nf, nf)
     M[nv:, nv:] = 0.5 * (xx + xx.T)
-    return M
+    return M, b
 
 
 def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
@@ -590,14 +700,17 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     links from ``pin.crba`` and the components' blocks of :func:`component_inertia` (all components'
     sections in one batch).
     """
-    from . import lie
 
     q, _ = _check(system, q)
     batch = _section_batch(system)
-    X = np.concatenate(_split(system, xs))[None] if system.components else np.zeros((1, 0, 6))
-    G, Y = _batch_sections(batch, X)
     J = root_jacobians(system, data, q)
-    return _with_tree_mass(system, data, q, _batch_inertia(system, batch, lie.Ad(lie.inverse(G)), Y[0], J))
+    if not system.components:
+        return _with_tree_mass(system, data, q, np.zeros((system.model.nv,) * 2))
+    X = np.concatenate(_split(system, xs))
+    G, Ys = _batch_sections(batch, X[None])
+    zero = np.zeros((len(system.components), 6))
+    M, _ = _batch_terms(system, batch, G, Ys, np.zeros(len(batch.lam)), zero, zero, np.zeros_like(X), J, True)
+    return _with_tree_mass(system, data, q, M)
 
 
 def _with_tree_mass(system: System, data, q, M):
@@ -635,8 +748,6 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     neighbours along its ``x_dot`` for the central difference of ``Y``."""
     import pinocchio as pin
 
-    from . import lie
-
     q, v = _check(system, q, v)
     model = system.model
     nv = model.nv
@@ -660,32 +771,15 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
         G, Ys = _batch_sections(batch, np.stack([X, X + step, X - step]))
     else:
         G, Ys = _batch_sections(batch, X[None])
-    Y = Ys[0]
-    A = lie.Ad(lie.inverse(G))
-    if with_mass:
-        M += _batch_inertia(system, batch, A, Y, J)
-    VB = np.einsum("kij,j->ki", J, v)[batch.comp]
+    inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
+    VB = np.ascontiguousarray(np.einsum("kij,j->ki", J, v))
     aB = np.array(
         [pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
-    )[batch.comp]  # J_dot v
-    xe = np.concatenate([XD[batch.node_a], XD[batch.node_a + 1]], axis=1)[..., None]  # (S, 12, 1) element rates
-    rel = (Y @ xe)[..., 0]
-    AV = (A @ VB[..., None])[..., 0]
-    xi = AV + rel
-    acc = (A @ aB[..., None])[..., 0] - (lie.ad(rel) @ AV[..., None])[..., 0]
-    if moving.any():
-        inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
-        acc += ((Ys[1] - Ys[2]) @ xe)[..., 0] * inv2h[:, None]
-    Mxi = (batch.mass @ xi[..., None])[..., 0]
-    f = (batch.mass @ acc[..., None])[..., 0] - (np.swapaxes(lie.ad(xi), -1, -2) @ Mxi[..., None])[..., 0]
-    f = f * batch.weight[:, None]
-    root = np.add.reduceat((np.swapaxes(A, -1, -2) @ f[..., None])[..., 0], batch.start, axis=0)
-    b[:nv] += np.einsum("kji,kj->i", J, root)
-    fe = (np.swapaxes(Y, -1, -2) @ f[..., None])[..., 0]  # (S, 12)
-    fx = np.zeros((int(batch.node_offsets[-1]), 6))
-    np.add.at(fx, batch.node_a, fe[:, :6])
-    np.add.at(fx, batch.node_a + 1, fe[:, 6:])
-    b[nv:] = fx[batch.free].reshape(-1)
+    )  # J_dot v
+    Mc, bc = _batch_terms(system, batch, G, Ys, inv2h, VB, aB, XD, J, with_mass)
+    b += bc
+    if with_mass:
+        M += Mc
     return b, M
 
 
