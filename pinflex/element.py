@@ -533,66 +533,90 @@ def _section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, ch
 
 
 @numba.njit(cache=True)
+def _same_element(d0, qa, qb, i):
+    """Section ``i`` has the reference and end-node coordinates of section ``i - 1`` (bit for bit)."""
+    for k in range(6):
+        if d0[i, k] != d0[i - 1, k] or qa[i, k] != qa[i - 1, k] or qb[i, k] != qb[i - 1, k]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
 def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
-    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators for sections ``lo:hi``."""
+    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators for sections ``lo:hi``.
+
+    The element's own terms (``d``, ``Exp(q_a)``, ``dexp_{-q_a}``, ``J_a``, ``J_b``) are computed once
+    for a run of consecutive sections of one element (the quadrature points of an element, the
+    stations of a surface on it) and reused bit for bit.
+    """
     S = np.empty((11, 3, 3))
     E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    M0, M1, M2, M3 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    Eqa = np.empty((4, 4))  # Exp(q_a), per element
+    M0, M1, M3 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
     M4, M5, M6, M7 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    Dqa, JA, JB = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))  # dexp(-q_a), -J_a, J_b per element
     di, sgi, sqi = np.empty(6), np.empty(6), np.empty((6, 12))
     t = np.empty(6)
+    have = False  # the element terms in Eqa, Dqa, JA, JB, di belong to section i - 1
     for i in range(lo, hi):
         li = lam[i]
-        # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
-        for k in range(6):
-            t[k] = -qa[i, k]
-        lie._exp_into(t, E0)
-        for k in range(6):
-            t[k] = d0[i, k]
-        lie._exp_into(t, E1)
-        for k in range(6):
-            t[k] = qb[i, k]
-        lie._exp_into(t, E2)
-        _mm(E0, E1, E3)
-        _mm(E3, E2, E0)
-        code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
-        if code != 0:
-            status[i], info[i] = code, val
-            continue
-        j1, j2, j3 = di[3] - d0[i, 3], di[4] - d0[i, 4], di[5] - d0[i, 5]
-        jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
-        if jump > np.pi:
-            status[i], info[i] = _CHART_JUMP, jump
-            continue
+        if not (have and _same_element(d0, qa, qb, i)):
+            have = False
+            # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
+            for k in range(6):
+                t[k] = -qa[i, k]
+            lie._exp_into(t, E0)
+            for k in range(6):
+                t[k] = d0[i, k]
+            lie._exp_into(t, E1)
+            for k in range(6):
+                t[k] = qb[i, k]
+            lie._exp_into(t, E2)
+            _mm(E0, E1, E3)
+            _mm(E3, E2, E0)
+            code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
+            if code != 0:
+                status[i], info[i] = code, val
+                continue
+            j1, j2, j3 = di[3] - d0[i, 3], di[4] - d0[i, 4], di[5] - d0[i, 5]
+            jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
+            if jump > np.pi:
+                status[i], info[i] = _CHART_JUMP, jump
+                continue
+            for k in range(6):
+                t[k] = qa[i, k]
+            lie._exp_into(t, Eqa)
+            # M0 = dexp_inv(-d), M1 = Ad(Exp(-d)), Dqa = dexp(-q_a), M3 = dexp(-q_b); every factor is block
+            # upper-triangular (adjoints and dexp of se(3)), so are the products
+            for k in range(6):
+                t[k] = -di[k]
+            lie._dexp_into(t, M0, True, S)
+            lie._exp_into(t, E0)
+            _Ad_into(E0, M1)
+            for k in range(6):
+                t[k] = -qa[i, k]
+            lie._dexp_into(t, Dqa, False, S)
+            for k in range(6):
+                t[k] = -qb[i, k]
+            lie._dexp_into(t, M3, False, S)
+            _mm_se3(M0, M1, M7)
+            _mm_se3(M7, Dqa, JA)  # M0 M1 Dqa = -J_a
+            _mm_se3(M0, M3, JB)  # J_b
+            have = True
         # sigma = Log(Exp(-lam d0) Exp(q_a) Exp(lam d))
         for k in range(6):
             t[k] = -li * d0[i, k]
         lie._exp_into(t, E0)
         for k in range(6):
-            t[k] = qa[i, k]
-        lie._exp_into(t, E1)
-        for k in range(6):
             t[k] = li * di[k]
         lie._exp_into(t, E2)
-        _mm(E0, E1, E3)
+        _mm(E0, Eqa, E3)
         _mm(E3, E2, E0)
         code, val = lie._log_into(E0, sgi, False, 0.0, 1e-10)
         if code != 0:
             status[i], info[i] = code, val
             continue
-        # M0 = dexp_inv(-d), M1 = Ad(Exp(-d)), M2 = dexp(-q_a), M3 = dexp(-q_b), M4 = lam dexp(-lam d),
-        # M5 = Ad(Exp(-lam d)), M6 = dexp_inv(-sigma)
-        for k in range(6):
-            t[k] = -di[k]
-        lie._dexp_into(t, M0, True, S)
-        lie._exp_into(t, E0)
-        _Ad_into(E0, M1)
-        for k in range(6):
-            t[k] = -qa[i, k]
-        lie._dexp_into(t, M2, False, S)
-        for k in range(6):
-            t[k] = -qb[i, k]
-        lie._dexp_into(t, M3, False, S)
+        # M4 = lam dexp(-lam d), M5 = Ad(Exp(-lam d)), M6 = dexp_inv(-sigma)
         for k in range(6):
             t[k] = -li * di[k]
         lie._dexp_into(t, M4, False, S)
@@ -604,26 +628,21 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
         for a in range(6):
             for b in range(6):
                 M4[a, b] *= li
-        # every factor is block upper-triangular (adjoints and dexp of se(3)), so are the products
-        # J_a = -M0 M1 M2 (into M7), J_b = M0 M3 (into M1)
-        _mm_se3(M0, M1, M7)
-        _mm_se3(M7, M2, M1)  # M1 <- M0 M1 M2 (= -J_a)
-        _mm_se3(M0, M3, M7)  # M7 <- J_b
-        # Y_a = M5 M2 - M4 (M0 M1 M2), Y_b = M4 J_b
-        _mm_se3(M5, M2, M0)
-        _mm_se3(M4, M1, M3)
-        _mm_se3(M4, M7, M2)
+        # Y_a = M5 Dqa - M4 (M0 M1 Dqa), Y_b = M4 J_b
+        _mm_se3(M5, Dqa, M0)
+        _mm_se3(M4, JA, M3)
+        _mm_se3(M4, JB, M1)
         for a in range(6):
             for b in range(6):
                 M0[a, b] -= M3[a, b]  # Y_a
                 Y[i, a, b] = M0[a, b]
-                Y[i, a, b + 6] = M2[a, b]
+                Y[i, a, b + 6] = M1[a, b]
         # sigma_q = dexp_inv(-sigma) [Y_a, Y_b]
         _mm_se3(M6, M0, M3)
-        _mm_se3(M6, M2, M1)
+        _mm_se3(M6, M1, M7)
         for a in range(6):
             for b in range(6):
-                sqi[a, b], sqi[a, b + 6] = M3[a, b], M1[a, b]
+                sqi[a, b], sqi[a, b + 6] = M3[a, b], M7[a, b]
         for a in range(6):
             d[i, a], sig[i, a] = di[a], sgi[a]
             for b in range(12):

@@ -194,6 +194,18 @@ def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0
         el.section_state(d_near, np.zeros((n, 6)), qb_bad, np.full(n, 0.5))
 
 
+def test_sections_of_one_element_share_its_terms_with_the_values_of_separate_calls(rng, d0):
+    # runs of sections on one element (quadrature points) reuse the element's d, J_a, J_b
+    qa, qb = 0.3 * rng.normal(size=(2, 3, 6))
+    lam = rng.uniform(0.0, 1.0, size=(3, 5))
+    run = [np.repeat(a, 5, axis=0) for a in (qa, qb)]
+    out = el.section_state(d0, run[0], run[1], lam.reshape(-1))
+    for i in range(15):
+        one = el.section_state(d0, run[0][i], run[1][i], lam.reshape(-1)[i])
+        for a, b in zip(out, one):
+            np.testing.assert_array_equal(a[i], b)
+
+
 # ---------------------------------------------------------------- anchored construction
 
 
