@@ -25,6 +25,8 @@ from typing import Any
 import numba
 import numpy as np
 
+from . import lie
+
 __all__ = [
     "AssemblyError",
     "Component",
@@ -483,11 +485,7 @@ class _SectionBatch:
     dof: np.ndarray  # (S, 12) stacked nodal coordinates of the section's element
     node_offsets: np.ndarray  # (n_comp + 1,)
     free: np.ndarray  # stacked indices of the free nodes (every node but each component's root), in order
-    element_comp: np.ndarray  # (E,) component of each element (sections are E blocks of the Gauss points)
-    xx_keep: np.ndarray  # (E * 144,) entries of the elements' (12, 12) blocks between free coordinates
-    xx_index: np.ndarray  # their flat index in the free-coordinate block M_xx
-    bx_keep: np.ndarray  # (E * 12,) element coordinates that are free
-    bx_index: np.ndarray  # their index among the free coordinates
+    element_free: np.ndarray  # (E, 12) each element coordinate's index among the free ones (-1: a root node)
 
 
 def _section_batch(system: System) -> _SectionBatch:
@@ -519,7 +517,6 @@ def _section_batch(system: System) -> _SectionBatch:
     position[(6 * free[:, None] + np.arange(6)).reshape(-1)] = np.arange(6 * len(free))
     dof = 6 * node_a[:, None] + np.arange(12)[None, :]
     col = position[dof[::g]]  # (E, 12)
-    pair = (col[:, :, None] >= 0) & (col[:, None, :] >= 0)
     batch = _SectionBatch(
         comp=comp,
         start=np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int),
@@ -532,11 +529,7 @@ def _section_batch(system: System) -> _SectionBatch:
         dof=dof,
         node_offsets=node_offsets,
         free=free,
-        element_comp=comp[::g],
-        xx_keep=np.flatnonzero(pair.reshape(-1)),
-        xx_index=(col[:, :, None] * (6 * len(free)) + col[:, None, :])[pair],
-        bx_keep=np.flatnonzero(col.reshape(-1) >= 0),
-        bx_index=col.reshape(-1)[col.reshape(-1) >= 0],
+        element_free=col,
     )
     for arr in vars(batch).values():
         arr.flags.writeable = False
@@ -545,9 +538,9 @@ def _section_batch(system: System) -> _SectionBatch:
 
 
 def _batch_sections(batch: _SectionBatch, X):
-    """Section poses ``G (S, 4, 4)`` (state 0) and Jacobians ``Y (n, S, 6, 12)`` of stacked nodal states ``X (n, Ntot, 6)``."""
+    """Section coordinates ``sigma (S, 6)`` (state 0) and Jacobians ``Y (n, S, 6, 12)`` of stacked nodal
+    states ``X (n, Ntot, 6)``."""
     from . import element as el
-    from . import lie
 
     n, S = X.shape[0], len(batch.lam)
     _, sig, _, Y = el.section_batch(
@@ -555,30 +548,41 @@ def _batch_sections(batch: _SectionBatch, X):
         X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6),
         np.ascontiguousarray(np.broadcast_to(batch.lam, (n, S)).reshape(-1)),
     )  # fmt: skip
-    return batch.G_ref @ lie.exp(sig[:S]), Y.reshape(n, S, 6, 12)
+    return sig[:S], Y.reshape(n, S, 6, 12)
 
 
 @numba.njit(cache=True)
-def _section_terms(G, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, VB, aB, XD, M_BB, Bx, xx, root, fx):
-    """Section by section: ``A = Ad(G_S^-1)``, the inertia sums ``w A^T M A`` (per component),
-    ``w A^T M Y`` and ``w Y^T M Y`` (per element), and the Euler-Poincare force (eq:EP)
-    ``f = w (M xi_dot - ad_xi^T M xi)`` with ``xi = A V_B + Y x_e``,
+def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD,
+                   M_BB, M_xB, M_xx, root, b_x):  # fmt: skip
+    """Section by section: the pose ``G = G_ref Exp(sigma)``, ``A = Ad(G^-1)``, the inertia sums
+    ``w A^T M A`` (per component) and, on the free coordinates, ``w J^T A^T M Y`` and ``w Y^T M Y``, and
+    the Euler-Poincare force (eq:EP) ``f = w (M xi_dot - ad_xi^T M xi)`` with ``xi = A V_B + Y x_e``,
     ``xi_dot = A a_B - ad_{Y x_e} A V_B + (Y_+ - Y_-) x_e / (2 h)``, pulled back to the root
-    (``A^T f``, per component) and to the element's end nodes (``Y^T f``)."""
-    A = np.zeros((6, 6))
-    MA, MY = np.empty((6, 6)), np.empty((6, 12))
+    (``A^T f``, per component) and to the element's free coordinates (``Y^T f``)."""
+    nv = J.shape[2]
+    E, G, A = np.empty((4, 4)), np.empty((4, 4)), np.zeros((6, 6))
+    MA, MY, AMY, YMY = np.empty((6, 6)), np.empty((6, 12)), np.empty((6, 12)), np.empty((12, 12))
     xe, rel, AV, xi, acc, Mxi, f = (np.empty(12), np.empty(6), np.empty(6), np.empty(6), np.empty(6),
                                     np.empty(6), np.empty(6))  # fmt: skip
-    for s in range(G.shape[0]):
+    for s in range(sig.shape[0]):
         k, e, na, w = comp[s], s // g, node_a[s], weight[s]
+        lie._exp_into(sig[s], E)
+        for i in range(4):
+            for j in range(4):
+                G[i, j] = (
+                    G_ref[s, i, 0] * E[0, j]
+                    + G_ref[s, i, 1] * E[1, j]
+                    + G_ref[s, i, 2] * E[2, j]
+                    + G_ref[s, i, 3] * E[3, j]
+                )
         # A = Ad(G^-1) = [[R^T, -R^T p^], [0, R^T]]
         for i in range(3):
             for j in range(3):
-                A[i, j] = G[s, j, i]
-                A[i + 3, j + 3] = G[s, j, i]
-        p0, p1, p2 = G[s, 0, 3], G[s, 1, 3], G[s, 2, 3]
-        for i in range(3):  # -R^T p^: row i is -(R[:, i])^T p^ = (p x R[:, i])^T
-            r0, r1, r2 = G[s, 0, i], G[s, 1, i], G[s, 2, i]
+                A[i, j] = G[j, i]
+                A[i + 3, j + 3] = G[j, i]
+        p0, p1, p2 = G[0, 3], G[1, 3], G[2, 3]
+        for i in range(3):  # -R^T p^: row i is (p x R[:, i])^T
+            r0, r1, r2 = G[0, i], G[1, i], G[2, i]
             A[i, 3] = p1 * r2 - p2 * r1
             A[i, 4] = p2 * r0 - p0 * r2
             A[i, 5] = p0 * r1 - p1 * r0
@@ -603,13 +607,26 @@ def _section_terms(G, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, VB, aB, X
                 acc_ = 0.0
                 for m in range(6):
                     acc_ += A[m, i] * MY[m, j]
-                Bx[e, i, j] += w * acc_
+                AMY[i, j] = w * acc_
         for i in range(12):
             for j in range(12):
                 acc_ = 0.0
                 for m in range(6):
                     acc_ += Y[s, m, i] * MY[m, j]
-                xx[e, i, j] += w * acc_
+                YMY[i, j] = w * acc_
+        for c in range(12):
+            pc = col[e, c]
+            if pc < 0:
+                continue
+            for j in range(nv):
+                acc_ = 0.0
+                for i in range(6):
+                    acc_ += AMY[i, c] * J[k, i, j]
+                M_xB[pc, j] += acc_
+            for c2 in range(12):
+                p2_ = col[e, c2]
+                if p2_ >= 0:
+                    M_xx[pc, p2_] += YMY[c, c2]
         # the Euler-Poincare force of the section
         for j in range(6):
             xe[j], xe[j + 6] = XD[na, j], XD[na + 1, j]
@@ -652,44 +669,38 @@ def _section_terms(G, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, VB, aB, X
             for i in range(6):
                 acc_ += A[i, j] * f[i]
             root[k, j] += acc_
-        for j in range(6):
-            fa, fb = 0.0, 0.0
-            for i in range(6):
-                fa += Y[s, i, j] * f[i]
-                fb += Y[s, i, j + 6] * f[i]
-            fx[na, j] += fa
-            fx[na + 1, j] += fb
+        for c in range(12):
+            pc = col[e, c]
+            if pc >= 0:
+                acc_ = 0.0
+                for i in range(6):
+                    acc_ += Y[s, i, c] * f[i]
+                b_x[pc] += acc_
 
 
-def _batch_terms(system: System, batch: _SectionBatch, G, Ys, inv2h, VB, aB, XD, J, with_mass: bool):
+def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, XD, J, with_mass: bool):
     """``(M or None, b)`` of the components (the tree's own links excluded) from the section batch."""
     nv = system.model.nv
-    S, n_comp, E = len(batch.lam), len(system.components), len(batch.element_comp)
-    M_BB, Bx, xx = np.zeros((n_comp, 6, 6)), np.zeros((E, 6, 12)), np.zeros((E, 12, 12))
-    root, fx = np.zeros((n_comp, 6)), np.zeros((int(batch.node_offsets[-1]), 6))
+    S, n_comp, E = len(batch.lam), len(system.components), len(batch.element_free)
+    nf = 6 * len(batch.free)
+    M_BB, M_xB, M_xx = np.zeros((n_comp, 6, 6)), np.zeros((nf, nv)), np.zeros((nf, nf))
+    root, b_x = np.zeros((n_comp, 6)), np.zeros(nf)
     Y = Ys[0]
     Yp, Ym = (Ys[1], Ys[2]) if len(Ys) == 3 else (Y, Y)
     _section_terms(
-        np.ascontiguousarray(G), Y, Yp, Ym, inv2h, batch.mass, batch.weight, batch.comp, batch.node_a,
-        S // max(E, 1), VB, aB, XD, M_BB, Bx, xx, root, fx,
+        batch.G_ref, np.ascontiguousarray(sig), Y, Yp, Ym, inv2h, batch.mass, batch.weight, batch.comp,
+        batch.node_a, S // max(E, 1), batch.element_free, np.ascontiguousarray(J), VB, aB, XD,
+        M_BB, M_xB, M_xx, root, b_x,
     )  # fmt: skip
-    b = np.zeros(nv + 6 * len(batch.free))
-    b[:nv] = np.einsum("kji,kj->i", J, root)
-    b[nv:] = fx[batch.free].reshape(-1)
+    b = np.concatenate([np.einsum("kji,kj->i", J, root), b_x])
     if not with_mass:
         return None, b
-    nf = 6 * len(batch.free)
-    M = np.zeros((nv + nf,) * 2)
+    M = np.empty((nv + nf,) * 2)
     M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
     M[:nv, :nv] = np.einsum("kai,kab,kbj->ij", J, M_BB, J)
-    # element blocks on the free coordinates (components do not share any)
-    JBx = (np.swapaxes(J[batch.element_comp], -1, -2) @ Bx).transpose(0, 2, 1).reshape(12 * E, nv)
-    M_xB = np.zeros((nf, nv))
-    np.add.at(M_xB, batch.bx_index, JBx[batch.bx_keep])
     M[nv:, :nv] = M_xB
     M[:nv, nv:] = M_xB.T
-    xx = np.bincount(batch.xx_index, weights=xx.reshape(-1)[batch.xx_keep], minlength=nf * nf).reshape(nf, nf)
-    M[nv:, nv:] = 0.5 * (xx + xx.T)
+    M[nv:, nv:] = 0.5 * (M_xx + M_xx.T)
     return M, b
 
 
@@ -707,9 +718,9 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     if not system.components:
         return _with_tree_mass(system, data, q, np.zeros((system.model.nv,) * 2))
     X = np.concatenate(_split(system, xs))
-    G, Ys = _batch_sections(batch, X[None])
+    sig, Ys = _batch_sections(batch, X[None])
     zero = np.zeros((len(system.components), 6))
-    M, _ = _batch_terms(system, batch, G, Ys, np.zeros(len(batch.lam)), zero, zero, np.zeros_like(X), J, True)
+    M, _ = _batch_terms(system, batch, sig, Ys, np.zeros(len(batch.lam)), zero, zero, np.zeros_like(X), J, True)
     return _with_tree_mass(system, data, q, M)
 
 
@@ -768,15 +779,15 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     h = np.where(moving, fd_step / np.maximum(rate, 1e-300), 0.0)  # per component
     if moving.any():
         step = np.repeat(h, nodes)[:, None] * XD
-        G, Ys = _batch_sections(batch, np.stack([X, X + step, X - step]))
+        sig, Ys = _batch_sections(batch, np.stack([X, X + step, X - step]))
     else:
-        G, Ys = _batch_sections(batch, X[None])
+        sig, Ys = _batch_sections(batch, X[None])
     inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
     VB = np.ascontiguousarray(np.einsum("kij,j->ki", J, v))
     aB = np.array(
         [pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
     )  # J_dot v
-    Mc, bc = _batch_terms(system, batch, G, Ys, inv2h, VB, aB, XD, J, with_mass)
+    Mc, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
     b += bc
     if with_mass:
         M += Mc
