@@ -49,6 +49,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.linalg import block_diag
 from threadpoolctl import threadpool_limits
@@ -458,32 +459,106 @@ def _elastic_batch(comps) -> _ElasticBatch:
     )
 
 
+_CHART_JUMP = 9  # an element's relative rotation left the log chart around its reference
+
+
+@numba.njit(cache=True)
+def _elastic_kernel(X, d0, K, L, node_a, f, energy, status, info):
+    """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
+    right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g`` added into ``f`` and the strain
+    energy ``1/2 (d - d0) . g`` into ``energy[0]``; then ``f_k <- dexp_{-x_k}^T f_k`` on every node."""
+    S = np.empty((11, 3, 3))
+    E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    D = np.empty((6, 6))
+    t, di, dd, g = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    for e in range(L.shape[0]):
+        a = node_a[e]
+        for k in range(6):
+            t[k] = -X[a, k]
+        lie._exp_into(t, E0)
+        for k in range(6):
+            t[k] = d0[e, k]
+        lie._exp_into(t, E1)
+        for k in range(6):
+            t[k] = X[a + 1, k]
+        lie._exp_into(t, E2)
+        for i in range(4):
+            for j in range(4):
+                E3[i, j] = E0[i, 0] * E1[0, j] + E0[i, 1] * E1[1, j] + E0[i, 2] * E1[2, j] + E0[i, 3] * E1[3, j]
+        for i in range(4):
+            for j in range(4):
+                E0[i, j] = E3[i, 0] * E2[0, j] + E3[i, 1] * E2[1, j] + E3[i, 2] * E2[2, j] + E3[i, 3] * E2[3, j]
+        code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
+        if code != 0:
+            status[e], info[e] = code, val
+            continue
+        j1, j2, j3 = di[3] - d0[e, 3], di[4] - d0[e, 4], di[5] - d0[e, 5]
+        jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
+        if jump > np.pi:
+            status[e], info[e] = _CHART_JUMP, jump
+            continue
+        for k in range(6):
+            dd[k] = di[k] - d0[e, k]
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += K[e, i, j] * dd[j]
+            g[i] = acc / L[e]
+            energy[0] += 0.5 * dd[i] * g[i]
+        lie._dexp_into(di, D, True, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * g[i]
+            f[a, j] -= acc
+        for k in range(6):
+            t[k] = -di[k]
+        lie._dexp_into(t, D, True, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * g[i]
+            f[a + 1, j] += acc
+    fn = np.empty(6)
+    for n in range(X.shape[0]):
+        for k in range(6):
+            t[k] = -X[n, k]
+        lie._dexp_into(t, D, False, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * f[n, i]
+            fn[j] = acc
+        for j in range(6):
+            f[n, j] = fn[j]
+
+
 def _elastic_gradient(batch: _ElasticBatch, xs):
     """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy.
 
     Per element ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))`` (eq:d_exact), ``g = K (d - d0) / L``, the
     nodal right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g``
     (:func:`pinflex.beam.internal_force`), then ``dexp_{-x}^T f`` on the coordinates; all
-    components' elements in one batch.
+    components' elements in one compiled pass.
     """
     if not len(batch.d0):
         return np.zeros(0), 0.0
     X = np.concatenate([np.concatenate([np.zeros((1, 6)), x]) for x in xs])
-    d = lie.log(lie.exp(-X[batch.node_a]) @ lie.exp(batch.d0) @ lie.exp(X[batch.node_a + 1]))
-    jump = np.linalg.norm(d[:, 3:] - batch.d0[:, 3:], axis=-1)
-    if np.any(jump > np.pi):
-        i = int(np.argmax(jump))
+    f, energy = np.zeros((batch.n_nodes, 6)), np.zeros(1)
+    status, info = np.zeros(len(batch.lengths), dtype=np.int8), np.zeros(len(batch.lengths))
+    _elastic_kernel(X, batch.d0, batch.stiffness, batch.lengths, batch.node_a, f, energy, status, info)
+    if np.any(status):
+        i = int(np.argmax(status != 0))
+        where = f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}"
+        if status[i] == _CHART_JUMP:
+            raise bm.BeamInputError(
+                f"{where}: relative rotation left the log chart around its reference ({info[i]:.3f} rad from d0); "
+                "refine the mesh"
+            )
         raise bm.BeamInputError(
-            f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}: relative rotation left the log "
-            f"chart around its reference ({jump[i]:.3f} rad from d0); refine the mesh"
+            f"{where}: the relative pose has no principal logarithm (rotation angle {info[i]:.6f} rad)"
         )
-    dd = d - batch.d0
-    g = (batch.stiffness @ dd[..., None])[..., 0] / batch.lengths[:, None]
-    f = np.zeros((batch.n_nodes, 6))
-    f[batch.node_a] -= (np.swapaxes(lie.dexp_inv(d), -1, -2) @ g[..., None])[..., 0]
-    f[batch.node_a + 1] += (np.swapaxes(lie.dexp_inv(-d), -1, -2) @ g[..., None])[..., 0]
-    grad = (np.swapaxes(lie.dexp(-X), -1, -2) @ f[..., None])[..., 0]
-    return grad[batch.free].reshape(-1), float(0.5 * np.sum(dd * g))
+    return f[batch.free].reshape(-1), float(energy[0])
 
 
 def _elastic_stiffness(ec, x):

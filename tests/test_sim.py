@@ -286,3 +286,7 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
     bent[1][2, 3:] = [0.0, 0.0, 1.0]  # its end node turned by 1 rad more: 3.5 rad wraps to -2.78
     with pytest.raises(bm.BeamInputError, match=r"beam 'spar2', element 2: relative rotation left the log chart"):
         sim._elastic_gradient(dataclasses.replace(batch, d0=d0), bent)
+    half_turn = [np.zeros_like(x) for x in xs]
+    half_turn[2][0, 3:] = [0.0, 0.0, np.pi]  # node 1 of the last segment turned by pi about its neighbour
+    with pytest.raises(bm.BeamInputError, match=r"beam 'spar3', element 0: the relative pose has no principal log"):
+        sim._elastic_gradient(batch, half_turn)
