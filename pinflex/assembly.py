@@ -209,30 +209,48 @@ def extended_state(system: System, q, v, xs, xdots):
         raise AssemblyError(
             f"{system.spec.path}: the tree's configuration and velocity must be {tree.nq} and {tree.nv} finite numbers"
         )
-    sizes = elastic_sizes(system)
-    offs = np.cumsum([0] + sizes)
+    qsrc, qdst, vsrc, vdst, cols = _extended_layout(system)
     q_ext, v_ext = np.zeros(model.nq), np.zeros(model.nv)
-    T = np.zeros((model.nv, tree.nv + int(offs[-1])))
+    T = np.zeros((model.nv, tree.nv + int(np.sum(elastic_sizes(system)))))
     tdot = np.zeros(model.nv)
+    q_ext[qdst], v_ext[vdst] = q[qsrc], v[vsrc]
+    T[vdst, vsrc] = 1.0
+    if system.ports:
+        xN = np.array([np.asarray(xs[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
+        xdN = np.array([np.asarray(xdots[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
+        size = np.abs(xdN).max(axis=1)
+        h = (1e-5 / np.maximum(size, 1e-300))[:, None]
+        P = len(system.ports)
+        D = lie.dexp(-np.concatenate([xN, xN + h * xdN, xN - h * xdN]))  # the tips and their neighbours along x_dot
+        H = lie.exp(xN)
+        for i, port in enumerate(system.ports):
+            b = model.joints[port.joint]
+            q_ext[b.idx_q : b.idx_q + 7] = pin.SE3ToXYZQUAT(pin.SE3(H[i]))
+            v_ext[b.idx_v : b.idx_v + 6] = D[i] @ xdN[i]
+            T[b.idx_v : b.idx_v + 6, cols[i] : cols[i] + 6] = D[i]
+            if size[i] > 0:
+                tdot[b.idx_v : b.idx_v + 6] = (D[P + i] - D[2 * P + i]) @ xdN[i] / (2 * h[i, 0])
+    return q_ext, v_ext, T, tdot
+
+
+def _extended_layout(system: System):
+    """Index maps of the file tree's coordinates into the extended tree's and each port's tip columns (cached)."""
+    cached = system.__dict__.get("_extended_layout_cache")
+    if cached is not None:
+        return cached
+    tree, model = system.tree, system.model
+    qsrc, qdst, vsrc, vdst = [], [], [], []
     for j in range(1, tree.njoints):
         a, b = tree.joints[j], model.joints[system.joint_map[j]]
-        q_ext[b.idx_q : b.idx_q + b.nq] = q[a.idx_q : a.idx_q + a.nq]
-        v_ext[b.idx_v : b.idx_v + b.nv] = v[a.idx_v : a.idx_v + a.nv]
-        T[b.idx_v : b.idx_v + b.nv, a.idx_v : a.idx_v + a.nv] = np.eye(a.nv)
-    for port in system.ports:
-        k = port.component
-        xN = np.asarray(xs[k], dtype=float).reshape(-1, 6)[-1]
-        xdN = np.asarray(xdots[k], dtype=float).reshape(-1, 6)[-1]
-        b = model.joints[port.joint]
-        q_ext[b.idx_q : b.idx_q + 7] = pin.SE3ToXYZQUAT(pin.SE3(lie.exp(xN)))
-        D = lie.dexp(-xN)
-        v_ext[b.idx_v : b.idx_v + 6] = D @ xdN
-        col = tree.nv + offs[k + 1] - 6
-        T[b.idx_v : b.idx_v + 6, col : col + 6] = D
-        h = 1e-5 / max(np.abs(xdN).max(), 1e-300)
-        if np.abs(xdN).max() > 0:
-            tdot[b.idx_v : b.idx_v + 6] = (lie.dexp(-(xN + h * xdN)) - lie.dexp(-(xN - h * xdN))) @ xdN / (2 * h)
-    return q_ext, v_ext, T, tdot
+        qsrc += range(a.idx_q, a.idx_q + a.nq)
+        qdst += range(b.idx_q, b.idx_q + b.nq)
+        vsrc += range(a.idx_v, a.idx_v + a.nv)
+        vdst += range(b.idx_v, b.idx_v + b.nv)
+    offs = np.cumsum([0] + elastic_sizes(system))
+    cols = [tree.nv + int(offs[p.component + 1]) - 6 for p in system.ports]
+    cached = tuple(np.array(a_, dtype=int) for a_ in (qsrc, qdst, vsrc, vdst, cols))
+    object.__setattr__(system, "_extended_layout_cache", cached)
+    return cached
 
 
 def _check(system: System, q, v=None):
