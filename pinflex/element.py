@@ -533,6 +533,29 @@ def _section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, ch
 
 
 @numba.njit(cache=True)
+def _relative_log_into(d0, qa, qb, out, E0, E1, E2, E3, t):
+    """``d = Log(Exp(-q_a) Exp(d0) Exp(q_b))`` of one element into ``out (6,)`` (eq:d_exact, scalar kernel);
+    returns ``(status, info)``: a log failure of :func:`pinflex.lie._log_into`, or ``_CHART_JUMP`` with
+    the rotation of ``d - d0`` where it leaves the principal chart around ``d0``. ``E0..E3 (4, 4)`` and
+    ``t (6,)`` are scratch."""
+    for k in range(6):
+        t[k] = -qa[k]
+    lie._exp_into(t, E0)
+    lie._exp_into(d0, E1)
+    lie._exp_into(qb, E2)
+    _mm(E0, E1, E3)
+    _mm(E3, E2, E0)
+    code, val = lie._log_into(E0, out, False, 0.0, 1e-10)
+    if code != 0:
+        return code, val
+    j1, j2, j3 = out[3] - d0[3], out[4] - d0[4], out[5] - d0[5]
+    jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
+    if jump > np.pi:
+        return _CHART_JUMP, jump
+    return 0, 0.0
+
+
+@numba.njit(cache=True)
 def _same_element(d0, qa, qb, i):
     """Section ``i`` has the reference and end-node coordinates of section ``i - 1`` (bit for bit)."""
     for k in range(6):
@@ -562,26 +585,9 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
         li = lam[i]
         if not (have and _same_element(d0, qa, qb, i)):
             have = False
-            # d = Log(Exp(-q_a) Exp(d0) Exp(q_b))
-            for k in range(6):
-                t[k] = -qa[i, k]
-            lie._exp_into(t, E0)
-            for k in range(6):
-                t[k] = d0[i, k]
-            lie._exp_into(t, E1)
-            for k in range(6):
-                t[k] = qb[i, k]
-            lie._exp_into(t, E2)
-            _mm(E0, E1, E3)
-            _mm(E3, E2, E0)
-            code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
+            code, val = _relative_log_into(d0[i], qa[i], qb[i], di, E0, E1, E2, E3, t)
             if code != 0:
                 status[i], info[i] = code, val
-                continue
-            j1, j2, j3 = di[3] - d0[i, 3], di[4] - d0[i, 4], di[5] - d0[i, 5]
-            jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
-            if jump > np.pi:
-                status[i], info[i] = _CHART_JUMP, jump
                 continue
             for k in range(6):
                 t[k] = qa[i, k]

@@ -56,6 +56,7 @@ from threadpoolctl import threadpool_limits
 
 from . import assembly as asm
 from . import beam as bm
+from . import element as el
 from . import lie
 from . import reduction as rd
 from .aero import lattice as la
@@ -459,9 +460,6 @@ def _elastic_batch(comps) -> _ElasticBatch:
     )
 
 
-_CHART_JUMP = 9  # an element's relative rotation left the log chart around its reference
-
-
 @numba.njit(cache=True)
 def _elastic_kernel(X, d0, K, L, node_a, f, energy, status, info):
     """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
@@ -473,29 +471,9 @@ def _elastic_kernel(X, d0, K, L, node_a, f, energy, status, info):
     t, di, dd, g = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
     for e in range(L.shape[0]):
         a = node_a[e]
-        for k in range(6):
-            t[k] = -X[a, k]
-        lie._exp_into(t, E0)
-        for k in range(6):
-            t[k] = d0[e, k]
-        lie._exp_into(t, E1)
-        for k in range(6):
-            t[k] = X[a + 1, k]
-        lie._exp_into(t, E2)
-        for i in range(4):
-            for j in range(4):
-                E3[i, j] = E0[i, 0] * E1[0, j] + E0[i, 1] * E1[1, j] + E0[i, 2] * E1[2, j] + E0[i, 3] * E1[3, j]
-        for i in range(4):
-            for j in range(4):
-                E0[i, j] = E3[i, 0] * E2[0, j] + E3[i, 1] * E2[1, j] + E3[i, 2] * E2[2, j] + E3[i, 3] * E2[3, j]
-        code, val = lie._log_into(E0, di, False, 0.0, 1e-10)
+        code, val = el._relative_log_into(d0[e], X[a], X[a + 1], di, E0, E1, E2, E3, t)
         if code != 0:
             status[e], info[e] = code, val
-            continue
-        j1, j2, j3 = di[3] - d0[e, 3], di[4] - d0[e, 4], di[5] - d0[e, 5]
-        jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
-        if jump > np.pi:
-            status[e], info[e] = _CHART_JUMP, jump
             continue
         for k in range(6):
             dd[k] = di[k] - d0[e, k]
@@ -550,7 +528,7 @@ def _elastic_gradient(batch: _ElasticBatch, xs):
     if np.any(status):
         i = int(np.argmax(status != 0))
         where = f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}"
-        if status[i] == _CHART_JUMP:
+        if status[i] == el._CHART_JUMP:
             raise bm.BeamInputError(
                 f"{where}: relative rotation left the log chart around its reference ({info[i]:.3f} rad from d0); "
                 "refine the mesh"
