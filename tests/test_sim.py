@@ -290,3 +290,14 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
     half_turn[2][0, 3:] = [0.0, 0.0, np.pi]  # node 1 of the last segment turned by pi about its neighbour
     with pytest.raises(bm.BeamInputError, match=r"beam 'spar3', element 0: the relative pose has no principal log"):
         sim._elastic_gradient(batch, half_turn)
+
+
+def test_default_run_converges_in_few_evaluations_with_the_carried_jacobian():
+    # the README's main job: the carried Jacobian with each step's reduced mass keeps a step near
+    # two evaluations (2.6 when the Jacobian keeps the reduced mass of the state it was formed at)
+    res = sim.simulate(asm.build_system(io.load_model(MODELS / "folding_wing.urdf")), sim.SimulationOptions())
+    s = res.summary
+    assert s["stopped_because"] == "t_end reached" and s["steps"] == 200
+    assert s["coupling_iterations_mean"] < 2.4
+    assert s["energy_residual_rel"] < 1e-4
+    assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
