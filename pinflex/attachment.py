@@ -968,24 +968,31 @@ def pullback_point_forces(
     return pullback_point_set(ps, ev, forces)[0]
 
 
-def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces) -> list:
+def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces, index=None) -> list:
     """:func:`pullback_point_forces` of every surface of a :class:`PointSet` in one batch.
 
-    ``ev`` is :func:`evaluate_points` of the same points and state, ``forces (n, 3)`` world point
-    forces (N); returns one :class:`PulledBackForce` per surface.
+    ``ev`` is :func:`evaluate_points` of the same points and state (or, with ``index``, of a larger
+    set whose rows ``index`` are these points), ``forces (n, 3)`` world point forces (N); returns one
+    :class:`PulledBackForce` per surface.
     """
+
+    def rows(a):
+        return a if index is None else a[index]
+
     f = np.asarray(forces, dtype=float)
-    if f.shape != ev.X.shape or not np.all(np.isfinite(f)):
+    if f.shape != (ps.n_points, 3) or not np.all(np.isfinite(f)):
         names = ", ".join(repr(a.name) for a in ps.attachments)
-        raise AttachmentError(f"surface {names}: forces must be finite with shape {ev.X.shape}, got {f.shape}")
+        raise AttachmentError(f"surface {names}: forces must be finite with shape {(ps.n_points, 3)}, got {f.shape}")
     k = len(ps.attachments)
     w, Qx, QB, Qa = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6)), np.zeros(k)
     _pullback_kernel(
-        np.ascontiguousarray(ev.component_pose), np.ascontiguousarray(ev.section_pose), np.ascontiguousarray(ev.rho),
-        np.ascontiguousarray(ev.section_jacobian), np.ascontiguousarray(f), ps.node_a, ps.surface, w, Qx, QB,
+        np.ascontiguousarray(rows(ev.component_pose)), np.ascontiguousarray(rows(ev.section_pose)),
+        np.ascontiguousarray(rows(ev.rho)), np.ascontiguousarray(rows(ev.section_jacobian)), np.ascontiguousarray(f),
+        ps.node_a, ps.surface, w, Qx, QB,
     )  # fmt: skip
-    rates = ev.chart_rates
-    np.add.at(Qa, ps.surface, np.sum(f * (ev.X_s * rates[:, 0, None] + ev.X_upsilon * rates[:, 1, None]), axis=1))
+    rates = rows(ev.chart_rates)
+    tangent = rows(ev.X_s) * rates[:, 0, None] + rows(ev.X_upsilon) * rates[:, 1, None]
+    np.add.at(Qa, ps.surface, np.sum(f * tangent, axis=1))
     out = []
     for i in range(k):
         pts = slice(ps.bounds[i], ps.bounds[i + 1])

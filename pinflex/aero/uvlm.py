@@ -171,7 +171,8 @@ class LatticeGeometry:
     X_v: np.ndarray
     dual: np.ndarray
     pressure_evaluation: tuple | None = field(default=None, repr=False)
-    """``(PointSet, SurfaceEvaluation)`` of the pressure sites of all surfaces (reused by the load pullback)."""
+    """``(PointSet, SurfaceEvaluation, rows)``: the pressure sites of all surfaces and the rows of the lattice's
+    evaluation that hold them (reused by the load pullback)."""
 
 
 def _states(lat: Lattice, states) -> list[SurfaceState]:
@@ -252,7 +253,7 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     dA, dual, X_u, X_v = np.empty(R), np.empty((R, 2, 3)), np.empty((R, 3)), np.empty((R, 3))
     dA[d] = ev.area_density[s_] * lat.panel_du[d] * lat.panel_dv[d]
     dual[d], X_u[d], X_v[d] = ev.dual[s_], ev.X_u[s_], ev.X_v[s_]
-    pressure = (ps_P, ev.take(s_))  # the pressure sites surface by surface: the pressure point set's order
+    pressure = (ps_P, ev, s_)  # rows s_ of ev: the pressure sites surface by surface (the pressure set's order)
     return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, X_u=X_u, X_v=X_v, pressure_evaluation=pressure, **out)
 
 
@@ -393,13 +394,13 @@ class AeroLoads:
         :class:`pinflex.attachment.PulledBackForce` (root, nodal, morphing) per surface."""
         lat = self.lattice
         if self.geometry is not None and self.geometry.pressure_evaluation is not None:
-            ps, ev = self.geometry.pressure_evaluation
+            ps, ev, rows = self.geometry.pressure_evaluation
         else:
             _, ps, _ = _lattice_points(lat, tuple(float(st.alpha) for st in self.states))
             xs = [_rates_or_zero(att, st)[0] for att, st in zip(lat.surfaces, self.states)]
-            ev = at.evaluate_points(ps, xs, [st.B for st in self.states])
+            ev, rows = at.evaluate_points(ps, xs, [st.B for st in self.states]), None
         s_P = np.concatenate([np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))])
-        return at.pullback_point_set(ps, ev, self.forces[s_P])
+        return at.pullback_point_set(ps, ev, self.forces[s_P], rows)
 
 
 def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureForm) -> np.ndarray:
@@ -559,12 +560,12 @@ def simulate_uvlm(
         if options.max_wake_rows is not None and gam.shape[0] > options.max_wake_rows:
             nodes, gam = nodes[: options.max_wake_rows + 1], gam[: options.max_wake_rows]
         wake = Wake(nodes=nodes, gamma=gam)
-        if lu is None or not rigid:
+        if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
         R = lat.n_rings
         u_w = _velocity(np.concatenate([geom.X_O, geom.X_P]), [_wake_segments(lat, wake)], lat.core)
         b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
-        g_new = lu_solve(lu, b, check_finite=False)
+        g_new = lu_solve(lu, b, check_finite=False) if rigid else np.linalg.solve(_bound_aic(lat, geom), b)
         if not np.all(np.isfinite(g_new)):
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
         u_b = _velocity(geom.X_P, [_bound_segments(lat, geom, g_new)], lat.core)
