@@ -569,7 +569,7 @@ def _batch_sections(batch: _SectionBatch, X):
     return sig[:S], Y.reshape(n, S, 6, 12)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD,
                    M_BB, M_xB, M_xx, root, b_x):  # fmt: skip
     """Section by section: the pose ``G = G_ref Exp(sigma)``, ``A = Ad(G^-1)``, the inertia sums
@@ -615,6 +615,9 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 for m in range(6):
                     acc_ += mass[s, i, m] * Y[s, m, j]
                 MY[i, j] = acc_
+        if s % g == 0:  # the element's sums start
+            AMY[:, :] = 0.0
+            YMY[:, :] = 0.0
         for i in range(6):
             for j in range(6):
                 acc_ = 0.0
@@ -625,26 +628,27 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 acc_ = 0.0
                 for m in range(6):
                     acc_ += A[m, i] * MY[m, j]
-                AMY[i, j] = w * acc_
+                AMY[i, j] += w * acc_
         for i in range(12):
             for j in range(12):
                 acc_ = 0.0
                 for m in range(6):
                     acc_ += Y[s, m, i] * MY[m, j]
-                YMY[i, j] = w * acc_
-        for c in range(12):
-            pc = col[e, c]
-            if pc < 0:
-                continue
-            for j in range(nv):
-                acc_ = 0.0
-                for i in range(6):
-                    acc_ += AMY[i, c] * J[k, i, j]
-                M_xB[pc, j] += acc_
-            for c2 in range(12):
-                p2_ = col[e, c2]
-                if p2_ >= 0:
-                    M_xx[pc, p2_] += YMY[c, c2]
+                YMY[i, j] += w * acc_
+        if s % g == g - 1:  # the element's sums are complete: onto the free coordinates
+            for c in range(12):
+                pc = col[e, c]
+                if pc < 0:
+                    continue
+                for j in range(nv):
+                    acc_ = 0.0
+                    for i in range(6):
+                        acc_ += AMY[i, c] * J[k, i, j]
+                    M_xB[pc, j] += acc_
+                for c2 in range(12):
+                    p2_ = col[e, c2]
+                    if p2_ >= 0:
+                        M_xx[pc, p2_] += YMY[c, c2]
         # the Euler-Poincare force of the section
         for j in range(6):
             xe[j], xe[j + 6] = XD[na, j], XD[na + 1, j]
