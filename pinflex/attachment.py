@@ -438,18 +438,22 @@ def _points(att: Attachment, patch, u, v):
     return patch.reshape(-1), u.reshape(-1), v.reshape(-1)
 
 
+_EYE3, _EYE4 = np.eye(3), np.eye(4)
+_EYE3.flags.writeable = _EYE4.flags.writeable = False
+
+
 def _state(att: Attachment, x, root_pose):
     N = att.beam.n_nodes
-    x = np.zeros((N, 6)) if x is None else np.array(x, dtype=float)
+    x = np.zeros((N, 6)) if x is None else np.asarray(x, dtype=float)  # read only: the batch stacks a copy
     if x.shape != (N, 6):
         raise AttachmentError(
             f"surface {att.name!r}: nodal coordinates of beam {att.beam.name!r} must have shape ({N}, 6), got {x.shape}"
         )
-    bad = np.argwhere(~np.isfinite(x))
-    if bad.size:
+    if not np.isfinite(x).all():
+        bad = np.argwhere(~np.isfinite(x))
         raise AttachmentError(f"surface {att.name!r}: nodal coordinate x[{bad[0][0]}] is not finite: {x[bad[0][0]]}")
-    B = np.eye(4) if root_pose is None else np.array(root_pose, dtype=float)
-    if B.shape != (4, 4) or not np.all(np.isfinite(B)) or np.abs(B[:3, :3].T @ B[:3, :3] - np.eye(3)).max() > 1e-9:
+    B = _EYE4 if root_pose is None else np.asarray(root_pose, dtype=float)
+    if B.shape != (4, 4) or not np.isfinite(B).all() or np.abs(B[:3, :3].T @ B[:3, :3] - _EYE3).max() > 1e-9:
         raise AttachmentError(f"surface {att.name!r}: root pose must be a finite rigid transform (4, 4)")
     return x, B
 

@@ -238,9 +238,14 @@ def expand_all(comps, rs, r_dots) -> list:
         rd = np.array([m[2] for m in members])
         size = np.abs(rd).max(axis=1)
         h = np.where(size > 0, 1.0 / np.maximum(size, 1e-300), 0.0)[:, None]
-        x = route.chart(r)
-        J = route.tangent(np.concatenate([r, r + h * rd, r - h * rd]))  # (3P, 6n, m)
         P = len(members)
+        z = np.concatenate([r, r + h * rd, r - h * rd])
+        if route.chart.basis is route.tangent.basis:  # one table of monomials for both maps
+            Z = route.chart.basis.monomials(z)  # (size, 3P)
+            x = (route.chart.coeffs.reshape(-1, Z.shape[0]) @ Z[:, :P]).T
+            J = (route.tangent.coeffs.reshape(-1, Z.shape[0]) @ Z).T.reshape((3 * P,) + route.tangent.shape)
+        else:
+            x, J = route.chart(r), route.tangent(z)  # (P, 6n), (3P, 6n, m)
         for i, (k, _, _) in enumerate(members):
             Jk = J[i]
             if size[i] > 0:

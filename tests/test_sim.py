@@ -301,3 +301,21 @@ def test_default_run_converges_in_few_evaluations_with_the_carried_jacobian():
     assert s["coupling_iterations_mean"] < 2.4
     assert s["energy_residual_rel"] < 1e-4
     assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
+
+
+def test_expanded_route_state_equals_the_route_polynomials():
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    comps = sim.elastic_coordinates(system)
+    rng = np.random.default_rng(21)
+    rs = [0.02 * rng.standard_normal(ec.size) for ec in comps]
+    rds = [rng.standard_normal(ec.size) for ec in comps]
+    rds[1][:] = 0.0  # a component at rest: no curvature term
+    out = sim.expand_all(comps, rs, rds)
+    for ec, r, rd, (x, xd, J, c) in zip(comps, rs, rds, out):
+        np.testing.assert_allclose(x.reshape(-1), ec.route.chart(r), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(J, ec.route.tangent(r), rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(xd.reshape(-1), ec.route.tangent(r) @ rd, rtol=1e-14, atol=1e-14)
+        e = 1e-4  # the tangent is at most quadratic: the central difference is exact up to round-off
+        fd = (ec.route.tangent(r + e * rd) - ec.route.tangent(r - e * rd)) @ rd / (2 * e)
+        np.testing.assert_allclose(c, fd, rtol=0, atol=1e-9 * max(1.0, np.abs(fd).max()))
+    assert np.all(out[1][3] == 0)
