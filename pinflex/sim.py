@@ -29,10 +29,10 @@ UVLM step (restarted from the wake at ``t_n``, with the circulation history that
 ``dGamma/dt`` second order) and one evaluation of the structure. The iteration is quasi-Newton
 on a carried step Jacobian: the exact one by forward differences (the structure's tangent
 ``T^T M T + dt c/2 + dt^2/4 K`` for large systems), formed at the first step and renewed after a
-step that needed more than three evaluations. Each step starts from it with its leading term, the
+step that needed more than three evaluations or after the second step in a row that needed three. Each step starts from it with its leading term, the
 reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
 folding wing's inertia moves with the fold angles), and Broyden's rank-one updates correct it
-within the step; a step of the default run takes 2.2 evaluations on average. Where an iterate does not halve the residual, the step returns to its best iterate with the
+within the step; a step of the default run takes 2.17 evaluations on average. Where an iterate does not halve the residual, the step returns to its best iterate with the
 structure's own tangent, then with the exact Jacobian by forward differences. The step is second
 order and implicit in the coupling, which keeps it stable where the air's apparent mass is a
 sizeable part of a light structure's (a loosely coupled step diverges there).
@@ -759,6 +759,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     round_off = 100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0])
     coupling_counts = []
     jac, jac_exact, refresh, gam_hist = None, False, False, []  # the carried step Jacobian; circulation history
+    slow = [False]  # the last step needed three evaluations or more
     jac_mass = None  # the reduced mass T^T M T (unknown rows) of the state where jac was formed
 
     def record(t, qv, vv, nod, tau, U, Qr, M):
@@ -890,7 +891,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
 
                 Starts from the carried Jacobian (exact by forward differences for up to
                 ``_EXACT_UNKNOWNS`` unknowns, the structure's tangent above), refreshed at the first
-                step and after a step that needed more than three evaluations (above ``_EXACT_UNKNOWNS``,
+                step and after a step that needed more than three evaluations or the second step in a
+                row that needed three (above ``_EXACT_UNKNOWNS``,
                 an exact Jacobian once computed is kept until it stalls), its reduced mass
                 ``T^T M T`` replaced by the first iterate's; Broyden's rank-one updates correct it
                 within the step. Where an iterate does not halve the residual,
@@ -914,7 +916,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                     floor = round_off * max(1.0, float(np.abs(nod1[5]).max()))
                     size = np.abs(resid).max()
                     if size <= max(o.tolerance * scale, floor):
-                        refresh = its > 3
+                        refresh = its > 3 or (its == 3 and slow[0])  # the Jacobian lags: renew it
+                        slow[0] = its >= 3
                         return Av, st, nod1, F, parts, ur, count, None
                     if J is None:
                         # a large system keeps a carried exact Jacobian: the stall path below renews it
