@@ -472,16 +472,27 @@ def elastic_sizes(system: System) -> list[int]:
 
 
 def _split(system: System, xs):
+    """Every component's nodal coordinates with its root node (zeros) in front, checked."""
     out = []
     for c, x in zip(system.components, xs):
         beam = system.spec.beams[c.name].model
         x = np.asarray(x, dtype=float).reshape(-1, 6)
-        if x.shape != (beam.n_nodes - 1, 6) or not np.all(np.isfinite(x)):
+        if x.shape != (beam.n_nodes - 1, 6) or not np.isfinite(x).all():
             raise AssemblyError(
                 f"{system.spec.path}: component {c.name!r} needs {beam.n_nodes - 1} finite nodal coordinates (6,)"
             )
-        out.append(np.concatenate([np.zeros((1, 6)), x]))
+        out.append(x)
     return out
+
+
+def _stacked(system: System, xs) -> np.ndarray:
+    """The components' nodal coordinates stacked ``(sum N_i, 6)``, root nodes (zeros) included, checked."""
+    parts = _split(system, xs)
+    batch = _section_batch(system)
+    X = np.zeros((int(batch.node_offsets[-1]), 6))
+    for k, x in enumerate(parts):
+        X[batch.node_offsets[k] + 1 : batch.node_offsets[k + 1]] = x
+    return X
 
 
 @dataclass(frozen=True, eq=False)
@@ -714,12 +725,12 @@ def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, X
         batch.node_a, S // max(E, 1), batch.element_free, np.ascontiguousarray(J), VB, aB, XD,
         M_BB, M_xB, M_xx, root, b_x,
     )  # fmt: skip
-    b = np.concatenate([np.einsum("kji,kj->i", J, root), b_x])
+    b = np.concatenate([(np.swapaxes(J, 1, 2) @ root[..., None]).sum(axis=0)[:, 0], b_x])
     if not with_mass:
         return None, b
     M = np.empty((nv + nf,) * 2)
     M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
-    M[:nv, :nv] = np.einsum("kai,kab,kbj->ij", J, M_BB, J)
+    M[:nv, :nv] = (np.swapaxes(J, 1, 2) @ M_BB @ J).sum(axis=0)
     M[nv:, :nv] = M_xB
     M[:nv, nv:] = M_xB.T
     M[nv:, nv:] = 0.5 * (M_xx + M_xx.T)
@@ -739,7 +750,7 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     J = root_jacobians(system, data, q)
     if not system.components:
         return _with_tree_mass(system, data, q, np.zeros((system.model.nv,) * 2))
-    X = np.concatenate(_split(system, xs))
+    X = _stacked(system, xs)
     sig, Ys = _batch_sections(batch, X[None])
     zero = np.zeros((len(system.components), 6))
     M, _ = _batch_terms(system, batch, sig, Ys, np.zeros(len(batch.lam)), zero, zero, np.zeros_like(X), J, True)
@@ -794,7 +805,7 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
         return b, M
     pin.forwardKinematics(model, data, q, v, np.zeros(nv))
     pin.updateFramePlacements(model, data)
-    X, XD = np.concatenate(_split(system, xs)), np.concatenate(_split(system, xdots))
+    X, XD = _stacked(system, xs), _stacked(system, xdots)
     nodes = np.diff(batch.node_offsets)
     rate = np.maximum.reduceat(np.abs(XD).max(axis=1), batch.node_offsets[:-1])  # per component
     moving = rate > 0
@@ -805,7 +816,7 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     else:
         sig, Ys = _batch_sections(batch, X[None])
     inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
-    VB = np.ascontiguousarray(np.einsum("kij,j->ki", J, v))
+    VB = J @ v
     aB = np.array(
         [pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
     )  # J_dot v
@@ -848,6 +859,7 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
     J = root_jacobians(system, data, q)
     off = nv
     for k, (c, x) in enumerate(zip(system.components, _split(system, xs))):
+        x = np.concatenate([np.zeros((1, 6)), x])  # the root node in front
         beam = system.spec.beams[c.name].model
         G, Y, w = _sections(beam, x)
         m = beam.mass[:, 0, 0]

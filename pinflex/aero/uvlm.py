@@ -45,6 +45,7 @@ import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
 from .. import attachment as at
+from .biot_savart import _velocity as _velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
 from .lattice import Lattice, ring_segments
 
@@ -324,7 +325,15 @@ def _wake_segments(lat: Lattice, wake: Wake):
 
 
 def _te_node_rings(lat: Lattice):
-    """For each trailing-edge node, the trailing-edge segment whose tip (root) it is; ``T`` if none."""
+    """For each trailing-edge node, the trailing-edge segment whose tip (root) it is; ``T`` if none (cached)."""
+    cached = lat.__dict__.get("_te_node_rings_cache")
+    if cached is None:
+        cached = _te_node_rings_of(lat)
+        object.__setattr__(lat, "_te_node_rings_cache", cached)
+    return cached
+
+
+def _te_node_rings_of(lat: Lattice):
     T, Nt = lat.te_segment_nodes.shape[0], len(lat.te_nodes)
     tip_of, root_of = np.full(Nt, T), np.full(Nt, T)
     tip_of[lat.te_segment_nodes[:, 1]] = np.arange(T)
@@ -335,6 +344,18 @@ def _te_node_rings(lat: Lattice):
 def _bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
     g = np.where(lat.owner >= 0, lat.sign * gamma[np.maximum(lat.owner, 0)], 0.0).sum(axis=1)
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
+
+
+def _induced(points, part, core) -> np.ndarray:
+    """:func:`_velocity` of one segment set built here from checked geometry (finite lattice points, a
+    wake checked at every step): the compiled kernel without the public entry's checks."""
+    a, b, g = part
+    if len(g) == 0:
+        return np.zeros_like(points)
+    return _velocity_kernel(
+        np.ascontiguousarray(points), np.ascontiguousarray(a.T), np.ascontiguousarray(b.T),
+        np.ascontiguousarray(g, dtype=float), float(core) ** 2,
+    )  # fmt: skip
 
 
 def _velocity(points, parts, core, single: bool = False) -> np.ndarray:
@@ -563,12 +584,12 @@ def simulate_uvlm(
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
         R = lat.n_rings
-        u_w = _velocity(np.concatenate([geom.X_O, geom.X_P]), [_wake_segments(lat, wake)], lat.core)
+        u_w = _induced(np.concatenate([geom.X_O, geom.X_P]), _wake_segments(lat, wake), lat.core)
         b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
         g_new = lu_solve(lu, b, check_finite=False) if rigid else np.linalg.solve(_bound_aic(lat, geom), b)
         if not np.all(np.isfinite(g_new)):
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
-        u_b = _velocity(geom.X_P, [_bound_segments(lat, geom, g_new)], lat.core)
+        u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
         # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
         # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
         g_dot = (g_new - gamma) / dt if n < first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
