@@ -37,6 +37,8 @@ __all__ = [
     "root_poses",
     "root_jacobians",
     "root_twists",
+    "RootKinematics",
+    "root_kinematics",
     "pullback_root_wrenches",
     "external_forces",
     "subtree_wrenches",
@@ -298,6 +300,53 @@ def root_twists(system: System, data, q, v) -> np.ndarray:
     return np.array(
         [pin.getFrameVelocity(system.model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
     )
+
+
+@dataclass(frozen=True)
+class RootKinematics:
+    """The components' root frames at one state of the extended tree (Data; :func:`root_kinematics`).
+
+    Attributes
+    ----------
+    poses : ndarray (n_components, 4, 4)
+        ``B_i`` in the world (eq:root_pose).
+    twists : ndarray (n_components, 6)
+        Body twists ``V_Bi = J_i v`` (eq:root_twist).
+    jacobians : ndarray (n_components, 6, nv)
+        LOCAL frame Jacobians ``J_i``.
+    bias_accelerations : ndarray (n_components, 6)
+        ``J_i_dot v``: the roots' body accelerations at zero joint acceleration.
+    """
+
+    poses: np.ndarray
+    twists: np.ndarray
+    jacobians: np.ndarray
+    bias_accelerations: np.ndarray
+
+
+def root_kinematics(system: System, data, q, v) -> RootKinematics:
+    """:func:`root_poses`, :func:`root_twists`, :func:`root_jacobians` and the roots' ``J_dot v`` from one
+    forward-kinematics pass (``q``, ``v``, zero acceleration) and one Jacobian pass of Pinocchio."""
+    import pinocchio as pin
+
+    q, v = _check(system, q, v)
+    model = system.model
+    n = len(system.components)
+    if not n:
+        return RootKinematics(np.zeros((0, 4, 4)), np.zeros((0, 6)), np.zeros((0, 6, model.nv)), np.zeros((0, 6)))
+    pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
+    pin.updateFramePlacements(model, data)
+    local = pin.ReferenceFrame.LOCAL
+    frames = [c.frame for c in system.components]
+    poses = np.array([data.oMf[f].homogeneous for f in frames])
+    twists = np.array([pin.getFrameVelocity(model, data, f, local).vector for f in frames])
+    acc = np.array([pin.getFrameAcceleration(model, data, f, local).vector for f in frames])
+    if model.nv == 0:
+        J = np.zeros((n, 6, 0))
+    else:
+        pin.computeJointJacobians(model, data, q)
+        J = np.array([pin.getFrameJacobian(model, data, f, local) for f in frames])
+    return RootKinematics(poses=poses, twists=twists, jacobians=J, bias_accelerations=acc)
 
 
 def pullback_root_wrenches(system: System, data, q, wrenches) -> np.ndarray:
@@ -780,14 +829,15 @@ def system_bias_forces(system: System, data, q, v, xs, xdots, *, fd_step: float 
     return _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=False)[0]
 
 
-def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: float = 1e-5):
+def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: float = 1e-5, kinematics=None):
     """``(M, b)``: :func:`system_mass_matrix` and :func:`system_bias_forces` at one state, sharing
-    the section evaluation (the coupled step needs both at every iterate)."""
-    b, M = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True)
+    the section evaluation (the coupled step needs both at every iterate); ``kinematics`` is
+    :func:`root_kinematics` of the same ``(q, v)`` if already computed."""
+    b, M = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True, kin=kinematics)
     return M, b
 
 
-def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
+def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=None):
     """``(b, M or None)``: every component's sections in one batch, with each moving component's two
     neighbours along its ``x_dot`` for the central difference of ``Y``."""
     import pinocchio as pin
@@ -799,12 +849,11 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     batch = _section_batch(system)
     b = np.zeros(nv + 6 * len(batch.free))
     b[:nv] = pin.rnea(tree, tdata, q, v, np.zeros(nv))
-    J = root_jacobians(system, data, q)
+    kin = root_kinematics(system, data, q, v) if kin is None else kin
+    J = kin.jacobians
     M = _with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None
     if not system.components:
         return b, M
-    pin.forwardKinematics(model, data, q, v, np.zeros(nv))
-    pin.updateFramePlacements(model, data)
     X, XD = _stacked(system, xs), _stacked(system, xdots)
     nodes = np.diff(batch.node_offsets)
     rate = np.maximum.reduceat(np.abs(XD).max(axis=1), batch.node_offsets[:-1])  # per component
@@ -816,10 +865,7 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass):
     else:
         sig, Ys = _batch_sections(batch, X[None])
     inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
-    VB = J @ v
-    aB = np.array(
-        [pin.getFrameAcceleration(model, data, c.frame, pin.ReferenceFrame.LOCAL).vector for c in system.components]
-    )  # J_dot v
+    VB, aB = J @ v, kin.bias_accelerations  # J_dot v
     Mc, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
     b += bc
     if with_mass:

@@ -682,10 +682,10 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     g_vec = np.asarray(spec.flight.get("gravity", np.zeros(3)), dtype=float)
     use_gravity = bool(o.gravity and np.any(g_vec))
 
-    def forces(qv, vv, av, rav, nod, Qz):
+    def forces(qv, vv, av, rav, nod, Qz, kin=None):
         """Reduced residual ``T^T (M z_ddot + b + grad U - Q - G) - S`` (nv + nr) and its parts."""
         xs, xds, Ys, q_e, v_e, T, offset = nod
-        M, b = asm.system_inertial_terms(system, data, q_e, v_e, xs, xds)
+        M, b = asm.system_inertial_terms(system, data, q_e, v_e, xs, xds, kinematics=kin)
         g, U = _elastic_gradient(elastic_batch, xs)
         G = asm.gravity_forces(system, data, q_e, xs, g_vec) if use_gravity else np.zeros(nv_e + nx)
         S = joint_loads(qv, vv)
@@ -714,10 +714,10 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
     wake = None
 
-    def surface_states(nod):
+    def surface_states(nod, kin=None):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
-        B = asm.root_poses(system, data, q_e)
-        V = asm.root_twists(system, data, q_e, v_e)
+        kin = asm.root_kinematics(system, data, q_e, v_e) if kin is None else kin
+        B, V = kin.poses, kin.twists
         states = []
         for _, beam_name in surf:
             k = comp_of[beam_name]
@@ -726,10 +726,10 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
             states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
         return states
 
-    def aero_forces(q_e, loads):
+    def aero_forces(kin, loads):
         """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
         Qz = np.zeros(nv_e + nx)
-        J = asm.root_jacobians(system, data, q_e)
+        J = kin.jacobians
         for (_att, beam_name), gen in zip(surf, loads.generalized()):
             k = comp_of[beam_name]
             Qz[:nv_e] += J[k].T @ gen.root
@@ -839,15 +839,16 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 with aerodynamics, the UVLM advanced to ``t1`` on that state supplies the loads."""
                 st = advance(Av)
                 nod1 = nodal(st[0], st[1], st[3], st[4])
+                kin = asm.root_kinematics(system, data, nod1[3], nod1[4])  # shared by the loads and the inertia
                 ur = None
                 if lat is None:
                     Qz = np.zeros(nv_e + nx)
                 else:
-                    s1 = surface_states(nod1)
+                    s1 = surface_states(nod1, kin)
                     ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
                                           uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
-                    Qz = aero_forces(nod1[3], ur.loads[-1])
-                F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz)
+                    Qz = aero_forces(kin, ur.loads[-1])
+                F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz, kin)
                 return st, nod1, F, parts, ur
 
             def structural_jacobian(nod1, parts):

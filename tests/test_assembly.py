@@ -304,3 +304,24 @@ def test_power_identity_through_the_ports():
         @ np.concatenate([v_e] + [y.reshape(-1) for y in xd]),
         rel=1e-14,
     )
+
+
+def test_root_kinematics_in_one_pass_equal_the_separate_maps():
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
+    rng = np.random.default_rng(31)
+    q = pin.randomConfiguration(system.model, -np.ones(system.model.nq), np.ones(system.model.nq))
+    v = rng.standard_normal(system.model.nv)
+    kin = asm.root_kinematics(system, system.data(), q, v)
+    data = system.data()
+    np.testing.assert_allclose(kin.poses, asm.root_poses(system, data, q), atol=1e-14)
+    np.testing.assert_allclose(kin.twists, asm.root_twists(system, data, q, v), atol=1e-13)
+    J = asm.root_jacobians(system, data, q)
+    np.testing.assert_allclose(kin.jacobians, J, atol=1e-14)
+    np.testing.assert_allclose(kin.twists, J @ v, atol=1e-12)
+    # J_dot v: the time derivative of V_B = J(q) v along q_dot = v at constant v (central difference)
+    h = 1e-6
+    Jp = asm.root_jacobians(system, data, pin.integrate(system.model, q, h * v))
+    Jm = asm.root_jacobians(system, data, pin.integrate(system.model, q, -h * v))
+    np.testing.assert_allclose(
+        kin.bias_accelerations, (Jp - Jm) @ v / (2 * h), atol=1e-6 * np.abs(kin.bias_accelerations).max()
+    )
