@@ -167,6 +167,8 @@ class StepSnapshot:
     loads : pinflex.aero.uvlm.AeroLoads or None
         The step's aerodynamic loads (its lattice geometry included); None without aerodynamics and at ``t = 0``.
     wake : pinflex.aero.uvlm.Wake or None
+    root_poses : ndarray, shape (n_components, 4, 4), or None
+        The components' root poses at ``q_ext`` where the simulator has them (observers reuse them).
     """
 
     t: float
@@ -174,6 +176,7 @@ class StepSnapshot:
     nodal: list
     loads: object = None
     wake: object = None
+    root_poses: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -695,7 +698,9 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         Qr, Gr = T.T @ Qz, T.T @ G
         F = inertia + elastic - Qr - Gr
         F[:nv] -= S
-        parts = dict(M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic)
+        parts = dict(
+            M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic, B=None if kin is None else kin.poses
+        )
         return F, parts
 
     # aerodynamics: one lattice over all surfaces, each surface on its beam's component
@@ -762,21 +767,20 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     slow = [False]  # the last step needed three evaluations or more
     jac_mass = None  # the reduced mass T^T M T (unknown rows) of the state where jac was formed
 
-    def record(t, qv, vv, nod, tau, U, Qr, M):
+    def record(t, qv, vv, nod, tau, U, Qr, M, B=None):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
         loads = last_loads[0]
+        B = asm.root_poses(system, data, q_e) if B is None else B
         res.aero_force.append(np.zeros(3) if loads is None else np.array(loads.total_force))
         res.generalized_aero.append(np.array(Qr))
         if observer is not None:
             full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in xs]
-            observer(StepSnapshot(t=t, q_ext=q_e.copy(), nodal=full, loads=loads, wake=last_loads[1]))
+            observer(StepSnapshot(t=t, q_ext=q_e.copy(), nodal=full, loads=loads, wake=last_loads[1], root_poses=B))
         zd = np.concatenate([v_e] + [x_.reshape(-1) for x_ in xds])
         T_ = float(0.5 * zd @ M @ zd)  # asm.kinetic_energy with the step's mass matrix
-        B = asm.root_poses(system, data, q_e)
         defl = 0.0
-        for k, ec in enumerate(comps):
-            xf = np.concatenate([np.zeros((1, 6)), xs[k]])
-            tip = bm.poses_from_coordinates(ec.beam, xf)[-1]
+        for k in range(len(comps)):
+            tip = tips[k] @ lie.exp(xs[k][-1])  # the tip node's pose G_N = G_N^0 Exp(x_N)
             defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tips[k])[:3, 3])))
         res.t.append(t)
         res.q_pin.append(qv.copy())
@@ -984,7 +988,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
             A = A1
             A_hist = (A_hist + [A1])[-3:]
             loads_prev, tau_prev = (Qr, Gr, S), tau
-            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"], parts["M"])
+            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"], parts["M"], parts["B"])
             if progress:
                 progress(n + 1, n_steps)
     except (ValueError, uv.AeroDivergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:

@@ -310,7 +310,8 @@ class FrameRecorder:
 
     def _record(self, snap) -> None:
         pin, system, data = self._pin, self.system, self._data
-        B = asm.root_poses(system, data, snap.q_ext)
+        B = getattr(snap, "root_poses", None)
+        B = asm.root_poses(system, data, snap.q_ext) if B is None else B
         for i, comp in enumerate(system.components):
             G = B[i] @ bm.poses_from_coordinates(system.spec.beams[comp.name].model, snap.nodal[i])
             self._beam_nodes[i].append(G[:, :3, 3].astype(np.float32))
