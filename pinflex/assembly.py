@@ -207,7 +207,7 @@ def extended_state(system: System, q, v, xs, xdots):
     tree, model = system.tree, system.model
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
-    if q.shape != (tree.nq,) or v.shape != (tree.nv,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+    if q.shape != (tree.nq,) or v.shape != (tree.nv,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
         raise AssemblyError(
             f"{system.spec.path}: the tree's configuration and velocity must be {tree.nq} and {tree.nv} finite numbers"
         )
@@ -258,11 +258,11 @@ def _extended_layout(system: System):
 def _check(system: System, q, v=None):
     model = system.model
     q = np.asarray(q, dtype=float)
-    if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
+    if q.shape != (model.nq,) or not np.isfinite(q).all():
         raise AssemblyError(f"{system.spec.path}: configuration must be {model.nq} finite numbers, got shape {q.shape}")
     if v is not None:
         v = np.asarray(v, dtype=float)
-        if v.shape != (model.nv,) or not np.all(np.isfinite(v)):
+        if v.shape != (model.nv,) or not np.isfinite(v).all():
             raise AssemblyError(f"{system.spec.path}: velocity must be {model.nv} finite numbers, got shape {v.shape}")
     return q, v
 
@@ -352,7 +352,7 @@ def root_kinematics(system: System, data, q, v) -> RootKinematics:
 def pullback_root_wrenches(system: System, data, q, wrenches) -> np.ndarray:
     """``Q = sum_i J_i^T w_i`` for root wrenches ``w_i (n_components, 6)`` in the roots' body frames (eq:graph_pullback)."""
     w = np.asarray(wrenches, dtype=float)
-    if w.shape != (len(system.components), 6) or not np.all(np.isfinite(w)):
+    if w.shape != (len(system.components), 6) or not np.isfinite(w).all():
         raise AssemblyError(f"{system.spec.path}: need one finite wrench (6,) per component, got shape {w.shape}")
     J = root_jacobians(system, data, q)
     return np.einsum("kij,ki->j", J, w)
@@ -893,7 +893,7 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
 
     q, _ = _check(system, q)
     g = np.asarray(gravity, dtype=float)
-    if g.shape != (3,) or not np.all(np.isfinite(g)):
+    if g.shape != (3,) or not np.isfinite(g).all():
         raise AssemblyError(f"{system.spec.path}: gravity must be 3 finite numbers, got {gravity}")
     model = system.model
     nv = model.nv

@@ -127,7 +127,7 @@ class BilinearChart:
             arr = np.zeros_like(np.asarray(self.s, dtype=float)) if val is None else np.array(val, dtype=float)
             if arr.ndim != 3 or arr.shape[1:] != (2, 2):
                 raise AttachmentError(f"chart {name} must have shape (patches, 2, 2), got {arr.shape}")
-            if not np.all(np.isfinite(arr)):
+            if not np.isfinite(arr).all():
                 raise AttachmentError(f"chart {name} has non-finite corner values")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -826,12 +826,12 @@ def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twis
     xd, VB = [], []
     for i, att in enumerate(ps.attachments):
         r = np.asarray(nodal_rates[i], dtype=float)
-        if r.shape != (att.beam.n_nodes, 6) or not np.all(np.isfinite(r)):
+        if r.shape != (att.beam.n_nodes, 6) or not np.isfinite(r).all():
             raise AttachmentError(
                 f"surface {att.name!r}: nodal rates must be finite with shape ({att.beam.n_nodes}, 6)"
             )
         V = np.zeros(6) if root_twists is None or root_twists[i] is None else np.asarray(root_twists[i], dtype=float)
-        if V.shape != (6,) or not np.all(np.isfinite(V)):
+        if V.shape != (6,) or not np.isfinite(V).all():
             raise AttachmentError(f"surface {att.name!r}: root twist must be a finite (6,) vector, got {V}")
         xd.append(r), VB.append(V)
     xd = np.concatenate(xd)
@@ -984,7 +984,7 @@ def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces, index=None) 
         return a if index is None else a[index]
 
     f = np.asarray(forces, dtype=float)
-    if f.shape != (ps.n_points, 3) or not np.all(np.isfinite(f)):
+    if f.shape != (ps.n_points, 3) or not np.isfinite(f).all():
         names = ", ".join(repr(a.name) for a in ps.attachments)
         raise AttachmentError(f"surface {names}: forces must be finite with shape {(ps.n_points, 3)}, got {f.shape}")
     k = len(ps.attachments)

@@ -252,7 +252,7 @@ def average_section_stiffness(
         K = np.asarray(stiffness, dtype=float)
         if K.shape != (6, 6):
             raise ValueError(f"section stiffness must be 6x6, got shape {K.shape}")
-        if not np.all(np.isfinite(K)):
+        if not np.isfinite(K).all():
             raise ValueError(f"section stiffness has non-finite entries: {K}")
         return K.copy()
     x, w = np.polynomial.legendre.leggauss(n_gauss)
@@ -260,7 +260,7 @@ def average_section_stiffness(
     K = np.asarray(stiffness(s), dtype=float)
     if K.shape != (n_gauss, 6, 6):
         raise ValueError(f"stiffness(s) must return shape ({n_gauss}, 6, 6), got {K.shape}")
-    if not np.all(np.isfinite(K)):
+    if not np.isfinite(K).all():
         bad = s[~np.isfinite(K).all(axis=(1, 2))]
         raise ValueError(f"section stiffness is not finite at s = {bad} (m)")
     return 0.5 * np.einsum("i,ijk->jk", w, K)
@@ -268,7 +268,7 @@ def average_section_stiffness(
 
 def _length(length) -> np.ndarray:
     L = np.asarray(length, dtype=float)
-    if not np.all(np.isfinite(L)) or np.any(L <= 0):
+    if not np.isfinite(L).all() or np.any(L <= 0):
         raise ValueError(f"element length L_e must be positive and finite (m), got {length}")
     return L
 
@@ -340,7 +340,7 @@ def _section_inputs(d0, qa, qb, lam):
             f"element coordinate lam {lam.shape} does not broadcast with d0 {d0.shape}, "
             f"q_a {qa.shape}, q_b {qb.shape} (lam has the shape of the leading axes)"
         ) from None
-    if not np.all(np.isfinite(lam)):
+    if not np.isfinite(lam).all():
         raise ValueError(f"element coordinate lam must be finite, got {lam}")
     return d0, qa, qb, lam, lead
 
@@ -893,7 +893,7 @@ def build_card(d0: np.ndarray, degree: int) -> ElementCard:
         ``1 <= degree <= MAX_CARD_DEGREE``.
     """
     d0 = np.array(d0, dtype=float)
-    if d0.shape != (6,) or not np.all(np.isfinite(d0)):
+    if d0.shape != (6,) or not np.isfinite(d0).all():
         raise ValueError(f"d0 must be a finite 6-vector, got {d0!r}")
     if isinstance(degree, bool) or int(degree) != degree or not (1 <= int(degree) <= MAX_CARD_DEGREE):
         raise ValueError(f"card degree must be an integer in 1..{MAX_CARD_DEGREE}, got {degree!r}")

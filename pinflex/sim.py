@@ -630,7 +630,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     r_parts = []
     for ec in comps:
         r0 = np.asarray(o.initial_coordinates.get(ec.name, np.zeros(ec.size)), dtype=float).reshape(-1)
-        if r0.shape != (ec.size,) or not np.all(np.isfinite(r0)):
+        if r0.shape != (ec.size,) or not np.isfinite(r0).all():
             what = "nodal coordinates (N - 1, 6)" if ec.route is None else f"route {ec.route.name} coordinates"
             raise SimulationError(
                 f"{spec.path}: initial coordinates of {ec.name!r} must be {ec.size} finite {what}, got shape {r0.shape}"
@@ -954,7 +954,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                         best = (size, Av, resid, nod1, parts)
                     prev = (Av, resid)
                     Av = Av - np.linalg.solve(J, resid)
-                    if not np.all(np.isfinite(Av)):
+                    if not np.isfinite(Av).all():
                         break
                 refresh = True
                 return Av, None, None, None, None, None, count, (f"residual {np.abs(resid).max():.3e} of {scale:.3e}")

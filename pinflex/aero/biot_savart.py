@@ -127,7 +127,7 @@ def _as3(name: str, arr) -> np.ndarray:
     arr = np.asarray(arr, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise ValueError(f"{name}[{bad}] is not finite: {arr[bad]}")
     return arr
@@ -162,7 +162,7 @@ def segment_velocity(points, seg_start, seg_end, gamma, core: float, *, single: 
     g = np.ascontiguousarray(gamma, dtype=np.float64)
     if g.shape != (A.shape[1],):
         raise ValueError(f"{A.shape[1]} segments need one strength each, got shape {g.shape}")
-    if not np.all(np.isfinite(g)):
+    if not np.isfinite(g).all():
         raise ValueError(f"segment strength {int(np.flatnonzero(~np.isfinite(g))[0])} is not finite")
     if single:
         f = np.float32

@@ -97,7 +97,7 @@ class FlightCondition:
 
     def __post_init__(self):
         v = np.asarray(self.velocity, dtype=float)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
+        if v.shape != (3,) or not np.isfinite(v).all():
             raise AeroError(f"flight condition: velocity must be 3 finite numbers, got {self.velocity}")
         if not (np.isfinite(self.density) and self.density > 0):
             raise AeroError(f"flight condition: density must be positive, got {self.density}")
@@ -454,7 +454,7 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
 
 
 def _check_finite(name, arr):
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise AeroError(
             f"{name} is not finite at index {int(np.flatnonzero(~np.isfinite(arr).reshape(len(arr), -1).all(1))[0])}"
         )
@@ -587,7 +587,7 @@ def simulate_uvlm(
         u_w = _induced(np.concatenate([geom.X_O, geom.X_P]), _wake_segments(lat, wake), lat.core)
         b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
         g_new = lu_solve(lu, b, check_finite=False) if rigid else np.linalg.solve(_bound_aic(lat, geom), b)
-        if not np.all(np.isfinite(g_new)):
+        if not np.isfinite(g_new).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
         u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
         # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
@@ -595,7 +595,7 @@ def simulate_uvlm(
         g_dot = (g_new - gamma) / dt if n < first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
         loads = _loads(lat, geom, states, g_new, g_dot, U + u_w[R:], u_b, flight, options.pressure)
         gamma_old, gamma, geom_prev = gamma, g_new, geom
-        if not np.all(np.isfinite(wake.nodes)):
+        if not np.isfinite(wake.nodes).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): the wake left the finite domain", result())
         ts.append(t)
         gs.append(gamma.copy())
