@@ -989,11 +989,8 @@ def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces, index=None) 
         raise AttachmentError(f"surface {names}: forces must be finite with shape {(ps.n_points, 3)}, got {f.shape}")
     k = len(ps.attachments)
     w, Qx, QB, Qa = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6)), np.zeros(k)
-    _pullback_kernel(
-        np.ascontiguousarray(rows(ev.component_pose)), np.ascontiguousarray(rows(ev.section_pose)),
-        np.ascontiguousarray(rows(ev.rho)), np.ascontiguousarray(rows(ev.section_jacobian)), np.ascontiguousarray(f),
-        ps.node_a, ps.surface, w, Qx, QB,
-    )  # fmt: skip
+    arrays = (rows(ev.component_pose), rows(ev.section_pose), rows(ev.rho), rows(ev.section_jacobian), f)
+    _pullback_kernel(*(np.require(a_, np.float64, ("C", "W")) for a_ in arrays), ps.node_a, ps.surface, w, Qx, QB)
     rates = rows(ev.chart_rates)
     tangent = rows(ev.X_s) * rates[:, 0, None] + rows(ev.X_upsilon) * rates[:, 1, None]
     np.add.at(Qa, ps.surface, np.sum(f * tangent, axis=1))

@@ -446,16 +446,17 @@ def section_batch(d0, qa, qb, lam):
 
     Parameters
     ----------
-    d0, qa, qb : ndarray, shape (n, 6), C-contiguous float64
-    lam : ndarray, shape (n,), C-contiguous float64
+    d0, qa, qb : ndarray, shape (n, 6)
+    lam : ndarray, shape (n,)
 
     Returns
     -------
     d, sigma (n, 6) and sigma_q, Y (n, 6, 12), as :func:`section_state`.
     """
-    n = lam.shape[0]
-    lam_f = lam
-    flat = (d0, qa, qb)
+    # one array type for the kernels (C-contiguous, writable float64): one compiled signature each
+    flat = tuple(np.require(a_, np.float64, ("C", "W")) for a_ in (d0, qa, qb))
+    lam_f = np.require(lam, np.float64, ("C", "W"))
+    n = lam_f.shape[0]
     d, sig = np.empty((n, 6)), np.empty((n, 6))
     sig_q, Y = np.empty((n, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
