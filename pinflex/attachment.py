@@ -484,8 +484,9 @@ def _distinct_sections(e, lam):
     the section maps are evaluated once per section and spread to its points; element coordinates
     within :data:`_SAME_SECTION` (round-off of the chart) count as one section.
     """
-    key = e.astype(float) * 4.0 + np.round(lam / _SAME_SECTION) * _SAME_SECTION
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    # exact integer keys (element, element coordinate in units of _SAME_SECTION): no float collisions
+    key = np.stack([np.asarray(e, dtype=np.int64), np.round(np.asarray(lam) / _SAME_SECTION).astype(np.int64)], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
 
 
