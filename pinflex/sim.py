@@ -72,6 +72,8 @@ __all__ = [
     "SimulationError",
     "ElasticCoordinates",
     "elastic_coordinates",
+    "expand_all",
+    "route_cache_dir",
     "JointRole",
     "joint_roles",
     "StepSnapshot",
