@@ -578,7 +578,22 @@ class PointSet:
 
 
 def point_set(attachments, patches, us, vs, alphas=None) -> PointSet:
-    """The :class:`PointSet` of material points ``(patch, u, v)`` on each surface (one array triple per surface)."""
+    """The :class:`PointSet` of material points ``(patch, u, v)`` on each surface.
+
+    Parameters
+    ----------
+    attachments : sequence of Attachment
+    patches, us, vs : sequence of ndarray, each (n_i,)
+        One array triple per surface: patch indices and surface parameters of its points.
+    alphas : sequence of float, optional
+        Each surface's morphing parameter (default 0).
+
+    Returns
+    -------
+    PointSet
+        The points surface by surface, with their reference fields (cached per attachment) and
+        distinct sections.
+    """
     atts = tuple(attachments)
     alphas = tuple(0.0 for _ in atts) if alphas is None else tuple(float(a) for a in alphas)
     if not (len(patches) == len(us) == len(vs) == len(alphas) == len(atts)):

@@ -229,7 +229,20 @@ class ElasticCoordinates:
 
 def expand_all(comps, rs, r_dots) -> list:
     """:meth:`ElasticCoordinates.expand` of several components; those on one route share its
-    polynomial evaluations (one batch of points per route)."""
+    polynomial evaluations (one batch of points per route, one monomial table for chart and tangent).
+
+    Parameters
+    ----------
+    comps : sequence of ElasticCoordinates
+    rs, r_dots : sequence of ndarray, each (size,)
+        Each component's coordinates and rates (route coordinates, or nodal ones at full order).
+
+    Returns
+    -------
+    list of tuple
+        Per component ``(x (N - 1, 6), x_dot (N - 1, 6), tangent (6 (N - 1), size), curvature (6 (N - 1),))``
+        as :meth:`ElasticCoordinates.expand`.
+    """
     out = [None] * len(comps)
     groups: dict = {}
     for k, ec in enumerate(comps):
