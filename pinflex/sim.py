@@ -32,10 +32,26 @@ on a carried step Jacobian: the exact one by forward differences (the structure'
 step that needed more than three evaluations or after the second step in a row that needed three. Each step starts from it with its leading term, the
 reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
 folding wing's inertia moves with the fold angles), and Broyden's rank-one updates correct it
-within the step; a step of the default run takes 2.17 evaluations on average. Where an iterate does not halve the residual, the step returns to its best iterate with the
+within the step. Where an iterate does not halve the residual, the step returns to its best iterate with the
 structure's own tangent, then with the exact Jacobian by forward differences. The step is second
 order and implicit in the coupling, which keeps it stable where the air's apparent mass is a
 sizeable part of a light structure's (a loosely coupled step diverges there).
+
+Acceptance. A step ends where an evaluated iterate meets the tolerance, or, after its first
+evaluation, on the estimate of simplified Newton methods (Hairer and Wanner's stopping rule with the
+contraction carried between steps): the first correction ``dA = -J^-1 F`` is accepted without a new
+evaluation where ``theta |F| <= tol``, with ``theta`` the largest residual ratio after / before the
+first correction measured on the last steps that evaluated it from the carried Jacobian (at least
+``1e-4``; a measurement at least every ``_VERIFY_EVERY + 1`` steps; the measurements are dropped when
+the Jacobian is renewed, and it is renewed when the UVLM's ``dGamma/dt`` turns second order at the
+third step). The
+correction moves the velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the
+UVLM step is solved again with the new surface rates on the iterate's positions and wake
+(:func:`pinflex.aero.uvlm.resolve_rates`: its circulation and wake carry on to the next step);
+the strain energy and the joint springs are evaluated at the new state, and the actuator torques
+take the inertial and aerodynamic parts of the change. A step of the default run takes 1.4
+evaluations on average (2.17 when every accepted iterate is evaluated), on the solution converged to
+1e-9 to 5e-7 in the coordinates and 3e-6 in the torques.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);
@@ -66,6 +82,9 @@ from .aero import uvlm as uv
 from .poly import Poly
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
+_VERIFY_EVERY = 4  # a step accepted on the estimate is followed within this many steps by a measured one
+_MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
+_CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
 __all__ = [
     "SimulationOptions",
     "SimulationResult",
@@ -110,6 +129,10 @@ class SimulationOptions:
     initial_coordinates : dict of component name -> ndarray
         Initial elastic coordinates (e.g. a deflected state to release): nodal ``(N - 1, 6)`` for a
         full-order component, the route's ``(m,)`` retained coordinates otherwise.
+    accept_estimated : bool
+        Accept a step's first quasi-Newton correction without evaluating the residual there where
+        the contraction measured on recent steps puts that residual within the tolerance (see the
+        module notes); ``False`` evaluates every accepted iterate.
     """
 
     dt: float = 0.005
@@ -121,6 +144,7 @@ class SimulationOptions:
     tolerance: float = 1e-6
     max_iterations: int = 30
     initial_coordinates: dict = field(default_factory=dict)
+    accept_estimated: bool = True
 
 
 @dataclass
@@ -714,7 +738,15 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         F = inertia + elastic - Qr - Gr
         F[:nv] -= S
         parts = dict(
-            M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic, B=None if kin is None else kin.poses
+            M=M,
+            U=U,
+            Qr=Qr,
+            Gr=Gr,
+            S=S,
+            inertia=inertia,
+            elastic=elastic,
+            B=None if kin is None else kin.poses,
+            kin=kin,
         )
         return F, parts
 
@@ -733,6 +765,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         chord = max(float(np.max(att.planform.chord)) for att, _ in surf)
         rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
     wake = None
+    uv_options = uv.UVLMOptions(dt=o.dt, max_wake_rows=rows)
 
     def surface_states(nod, kin=None):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
@@ -781,6 +814,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     jac, jac_exact, refresh, gam_hist = None, False, False, []  # the carried step Jacobian; circulation history
     slow = [False]  # the last step needed three evaluations or more
     jac_mass = None  # the reduced mass T^T M T (unknown rows) of the state where jac was formed
+    contractions = []  # residual after / before the first correction, on the steps that measured it
+    estimated = [0, 0]  # steps accepted on the estimate since the last measured one, and in all
 
     def record(t, qv, vv, nod, tau, U, Qr, M, B=None):
         xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
@@ -865,7 +900,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 else:
                     s1 = surface_states(nod1, kin)
                     ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
-                                          uv.UVLMOptions(dt=o.dt, max_wake_rows=rows), restart=wake)  # fmt: skip
+                                          uv_options, restart=wake)  # fmt: skip
                     Qz = aero_forces(kin, ur.loads[-1])
                 F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz, kin)
                 return st, nod1, F, parts, ur
@@ -906,6 +941,34 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                     Jx[:, i] = (evaluate(e)[2][unknown] - resid) / h[i]
                 return Jx
 
+            def corrected(Av, dA, st0, nod0, F0, parts0, ur0):
+                """The state of the corrected accelerations ``Av = A_0 + dA`` without a new evaluation of the
+                residual: ``(state, extended state, F, parts, UVLM result)``.
+
+                The correction moves the structure's velocities by ``dt/2 dA`` and its positions by
+                ``dt^2/4 dA``: the UVLM step is solved again on the iterate's positions with the new
+                surface rates (:func:`pinflex.aero.uvlm.resolve_rates`), the strain energy and the joint
+                springs are evaluated at the new state, and the prescribed joints' rows (the actuator
+                torques) take the inertial and aerodynamic parts of the change, ``T^T M T dA`` and
+                ``T^T (Q_new - Q_0)``.
+                """
+                st1 = advance(Av)
+                nod2 = nodal(st1[0], st1[1], st1[3], st1[4])
+                T0 = nod0[5]
+                F1 = F0 + T0.T @ (parts0["M"] @ (T0[:, unknown] @ dA))
+                parts1 = dict(parts0, S=joint_loads(st1[0], st1[1]), B=None, kin=None)
+                parts1["U"] = _elastic_gradient(elastic_batch, nod2[0])[1]
+                ur1 = ur0
+                if ur0 is not None:
+                    kin2 = asm.root_kinematics(system, data, nod2[3], nod2[4])
+                    ur1 = uv.resolve_rates(lat, flight, ur0, surface_states(nod2, kin2), uv_options)
+                    Qr1 = T0.T @ aero_forces(parts0["kin"], ur1.loads[-1])
+                    F1 -= Qr1 - parts0["Qr"]
+                    parts1["Qr"] = Qr1
+                F1[:nv] += parts0["S"] - parts1["S"]
+                F1[unknown] = 0.0  # the correction solves the linearized equations
+                return st1, nod2, F1, parts1, ur1
+
             def solve_step(Av):
                 """Quasi-Newton on the step's accelerations, monolithic in the coupling (see the module notes).
 
@@ -918,12 +981,14 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 within the step. Where an iterate does not halve the residual,
                 the step returns to its best iterate with the structure's own tangent, then with the
                 exact Jacobian (a heavy chain on a light port makes the inertia's configuration
-                dependence dominant). Returns ``(A, state, extended state, F, parts, UVLM result,
-                evaluations, failure)``.
+                dependence dominant). After the first evaluation, the first correction is accepted
+                unevaluated where the largest recently measured contraction (at least ``1e-4``) times
+                the residual is within the tolerance (:func:`corrected`, the module notes). Returns
+                ``(A, state, extended state, F, parts, UVLM result, evaluations, failure)``.
                 """
                 nonlocal jac, jac_exact, jac_mass, refresh
                 best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
-                J = None
+                J, first, fresh = None, None, False
                 for _ in range(o.max_iterations):
                     st, nod1, F, parts, ur = evaluate(Av)
                     count, its = count + 1, its + 1
@@ -935,6 +1000,10 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                     scale = max(scale, np.abs(parts["S"]).max(initial=0.0), 1e-12)
                     floor = round_off * max(1.0, float(np.abs(nod1[5]).max()))
                     size = np.abs(resid).max()
+                    if its == 2 and first is not None and not fresh:  # the carried Jacobian's contraction
+                        contractions.append(size / first)
+                        del contractions[:-_CONTRACTION_MEMORY]
+                        estimated[0] = 0
                     if size <= max(o.tolerance * scale, floor):
                         refresh = its > 3 or (its == 3 and slow[0])  # the Jacobian lags: renew it
                         slow[0] = its >= 3
@@ -948,7 +1017,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                             else:
                                 jac, refreshed = structural_jacobian(nod1, parts), True
                             jac_exact, jac_mass = exact, reduced_mass(nod1, parts)
-                            refresh = False
+                            contractions.clear()  # measured on the Jacobian just replaced
+                            refresh, fresh = False, True  # formed here: no measure of the carried one
                             J = jac.copy()
                         else:  # the carried Jacobian with the reduced mass of this iterate in place of its own
                             J = jac + (reduced_mass(nod1, parts) - jac_mass)
@@ -962,15 +1032,29 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                         else:
                             break
                         jac, jac_exact, jac_mass = J.copy(), exact, reduced_mass(nod1, parts)
+                        contractions.clear()
                     else:  # Broyden's rank-one correction from the last step taken
                         dA, dr = Av - prev[0], resid - prev[1]
                         J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)
                     if best is None or size < best[0]:
                         best = (size, Av, resid, nod1, parts)
                     prev = (Av, resid)
-                    Av = Av - np.linalg.solve(J, resid)
+                    dA = -np.linalg.solve(J, resid)
+                    Av = Av + dA
                     if not np.isfinite(Av).all():
                         break
+                    if its == 1:
+                        first = size
+                        if (
+                            o.accept_estimated
+                            and contractions
+                            and estimated[0] < _VERIFY_EVERY
+                            and max(max(contractions), _MIN_CONTRACTION) * size <= max(o.tolerance * scale, floor)
+                        ):
+                            estimated[0] += 1
+                            estimated[1] += 1
+                            refresh, slow[0] = False, False
+                            return (Av, *corrected(Av, dA, st, nod1, F, parts, ur), count, None)
                 refresh = True
                 return Av, None, None, None, None, None, count, (f"residual {np.abs(resid).max():.3e} of {scale:.3e}")
 
@@ -981,6 +1065,11 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 if k_ == 1
                 else (2 * A_hist[-1] - A_hist[-2] if k_ == 2 else 3 * A_hist[-1] - 3 * A_hist[-2] + A_hist[-3])
             )
+            if lat is not None and len(gam_hist) == 2:
+                # the UVLM's dGamma/dt turns second order (eq:discrete_bernoulli): the apparent-mass part of
+                # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
+                refresh = True
+                contractions.clear()
             A1, st, nod1, F, parts, ur, its, failure = solve_step(A_pred.copy())
             coupling_counts.append(its)
             if ur is not None:
@@ -1042,7 +1131,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
             r_.name: ("driven" if r_.driven else ("spring_damper" if r_ in springs else "free")) for r_ in roles
         },
         "coupling_iterations_mean": float(np.mean(coupling_counts)) if coupling_counts else 0.0,
-        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step); Newmark average acceleration on the group",
+        "coupling_steps_estimated": estimated[1],
+        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
     }
     if outdir:
         (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -230,7 +232,6 @@ def test_verify_aero_study_meets_the_issue_gates():
 
 
 def test_generalized_loads_of_several_deformed_surfaces_match_the_per_surface_pullback():
-    import dataclasses
     from pathlib import Path
 
     from pinflex import io
@@ -257,3 +258,47 @@ def test_generalized_loads_of_several_deformed_surfaces_match_the_per_surface_pu
             np.testing.assert_allclose(q.root, one.root, atol=1e-12 * np.abs(one.root).max())
             np.testing.assert_allclose(q.nodal, one.nodal, atol=1e-12 * np.abs(one.nodal).max())
         assert np.abs(one.nodal).max() > 0.01  # the surfaces carry load
+
+
+def test_resolving_a_step_with_new_rates_is_the_step_run_with_them():
+    """resolve_rates keeps the step's positions, wake and influence matrix and solves it again with
+    new surface rates: with the rates of the step it is that step bit for bit, with other rates on
+    the same positions it is the step run with them, and the loads move with the rates."""
+    lat = rectangular(6, 3, 6)
+    flight = uv.FlightCondition(velocity=(12.0, 0.0, 0.5), density=1.2)
+    opts = uv.UVLMOptions(dt=0.01, max_wake_rows=30)
+    att = lat.surfaces[0]
+    rng = np.random.default_rng(5)
+    x = np.vstack([np.zeros(6), 0.02 * rng.standard_normal((att.beam.n_nodes - 1, 6))])
+
+    def state(t, rate):
+        B = np.eye(4)
+        B[2, 3] = 0.03 * np.sin(15 * t)
+        V = np.array([0.0, 0.0, 0.45 * np.cos(15 * t), 0.2 * rate, 0.0, 0.0])
+        xd = np.vstack([np.zeros(6), rate * rng.standard_normal((att.beam.n_nodes - 1, 6))])
+        return uv.SurfaceState(x=(1 + t) * x, x_dot=xd, B=B, V_B=V)
+
+    start = uv.simulate_uvlm(lat, flight, lambda t: [state(t, 0.0)], 8, opts)
+    restart = (start.wake, start.gamma[-1], start.gamma[-2])
+    t8 = 8 * opts.dt
+    s0, s1 = state(t8, 0.0), state(t8 + opts.dt, 0.3)
+    s2 = dataclasses.replace(s1, x_dot=s1.x_dot + 0.5 * rng.standard_normal(s1.x_dot.shape), V_B=s1.V_B + 0.1)
+    step = uv.simulate_uvlm(lat, flight, lambda t: [s0 if t <= 0.5 * opts.dt else s1], 1, opts, restart=restart)
+    same = uv.resolve_rates(lat, flight, step, [s1], opts)
+    assert np.array_equal(same.gamma, step.gamma) and np.array_equal(same.loads[-1].forces, step.loads[-1].forces)
+    assert same.wake is step.wake
+    new = uv.resolve_rates(lat, flight, step, [s2], opts)
+    ran = uv.simulate_uvlm(lat, flight, lambda t: [s0 if t <= 0.5 * opts.dt else s2], 1, opts, restart=restart)
+    np.testing.assert_allclose(new.gamma, ran.gamma, rtol=0, atol=1e-13 * np.abs(ran.gamma).max())
+    np.testing.assert_allclose(new.loads[-1].forces, ran.loads[-1].forces, rtol=0,
+                               atol=1e-12 * np.abs(ran.loads[-1].forces).max())  # fmt: skip
+    assert np.abs(new.force - step.force).max() > 1e-3 * np.abs(step.force).max()  # the rates matter
+    geom = uv.lattice_geometry(lat, [s2])
+    rates = uv.lattice_rates(lat, step.last_step.geometry, [s2])
+    for name in ("V_O", "V_P", "X_O", "n_O", "X_P"):
+        np.testing.assert_allclose(getattr(rates, name), getattr(geom, name), rtol=0, atol=1e-14)
+    with pytest.raises(uv.AeroError, match="differs"):
+        uv.resolve_rates(lat, flight, step, [s2], uv.UVLMOptions(dt=0.02))
+    rigid = uv.simulate_uvlm(lat, flight, lambda t: [uv.SurfaceState()], 2, opts)
+    with pytest.raises(uv.AeroError, match="deforming lattice"):
+        uv.resolve_rates(lat, flight, rigid, [s2], opts)

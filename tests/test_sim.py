@@ -292,15 +292,31 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
         sim._elastic_gradient(batch, half_turn)
 
 
-def test_default_run_converges_in_few_evaluations_with_the_carried_jacobian():
-    # the README's main job: the carried Jacobian with each step's reduced mass keeps a step near
-    # two evaluations (2.6 when the Jacobian keeps the reduced mass of the state it was formed at)
-    res = sim.simulate(asm.build_system(io.load_model(MODELS / "folding_wing.urdf")), sim.SimulationOptions())
-    s = res.summary
-    assert s["stopped_because"] == "t_end reached" and s["steps"] == 200
-    assert s["coupling_iterations_mean"] < 2.4
-    assert s["energy_residual_rel"] < 1e-4
-    assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
+def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_solution():
+    """The README's main job. Evaluating every accepted iterate, the carried Jacobian with each step's
+    reduced mass keeps a step near two evaluations (2.6 when the Jacobian keeps the reduced mass of
+    the state it was formed at); accepting the first correction where the measured contraction
+    allows it brings that to about 1.4. Both stay on the solution converged to 1e-9."""
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    ref = sim.simulate(system, sim.SimulationOptions(tolerance=1e-9, accept_estimated=False))
+    plain = sim.simulate(system, sim.SimulationOptions(accept_estimated=False))
+    est = sim.simulate(system, sim.SimulationOptions())
+    assert plain.summary["coupling_iterations_mean"] < 2.4 and plain.summary["coupling_steps_estimated"] == 0
+    assert est.summary["coupling_iterations_mean"] < 1.6 and est.summary["coupling_steps_estimated"] > 120
+
+    def deviation(res, name):
+        a, b = np.array(getattr(res, name)), np.array(getattr(ref, name))
+        return np.abs(a - b).max() / np.abs(b).max()
+
+    for res in (plain, est):
+        s = res.summary
+        assert s["stopped_because"] == "t_end reached" and s["steps"] == 200
+        assert s["energy_residual_rel"] < 1e-4
+        assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
+        assert deviation(res, "x") < 3e-6  # measured: 4.9e-7 for both
+        assert deviation(res, "joint_torques") < 2e-5  # 8e-7 evaluated, 2.7e-6 on the estimate
+        assert deviation(res, "aero_force") < 1e-5  # 6e-7 and 1.2e-6
+        assert abs(s["energy_residual_rel"] - ref.summary["energy_residual_rel"]) < 1e-7
 
 
 def test_expanded_route_state_equals_the_route_polynomials():

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -62,6 +62,9 @@ __all__ = [
     "AeroLoads",
     "solve_steady",
     "UVLMResult",
+    "StepParts",
+    "lattice_rates",
+    "resolve_rates",
     "AeroDivergenceError",
     "simulate_uvlm",
 ]
@@ -174,6 +177,9 @@ class LatticeGeometry:
     pressure_evaluation: tuple | None = field(default=None, repr=False)
     """``(PointSet, SurfaceEvaluation, rows)``: the pressure sites of all surfaces and the rows of the lattice's
     evaluation that hold them (reused by the load pullback)."""
+    point_evaluation: tuple | None = field(default=None, repr=False)
+    """``(PointSet, SurfaceEvaluation, scatter)``: every lattice point's evaluation and where it goes
+    (reused by :func:`lattice_rates`)."""
 
 
 def _states(lat: Lattice, states) -> list[SurfaceState]:
@@ -236,11 +242,16 @@ def _lattice_points(lat: Lattice, alphas: tuple):
 def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     """Evaluate nodes and sites of the lattice for the surfaces' states (one batch over all surfaces and sites)."""
     states = _states(lat, states)
-    R, N = lat.n_rings, lat.n_nodes
     ps, ps_P, scatter = _lattice_points(lat, tuple(float(st.alpha) for st in states))
     xs, xds, VBs = zip(*[_rates_or_zero(att, st) for att, st in zip(lat.surfaces, states)])
     ev = at.evaluate_points(ps, xs, [st.B for st in states])
     V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
+    return _scattered(lat, ps, ps_P, scatter, ev, V)
+
+
+def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V) -> LatticeGeometry:
+    """The lattice's arrays from one evaluation ``ev`` of all its points with their velocities ``V``."""
+    R, N = lat.n_rings, lat.n_nodes
     nodes = np.empty((N, 3))
     d, s_ = scatter["N"]
     nodes[d] = ev.X[s_]
@@ -255,7 +266,38 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     dA[d] = ev.area_density[s_] * lat.panel_du[d] * lat.panel_dv[d]
     dual[d], X_u[d], X_v[d] = ev.dual[s_], ev.X_u[s_], ev.X_v[s_]
     pressure = (ps_P, ev, s_)  # rows s_ of ev: the pressure sites surface by surface (the pressure set's order)
-    return LatticeGeometry(nodes=nodes, dA=dA, dual=dual, X_u=X_u, X_v=X_v, pressure_evaluation=pressure, **out)
+    return LatticeGeometry(
+        nodes=nodes, dA=dA, dual=dual, X_u=X_u, X_v=X_v, pressure_evaluation=pressure,
+        point_evaluation=(ps, ev, scatter), **out,
+    )  # fmt: skip
+
+
+def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometry:
+    """``geom`` with the site velocities ``V_O, V_P`` of new surface rates (eq:surface_velocity).
+
+    The positions, normals and areas stay those of ``geom``; only the rates of ``states``
+    (``x_dot``, ``V_B``, ``alpha_dot``) are used, on the section maps evaluated for ``geom``. With
+    the rates ``geom`` was built with, the result equals ``geom`` bit for bit.
+
+    Parameters
+    ----------
+    geom : LatticeGeometry
+        From :func:`lattice_geometry` (not the rigid-lattice shortcut).
+    states : list of SurfaceState
+        One per surface; their positions are ignored.
+    """
+    if geom.point_evaluation is None:
+        raise AeroError("lattice_rates needs a geometry from lattice_geometry (it keeps the point evaluation)")
+    states = _states(lat, states)
+    ps, ev, scatter = geom.point_evaluation
+    xds = [_rates_or_zero(att, st)[1] for att, st in zip(lat.surfaces, states)]
+    VBs = [_rates_or_zero(att, st)[2] for att, st in zip(lat.surfaces, states)]
+    V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
+    V_O, V_P = np.empty_like(geom.V_O), np.empty_like(geom.V_P)
+    for key, out in (("O", V_O), ("P", V_P)):
+        d, s_ = scatter[key]
+        out[d] = V[s_]
+    return replace(geom, V_O=V_O, V_P=V_P)
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -453,6 +495,71 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
     )  # fmt: skip
 
 
+def _solve_and_load(lat, flight, options, geom, states, u_w, aic, lu, gamma, gamma_old, first_order):
+    """No penetration at the operator sites (eq:no_penetration) and the loads of one step: ``(Gamma, AeroLoads)``.
+
+    ``u_w (2 R, 3)`` is the wake's velocity at the operator and the pressure sites, ``aic`` the
+    bound influence matrix (or ``lu`` its factors), ``gamma, gamma_old`` the circulation at the
+    step's start and one step before.
+    """
+    R, U, dt = lat.n_rings, np.asarray(flight.velocity, dtype=float), options.dt
+    b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
+    g_new = lu_solve(lu, b, check_finite=False) if aic is None else np.linalg.solve(aic, b)
+    if not np.isfinite(g_new).all():
+        return g_new, None
+    u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
+    # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
+    # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
+    g_dot = (g_new - gamma) / dt if first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
+    return g_new, _loads(lat, geom, states, g_new, g_dot, U + u_w[R:], u_b, flight, options.pressure)
+
+
+def resolve_rates(
+    lat: Lattice, flight: FlightCondition, result: UVLMResult, states, options: UVLMOptions
+) -> UVLMResult:
+    """The last step of ``result`` again with new surface rates, on the same positions.
+
+    The step's positions, normals, wake and influence matrix stay (``result.last_step``); the
+    surface velocities at the operator and pressure sites come from the rates of ``states``
+    (:func:`lattice_rates`), and the no-penetration solve, ``dGamma/dt``, the pressure and the loads
+    are those of the new rates. A coupled step uses it where an iterate changes the structure's
+    velocities by ``dt/2`` times an acceleration correction and its positions only by ``dt^2/4``
+    times it. With the rates of the original step the result equals it bit for bit.
+
+    Parameters
+    ----------
+    result : UVLMResult
+        A run of a deforming lattice (``last_step`` set), e.g. one step restarted from a wake.
+    states : list of SurfaceState
+        One per surface; only ``x_dot``, ``V_B`` and ``alpha_dot`` are read.
+    options : UVLMOptions
+        Those of the run (``dt``, ``pressure``).
+
+    Returns
+    -------
+    UVLMResult
+        One step: ``t, gamma, force, moment`` of the new rates, their loads, the same wake.
+    """
+    step = result.last_step
+    if step is None:
+        raise AeroError("resolve_rates needs a run of a deforming lattice that kept its last step")
+    if options.dt != step.dt:
+        raise AeroError(f"resolve_rates: options.dt = {options.dt} differs from the run's step {step.dt}")
+    states = _states(lat, states)
+    geom = lattice_rates(lat, step.geometry, states)
+    g_new, loads = _solve_and_load(
+        lat, flight, options, geom, states, step.u_wake, step.aic, None, step.gamma_start, step.gamma_before,
+        step.first_order,
+    )  # fmt: skip
+    if loads is None:
+        raise AeroDivergenceError(f"UVLM step at t = {step.t:.6g} s: non-finite bound circulation", result)
+    part = replace(step, geometry=geom)
+    return UVLMResult(
+        np.array([step.t]), g_new[None].copy(), loads.total_force[None], loads.total_moment[None], [loads],
+        result.wake, 0.0, part,
+    )  # fmt: skip
+
+
 def _check_finite(name, arr):
     if not np.isfinite(arr).all():
         raise AeroError(
@@ -484,8 +591,39 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
 
 
 @dataclass
+class StepParts:
+    """What the last step of a run computed from the lattice's positions (Data, for :func:`resolve_rates`).
+
+    Attributes
+    ----------
+    geometry : LatticeGeometry
+        The lattice at the step's end.
+    u_wake : ndarray, shape (2 R, 3)
+        Velocity induced by the wake (after shedding) at the operator and the pressure sites (m/s).
+    aic : ndarray, shape (R, R)
+        The bound rings' influence matrix (eq:AIC).
+    gamma_start, gamma_before : ndarray, shape (R,)
+        Bound circulation at the step's start and one step before (m^2/s).
+    first_order : bool
+        The step's ``dGamma/dt`` is the first-order difference (the start of a run from rest).
+    t, dt : float
+        The step's end time and length (s).
+    """
+
+    geometry: LatticeGeometry
+    u_wake: np.ndarray
+    aic: np.ndarray
+    gamma_start: np.ndarray
+    gamma_before: np.ndarray
+    first_order: bool
+    t: float
+    dt: float
+
+
+@dataclass
 class UVLMResult:
-    """Time history: ``t (k,)``, ``gamma (k, R)``, ``force (k, 3)``, ``moment (k, 3)``, and the last loads and wake."""
+    """Time history: ``t (k,)``, ``gamma (k, R)``, ``force (k, 3)``, ``moment (k, 3)``, and the last loads and wake;
+    ``last_step`` keeps the last step's position-dependent parts (:func:`resolve_rates`)."""
 
     t: np.ndarray
     gamma: np.ndarray
@@ -494,6 +632,7 @@ class UVLMResult:
     loads: list = field(default_factory=list)
     wake: Wake | None = None
     wall_s: float = 0.0
+    last_step: StepParts | None = field(default=None, repr=False)
 
 
 def simulate_uvlm(
@@ -556,8 +695,12 @@ def simulate_uvlm(
     needs_prev = wake.rows == 0 or options.wake is WakeModel.FREE
     geom_prev = lattice_geometry(lat, _states(lat, kinematics(0.0))) if needs_prev else None
 
+    last = [None]
+
     def result():
-        return UVLMResult(np.array(ts), np.array(gs), np.array(fs), np.array(ms), keep, wake, time.perf_counter() - t0)
+        return UVLMResult(
+            np.array(ts), np.array(gs), np.array(fs), np.array(ms), keep, wake, time.perf_counter() - t0, last[0]
+        )
 
     lu = None
     rigid_cache = {}
@@ -583,17 +726,15 @@ def simulate_uvlm(
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
-        R = lat.n_rings
         u_w = _induced(np.concatenate([geom.X_O, geom.X_P]), _wake_segments(lat, wake), lat.core)
-        b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
-        g_new = lu_solve(lu, b, check_finite=False) if rigid else np.linalg.solve(_bound_aic(lat, geom), b)
+        aic = None if rigid else _bound_aic(lat, geom)
+        g_new, loads = _solve_and_load(
+            lat, flight, options, geom, states, u_w, aic, lu, gamma, gamma_old, n < first_order
+        )
         if not np.isfinite(g_new).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
-        u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
-        # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
-        # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
-        g_dot = (g_new - gamma) / dt if n < first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
-        loads = _loads(lat, geom, states, g_new, g_dot, U + u_w[R:], u_b, flight, options.pressure)
+        if n == n_steps - 1 and not rigid:
+            last[0] = StepParts(geom, u_w, aic, gamma, gamma_old, n < first_order, t, dt)
         gamma_old, gamma, geom_prev = gamma, g_new, geom
         if not np.isfinite(wake.nodes).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): the wake left the finite domain", result())
