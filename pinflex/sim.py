@@ -82,7 +82,7 @@ from .aero import uvlm as uv
 from .poly import Poly
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
-_VERIFY_EVERY = 4  # a step accepted on the estimate is followed within this many steps by a measured one
+_VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
 _MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
 _CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
 __all__ = [
@@ -870,7 +870,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         tau_prev = torques_of(F0, parts["S"])
         loads_prev = (parts["Qr"], parts["Gr"], parts["S"])
         record(0.0, q, v, nod, tau_prev, parts["U"], parts["Qr"], parts["M"])
-        s_prev = surface_states(nod) if lat is not None else None
+        s_prev = (nod, None)  # the state at t_n (its surfaces are needed only before the wake has a row)
         A = np.concatenate([a[free_v], ra])
         A_hist = [A]
         for n in range(n_steps):
@@ -899,7 +899,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                     Qz = np.zeros(nv_e + nx)
                 else:
                     s1 = surface_states(nod1, kin)
-                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: s0 if t <= 0.5 * o.dt else s1, 1,
+                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: surface_states(*s0) if t <= 0.5 * o.dt else s1, 1,
                                           uv_options, restart=wake)  # fmt: skip
                     Qz = aero_forces(kin, ur.loads[-1])
                 F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz, kin)
@@ -961,6 +961,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 ur1 = ur0
                 if ur0 is not None:
                     kin2 = asm.root_kinematics(system, data, nod2[3], nod2[4])
+                    parts1["kin"], parts1["B"] = kin2, kin2.poses
                     ur1 = uv.resolve_rates(lat, flight, ur0, surface_states(nod2, kin2), uv_options)
                     Qr1 = T0.T @ aero_forces(parts0["kin"], ur1.loads[-1])
                     F1 -= Qr1 - parts0["Qr"]
@@ -1076,7 +1077,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 last_loads[:] = [ur.loads[-1], ur.wake]
                 gam_hist.append(ur.gamma[-1])
                 wake = (ur.wake, gam_hist[-1]) + ((gam_hist[-2],) if len(gam_hist) >= 2 else ())
-                s_prev = surface_states(nod1)
+                s_prev = (nod1, parts["kin"])
             if failure:
                 stopped = f"structure did not converge at step {n + 1} (t = {t1:.6g} s): {failure}"
                 break

@@ -495,16 +495,16 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
     )  # fmt: skip
 
 
-def _solve_and_load(lat, flight, options, geom, states, u_w, aic, lu, gamma, gamma_old, first_order):
+def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_old, first_order):
     """No penetration at the operator sites (eq:no_penetration) and the loads of one step: ``(Gamma, AeroLoads)``.
 
-    ``u_w (2 R, 3)`` is the wake's velocity at the operator and the pressure sites, ``aic`` the
-    bound influence matrix (or ``lu`` its factors), ``gamma, gamma_old`` the circulation at the
-    step's start and one step before.
+    ``u_w (2 R, 3)`` is the wake's velocity at the operator and the pressure sites, ``lu`` the
+    factors of the bound influence matrix, ``gamma, gamma_old`` the circulation at the step's
+    start and one step before.
     """
     R, U, dt = lat.n_rings, np.asarray(flight.velocity, dtype=float), options.dt
     b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
-    g_new = lu_solve(lu, b, check_finite=False) if aic is None else np.linalg.solve(aic, b)
+    g_new = lu_solve(lu, b, check_finite=False)
     if not np.isfinite(g_new).all():
         return g_new, None
     u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
@@ -548,7 +548,7 @@ def resolve_rates(
     states = _states(lat, states)
     geom = lattice_rates(lat, step.geometry, states)
     g_new, loads = _solve_and_load(
-        lat, flight, options, geom, states, step.u_wake, step.aic, None, step.gamma_start, step.gamma_before,
+        lat, flight, options, geom, states, step.u_wake, step.lu, step.gamma_start, step.gamma_before,
         step.first_order,
     )  # fmt: skip
     if loads is None:
@@ -600,8 +600,8 @@ class StepParts:
         The lattice at the step's end.
     u_wake : ndarray, shape (2 R, 3)
         Velocity induced by the wake (after shedding) at the operator and the pressure sites (m/s).
-    aic : ndarray, shape (R, R)
-        The bound rings' influence matrix (eq:AIC).
+    lu : tuple
+        LU factors of the bound rings' influence matrix (eq:AIC), as ``scipy.linalg.lu_factor``.
     gamma_start, gamma_before : ndarray, shape (R,)
         Bound circulation at the step's start and one step before (m^2/s).
     first_order : bool
@@ -612,7 +612,7 @@ class StepParts:
 
     geometry: LatticeGeometry
     u_wake: np.ndarray
-    aic: np.ndarray
+    lu: tuple
     gamma_start: np.ndarray
     gamma_before: np.ndarray
     first_order: bool
@@ -727,14 +727,14 @@ def simulate_uvlm(
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
         u_w = _induced(np.concatenate([geom.X_O, geom.X_P]), _wake_segments(lat, wake), lat.core)
-        aic = None if rigid else _bound_aic(lat, geom)
+        step_lu = lu if rigid else lu_factor(_bound_aic(lat, geom), check_finite=False)  # the solution is checked
         g_new, loads = _solve_and_load(
-            lat, flight, options, geom, states, u_w, aic, lu, gamma, gamma_old, n < first_order
+            lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order
         )
         if not np.isfinite(g_new).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())
         if n == n_steps - 1 and not rigid:
-            last[0] = StepParts(geom, u_w, aic, gamma, gamma_old, n < first_order, t, dt)
+            last[0] = StepParts(geom, u_w, step_lu, gamma, gamma_old, n < first_order, t, dt)
         gamma_old, gamma, geom_prev = gamma, g_new, geom
         if not np.isfinite(wake.nodes).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): the wake left the finite domain", result())
