@@ -624,7 +624,7 @@ def _batch_sections(batch: _SectionBatch, X):
     _, sig, _, Y = el.section_batch(
         np.ascontiguousarray(np.broadcast_to(batch.d0, (n, S, 6)).reshape(-1, 6)),
         X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6),
-        np.ascontiguousarray(np.broadcast_to(batch.lam, (n, S)).reshape(-1)),
+        np.ascontiguousarray(np.broadcast_to(batch.lam, (n, S)).reshape(-1)), sigma_q=False,
     )  # fmt: skip
     return sig[:S], Y.reshape(n, S, 6, 12)
 

@@ -702,7 +702,9 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
     first, inverse = ps.first, ps.inverse
     # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section
     na = ps.node_a[first]
-    d, sig, _, Y = el.section_batch(d0[first], x[na], x[na + 1], lam[first])  # Y (., 6, 12): section variation
+    d, sig, _, Y = el.section_batch(
+        d0[first], x[na], x[na + 1], lam[first], sigma_q=False
+    )  # Y (., 6, 12): section variation
     Gc = (G0[first] @ lie.exp(sig))[inverse]
     d, Y = d[inverse], Y[inverse]
     k = d / L

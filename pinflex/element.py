@@ -440,7 +440,7 @@ def section_state(d0, qa, qb, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     return d.reshape(lead + (6,)), sig.reshape(lead + (6,)), sig_q.reshape(lead + (6, 12)), Y.reshape(lead + (6, 12))
 
 
-def section_batch(d0, qa, qb, lam):
+def section_batch(d0, qa, qb, lam, *, sigma_q: bool = True):
     """:func:`section_state` of a flat batch whose inputs are already checked (the assembly's and the
     attachment's section batches: references of a built beam, finite nodal coordinates).
 
@@ -448,6 +448,8 @@ def section_batch(d0, qa, qb, lam):
     ----------
     d0, qa, qb : ndarray, shape (n, 6)
     lam : ndarray, shape (n,)
+    sigma_q : bool
+        Also compute ``sigma_q``; without it the third output is an empty ``(0, 6, 12)`` array.
 
     Returns
     -------
@@ -458,7 +460,7 @@ def section_batch(d0, qa, qb, lam):
     lam_f = np.require(lam, np.float64, ("C", "W"))
     n = lam_f.shape[0]
     d, sig = np.empty((n, 6)), np.empty((n, 6))
-    sig_q, Y = np.empty((n, 6, 12)), np.empty((n, 6, 12))
+    sig_q, Y = np.empty((n if sigma_q else 0, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
     if n >= _PARALLEL_SECTIONS:
         _section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
@@ -629,9 +631,11 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
         lie._dexp_into(t, M4, False, S)
         lie._exp_into(t, E0)
         _Ad_into(E0, M5)
-        for k in range(6):
-            t[k] = -sgi[k]
-        lie._dexp_into(t, M6, True, S)
+        want_q = sig_q.shape[0] > 0  # an empty sigma_q: the caller needs sigma and Y only
+        if want_q:
+            for k in range(6):
+                t[k] = -sgi[k]
+            lie._dexp_into(t, M6, True, S)
         for a in range(6):
             for b in range(6):
                 M4[a, b] *= li
@@ -644,16 +648,17 @@ def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
                 M0[a, b] -= M3[a, b]  # Y_a
                 Y[i, a, b] = M0[a, b]
                 Y[i, a, b + 6] = M1[a, b]
-        # sigma_q = dexp_inv(-sigma) [Y_a, Y_b]
-        _mm_se3(M6, M0, M3)
-        _mm_se3(M6, M1, M7)
-        for a in range(6):
-            for b in range(6):
-                sqi[a, b], sqi[a, b + 6] = M3[a, b], M7[a, b]
         for a in range(6):
             d[i, a], sig[i, a] = di[a], sgi[a]
-            for b in range(12):
-                sig_q[i, a, b] = sqi[a, b]
+        if want_q:  # sigma_q = dexp_inv(-sigma) [Y_a, Y_b]
+            _mm_se3(M6, M0, M3)
+            _mm_se3(M6, M1, M7)
+            for a in range(6):
+                for b in range(6):
+                    sqi[a, b], sqi[a, b + 6] = M3[a, b], M7[a, b]
+            for a in range(6):
+                for b in range(12):
+                    sig_q[i, a, b] = sqi[a, b]
 
 
 def section_operators(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

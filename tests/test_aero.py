@@ -302,3 +302,28 @@ def test_resolving_a_step_with_new_rates_is_the_step_run_with_them():
     rigid = uv.simulate_uvlm(lat, flight, lambda t: [uv.SurfaceState()], 2, opts)
     with pytest.raises(uv.AeroError, match="deforming lattice"):
         uv.resolve_rates(lat, flight, rigid, [s2], opts)
+
+
+@pytest.mark.parametrize("form", list(uv.PressureForm))
+def test_compiled_pressure_and_loads_equal_the_array_form(form):
+    lat = rectangular(5, 4, 6)
+    rng = np.random.default_rng(8)
+    att = lat.surfaces[0]
+    x = np.vstack([np.zeros(6), 0.03 * rng.standard_normal((att.beam.n_nodes - 1, 6))])
+    xd = np.vstack([np.zeros(6), rng.standard_normal((att.beam.n_nodes - 1, 6))])
+    B = np.eye(4)
+    B[:3, 3] = [0.3, -0.2, 0.1]
+    geom = uv.lattice_geometry(lat, [uv.SurfaceState(x=x, x_dot=xd, B=B, V_B=rng.standard_normal(6))])
+    R = lat.n_rings
+    gamma, gamma_dot = rng.standard_normal(R), 10 * rng.standard_normal(R)
+    u_fw, u_b = np.array([15.0, 0.0, 1.0]) + rng.standard_normal((R, 3)), rng.standard_normal((R, 3))
+    flight = uv.FlightCondition(velocity=(15.0, 0.0, 1.0), density=1.1)
+    loads = uv._loads(lat, geom, None, gamma, gamma_dot, u_fw, u_b, flight, form)
+    pi = uv._pressure(lat, geom, gamma, gamma_dot, u_fw + u_b, u_fw, form)
+    f = flight.density * pi[:, None] * geom.n_P * geom.dA[:, None]
+    np.testing.assert_allclose(loads.pi, pi, rtol=1e-13, atol=1e-13 * np.abs(pi).max())
+    np.testing.assert_allclose(loads.forces, f, rtol=1e-13, atol=1e-13 * np.abs(f).max())
+    np.testing.assert_allclose(loads.total_force, f.sum(0), rtol=1e-12, atol=1e-12 * np.abs(f).sum())
+    m = np.cross(geom.X_P, f).sum(0)
+    np.testing.assert_allclose(loads.total_moment, m, rtol=1e-12, atol=1e-12 * np.abs(np.cross(geom.X_P, f)).sum())
+    assert np.abs(pi).max() > 1.0  # every term contributes

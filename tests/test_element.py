@@ -186,6 +186,13 @@ def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0
     el._section_kernel(*flat, lam, *out, status, info, 0, n)  # one thread, in order
     for a, b in zip((d, sig, sig_q, Y), out):
         np.testing.assert_array_equal(a, b)
+    # without sigma_q (the assembly's and the attachment's batches) the other maps are the same bits
+    for m in (n, el._PARALLEL_SECTIONS - 1):
+        args = [np.ascontiguousarray(a_[:m]) for a_ in flat] + [np.ascontiguousarray(lam[:m])]
+        d2, sig2, sq2, Y2 = el.section_batch(*args, sigma_q=False)
+        assert sq2.shape == (0, 6, 12)
+        for a, b in zip((d2, sig2, Y2), (d, sig, Y)):
+            np.testing.assert_array_equal(a, b[:m])
     # an element leaving the chart deep in the batch is reported at its own index
     d_near = np.broadcast_to(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0]), (n, 6)).copy()
     qb_bad = np.zeros((n, 6))

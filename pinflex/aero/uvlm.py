@@ -41,6 +41,7 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
+import numba
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
@@ -205,7 +206,8 @@ _POINT_SETS = 8  # point sets kept per lattice (one per set of morphing paramete
 def _lattice_points(lat: Lattice, alphas: tuple):
     """The lattice's material points as attachment point sets: ``(all, pressure, scatter)``, built once per
     lattice and morphing parameters. ``all`` holds, surface by surface, its nodes, operator sites and
-    pressure sites; ``scatter`` maps them back to the lattice's arrays."""
+    pressure sites; ``scatter[key] = (rows, sources, gather)`` maps them back to the lattice's arrays
+    (``key`` ``"N"``, ``"O"``, ``"P"``): ``out[rows] = all[sources]``, or at once ``out = all[gather]``."""
     cache = lat.__dict__.get("_point_sets")
     if cache is None:
         cache = {}
@@ -227,7 +229,12 @@ def _lattice_points(lat: Lattice, alphas: tuple):
         us.append(np.concatenate([site.u[sel] for (_, site), sel in zip(parts, idx)]))
         vs.append(np.concatenate([site.v[sel] for (_, site), sel in zip(parts, idx)]))
     everything = at.point_set(lat.surfaces, patches, us, vs, alphas)
-    scatter = {k: (np.concatenate(dst[k]), np.concatenate(src[k])) for k in dst}
+    scatter = {}
+    for k in dst:
+        rows, sources = np.concatenate(dst[k]), np.concatenate(src[k])
+        gather = np.empty(len(rows), dtype=np.int64)
+        gather[rows] = sources  # every node and site belongs to one surface: rows is a permutation
+        scatter[k] = (rows, sources, gather)
     s_P = [np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))]
     p = lat.pressure
     pressure = at.point_set(
@@ -251,20 +258,14 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
 
 def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V) -> LatticeGeometry:
     """The lattice's arrays from one evaluation ``ev`` of all its points with their velocities ``V``."""
-    R, N = lat.n_rings, lat.n_nodes
-    nodes = np.empty((N, 3))
-    d, s_ = scatter["N"]
-    nodes[d] = ev.X[s_]
+    nodes = ev.X[scatter["N"][2]]
     out = {}
     for key in ("O", "P"):
-        d, s_ = scatter[key]
-        for name, arr in (("X_", ev.X), ("n_", ev.normal), ("V_", V)):
-            out[name + key] = np.empty((R, 3))
-            out[name + key][d] = arr[s_]
-    d, s_ = scatter["P"]
-    dA, dual, X_u, X_v = np.empty(R), np.empty((R, 2, 3)), np.empty((R, 3)), np.empty((R, 3))
-    dA[d] = ev.area_density[s_] * lat.panel_du[d] * lat.panel_dv[d]
-    dual[d], X_u[d], X_v[d] = ev.dual[s_], ev.X_u[s_], ev.X_v[s_]
+        g = scatter[key][2]
+        out["X_" + key], out["n_" + key], out["V_" + key] = ev.X[g], ev.normal[g], V[g]
+    _, s_, g = scatter["P"]
+    dA = ev.area_density[g] * lat.panel_du * lat.panel_dv
+    dual, X_u, X_v = ev.dual[g], ev.X_u[g], ev.X_v[g]
     pressure = (ps_P, ev, s_)  # rows s_ of ev: the pressure sites surface by surface (the pressure set's order)
     return LatticeGeometry(
         nodes=nodes, dA=dA, dual=dual, X_u=X_u, X_v=X_v, pressure_evaluation=pressure,
@@ -293,11 +294,7 @@ def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometr
     xds = [_rates_or_zero(att, st)[1] for att, st in zip(lat.surfaces, states)]
     VBs = [_rates_or_zero(att, st)[2] for att, st in zip(lat.surfaces, states)]
     V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
-    V_O, V_P = np.empty_like(geom.V_O), np.empty_like(geom.V_P)
-    for key, out in (("O", V_O), ("P", V_P)):
-        d, s_ = scatter[key]
-        out[d] = V[s_]
-    return replace(geom, V_O=V_O, V_P=V_P)
+    return replace(geom, V_O=V[scatter["O"][2]], V_P=V[scatter["P"][2]])
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -383,8 +380,22 @@ def _te_node_rings_of(lat: Lattice):
     return tip_of, root_of
 
 
+@numba.njit(cache=True)
+def _segment_strengths(owner, sign, gamma, out):
+    """Net strength of each segment: the sum of its owning rings' strengths with their orientation."""
+    for j in range(owner.shape[0]):
+        acc = 0.0
+        for k in range(owner.shape[1]):
+            if owner[j, k] >= 0:
+                acc += sign[j, k] * gamma[owner[j, k]]
+        out[j] = acc
+
+
 def _bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
-    g = np.where(lat.owner >= 0, lat.sign * gamma[np.maximum(lat.owner, 0)], 0.0).sum(axis=1)
+    g = np.empty(lat.owner.shape[0])
+    _segment_strengths(
+        lat.owner, np.ascontiguousarray(lat.sign, dtype=float), np.ascontiguousarray(gamma, dtype=float), g
+    )
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
 
 
@@ -468,7 +479,9 @@ class AeroLoads:
 
 def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureForm) -> np.ndarray:
     """``pi`` of eq:discrete_bernoulli; Katz-Plotkin's form takes the free stream plus the wake's
-    velocity only (the bound sheet's own tangential velocity is what its differences represent)."""
+    velocity only (the bound sheet's own tangential velocity is what its differences represent).
+
+    The array form of :func:`_pressure_kernel`, which the steps use (the tests hold the two equal)."""
     up = np.where(lat.upstream >= 0, gamma[np.maximum(lat.upstream, 0)], 0.0)
     root = np.where(lat.rootward >= 0, gamma[np.maximum(lat.rootward, 0)], 0.0)
     Du = (gamma - up) / lat.panel_du
@@ -486,12 +499,59 @@ def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureFor
     return gamma_dot + c[:, 0] * Du + c[:, 1] * Dv
 
 
+@numba.njit(cache=True)
+def _pressure_kernel(gamma, gamma_dot, upstream, rootward, du, dv, o, u_free_wake, u_bound, V, dual, X_u, X_v,
+                     normal, dA, X, density, bernoulli, pi, f, totals):  # fmt: skip
+    """:func:`_pressure` and the panel forces ``rho pi n dA`` with their sums, ring by ring (scalar kernel):
+    ``totals[0]`` the force, ``totals[1]`` its moment about the world origin."""
+    for k in range(6):
+        totals[k // 3, k % 3] = 0.0
+    for r in range(gamma.shape[0]):
+        u, w = upstream[r], rootward[r]
+        g_up = gamma[u] if u >= 0 else 0.0
+        g_root = gamma[w] if w >= 0 else 0.0
+        gd_up = gamma_dot[u] if u >= 0 else 0.0
+        rel0 = u_free_wake[r, 0] - V[r, 0]
+        rel1 = u_free_wake[r, 1] - V[r, 1]
+        rel2 = u_free_wake[r, 2] - V[r, 2]
+        if bernoulli:
+            rel0 += u_bound[r, 0]
+            rel1 += u_bound[r, 1]
+            rel2 += u_bound[r, 2]
+            c0 = dual[r, 0, 0] * rel0 + dual[r, 0, 1] * rel1 + dual[r, 0, 2] * rel2
+            c1 = dual[r, 1, 0] * rel0 + dual[r, 1, 1] * rel1 + dual[r, 1, 2] * rel2
+        else:
+            Lu2 = X_u[r, 0] ** 2 + X_u[r, 1] ** 2 + X_u[r, 2] ** 2
+            Lv2 = X_v[r, 0] ** 2 + X_v[r, 1] ** 2 + X_v[r, 2] ** 2
+            c0 = (rel0 * X_u[r, 0] + rel1 * X_u[r, 1] + rel2 * X_u[r, 2]) / Lu2
+            c1 = (rel0 * X_v[r, 0] + rel1 * X_v[r, 1] + rel2 * X_v[r, 2]) / Lv2
+        p = o * gd_up + (1.0 - o) * gamma_dot[r] + c0 * (gamma[r] - g_up) / du[r] + c1 * (gamma[r] - g_root) / dv[r]
+        pi[r] = p
+        s = density * p * dA[r]
+        f0, f1, f2 = s * normal[r, 0], s * normal[r, 1], s * normal[r, 2]
+        f[r, 0], f[r, 1], f[r, 2] = f0, f1, f2
+        totals[0, 0] += f0
+        totals[0, 1] += f1
+        totals[0, 2] += f2
+        totals[1, 0] += X[r, 1] * f2 - X[r, 2] * f1
+        totals[1, 1] += X[r, 2] * f0 - X[r, 0] * f2
+        totals[1, 2] += X[r, 0] * f1 - X[r, 1] * f0
+
+
 def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, form) -> AeroLoads:
-    pi = _pressure(lat, geom, gamma, gamma_dot, u_free_wake + u_bound, u_free_wake, form)
-    f = flight.density * pi[:, None] * geom.n_P * geom.dA[:, None]
+    """Pressure (:func:`_pressure`, compiled in :func:`_pressure_kernel`) and panel forces of one instant."""
+    R = lat.n_rings
+    pi, f, totals = np.empty(R), np.empty((R, 3)), np.empty((2, 3))
+    c = np.ascontiguousarray
+    _pressure_kernel(
+        c(gamma, dtype=float), c(gamma_dot, dtype=float), lat.upstream, lat.rootward, lat.panel_du, lat.panel_dv,
+        float(lat.options.ring_offset), c(u_free_wake), c(u_bound), c(geom.V_P), c(geom.dual), c(geom.X_u),
+        c(geom.X_v), c(geom.n_P), c(geom.dA), c(geom.X_P), float(flight.density), form is PressureForm.BERNOULLI,
+        pi, f, totals,
+    )  # fmt: skip
     return AeroLoads(
-        pi=pi, forces=f, total_force=f.sum(0), total_moment=np.cross(geom.X_P, f).sum(0), gamma=gamma,
-        lattice=lat, states=states, geometry=geom,
+        pi=pi, forces=f, total_force=totals[0], total_moment=totals[1], gamma=gamma, lattice=lat, states=states,
+        geometry=geom,
     )  # fmt: skip
 
 
