@@ -180,7 +180,7 @@ def build_system(spec) -> System:
     return System(spec=spec, model=model, components=tuple(comps), tree=spec.pin_model, ports=ports, joint_map=jmap)
 
 
-def extended_state(system: System, q, v, xs, xdots):
+def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):
     """The extended tree's state from the file tree's ``(q, v)`` and the components' nodal state.
 
     A port joint's configuration is ``Exp(x_N)`` of its component's tip node and its velocity the
@@ -191,6 +191,8 @@ def extended_state(system: System, q, v, xs, xdots):
     q, v : ndarray (tree.nq,), (tree.nv,)
     xs, xdots : list of ndarray (N_i - 1, 6)
         Free-node coordinates and rates of every component.
+    maps : bool
+        Also ``T`` and ``T_dot_z_dot``; without them both are ``None``.
 
     Returns
     -------
@@ -213,22 +215,26 @@ def extended_state(system: System, q, v, xs, xdots):
         )
     qsrc, qdst, vsrc, vdst, cols = _extended_layout(system)
     q_ext, v_ext = np.zeros(model.nq), np.zeros(model.nv)
-    T = np.zeros((model.nv, tree.nv + int(np.sum(elastic_sizes(system)))))
-    tdot = np.zeros(model.nv)
+    T = np.zeros((model.nv, tree.nv + int(np.sum(elastic_sizes(system))))) if maps else None
+    tdot = np.zeros(model.nv) if maps else None
     q_ext[qdst], v_ext[vdst] = q[qsrc], v[vsrc]
-    T[vdst, vsrc] = 1.0
+    if maps:
+        T[vdst, vsrc] = 1.0
     if system.ports:
         xN = np.array([np.asarray(xs[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
         xdN = np.array([np.asarray(xdots[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
         size = np.abs(xdN).max(axis=1)
         h = (1e-5 / np.maximum(size, 1e-300))[:, None]
         P = len(system.ports)
-        D = lie.dexp(-np.concatenate([xN, xN + h * xdN, xN - h * xdN]))  # the tips and their neighbours along x_dot
+        # the tips and their neighbours along x_dot
+        D = lie.dexp(-(np.concatenate([xN, xN + h * xdN, xN - h * xdN]) if maps else xN))
         H = lie.exp(xN)
         for i, port in enumerate(system.ports):
             b = model.joints[port.joint]
             q_ext[b.idx_q : b.idx_q + 7] = pin.SE3ToXYZQUAT(pin.SE3(H[i]))
             v_ext[b.idx_v : b.idx_v + 6] = D[i] @ xdN[i]
+            if not maps:
+                continue
             T[b.idx_v : b.idx_v + 6, cols[i] : cols[i] + 6] = D[i]
             if size[i] > 0:
                 tdot[b.idx_v : b.idx_v + 6] = (D[P + i] - D[2 * P + i]) @ xdN[i] / (2 * h[i, 0])

@@ -251,7 +251,7 @@ class ElasticCoordinates:
         return expand_all([self], [r], [r_dot])[0]
 
 
-def expand_all(comps, rs, r_dots) -> list:
+def expand_all(comps, rs, r_dots, *, curvature: bool = True) -> list:
     """:meth:`ElasticCoordinates.expand` of several components; those on one route share its
     polynomial evaluations (one batch of points per route, one monomial table for chart and tangent).
 
@@ -260,6 +260,9 @@ def expand_all(comps, rs, r_dots) -> list:
     comps : sequence of ElasticCoordinates
     rs, r_dots : sequence of ndarray, each (size,)
         Each component's coordinates and rates (route coordinates, or nodal ones at full order).
+    curvature : bool
+        Also the curvature term; without it that entry is ``None`` (the tangent is evaluated at
+        the points only, not at their neighbours along the rates).
 
     Returns
     -------
@@ -272,7 +275,12 @@ def expand_all(comps, rs, r_dots) -> list:
     for k, ec in enumerate(comps):
         r, rd = np.asarray(rs[k], dtype=float), np.asarray(r_dots[k], dtype=float)
         if ec.route is None:
-            out[k] = (r.reshape(-1, 6), rd.reshape(-1, 6), np.eye(ec.n_nodal), np.zeros(ec.n_nodal))
+            out[k] = (
+                r.reshape(-1, 6),
+                rd.reshape(-1, 6),
+                np.eye(ec.n_nodal),
+                np.zeros(ec.n_nodal) if curvature else None,
+            )
         else:
             groups.setdefault(id(ec.route), (ec.route, []))[1].append((k, r, rd))
     for route, members in groups.values():
@@ -281,16 +289,18 @@ def expand_all(comps, rs, r_dots) -> list:
         size = np.abs(rd).max(axis=1)
         h = np.where(size > 0, 1.0 / np.maximum(size, 1e-300), 0.0)[:, None]
         P = len(members)
-        z = np.concatenate([r, r + h * rd, r - h * rd])
+        z = np.concatenate([r, r + h * rd, r - h * rd]) if curvature else r
         if route.chart.basis is route.tangent.basis:  # one table of monomials for both maps
             Z = route.chart.basis.monomials(z)  # (size, 3P)
             x = (route.chart.coeffs.reshape(-1, Z.shape[0]) @ Z[:, :P]).T
-            J = (route.tangent.coeffs.reshape(-1, Z.shape[0]) @ Z).T.reshape((3 * P,) + route.tangent.shape)
+            J = (route.tangent.coeffs.reshape(-1, Z.shape[0]) @ Z).T.reshape((len(z),) + route.tangent.shape)
         else:
             x, J = route.chart(r), route.tangent(z)  # (P, 6n), (3P, 6n, m)
         for i, (k, _, _) in enumerate(members):
             Jk = J[i]
-            if size[i] > 0:
+            if not curvature:
+                c = None
+            elif size[i] > 0:
                 c = (J[P + i] - J[2 * P + i]) @ rd[i] / (2 * h[i, 0])
             else:
                 c = np.zeros(Jk.shape[0])
@@ -678,14 +688,21 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     r = np.concatenate(r_parts) if r_parts else np.zeros(0)
     rd_, ra = np.zeros(nr), np.zeros(nr)
 
+    driven_roles = [(r_, model.joints[r_.joint].idx_v) for r_ in roles if r_.driven]
+
+    def driven_motion(t):
+        """The driven joints' ``(joint, velocity index, angle, rate, acceleration)`` at time ``t``."""
+        return [(r_.joint, i, *(r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0))) for r_, i in driven_roles]
+
+    def apply_driven(motion, q, v, a):
+        """Write a :func:`driven_motion` into ``(q, v, a)`` (in place)."""
+        for j, i, th, dth, ddth in motion:
+            _set_angle(model, q, j, th)
+            v[i], a[i] = dth, ddth
+
     def driven(t, q, v, a):
         """Write the driven joints' motion at time ``t`` into ``(q, v, a)`` (in place)."""
-        for r_ in roles:
-            if r_.driven:
-                th, dth, ddth = r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0)
-                _set_angle(model, q, r_.joint, th)
-                i = model.joints[r_.joint].idx_v
-                v[i], a[i] = dth, ddth
+        apply_driven(driven_motion(t), q, v, a)
 
     q = pin.neutral(model)
     for r_ in roles:
@@ -694,14 +711,16 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     v, a = np.zeros(nv), np.zeros(nv)
     driven(0.0, q, v, a)
 
-    def nodal(qv, vv, rv, rdv):
+    def nodal(qv, vv, rv, rdv, state_only=False):
         """The extended state: ``(xs, xds, Ys, q_ext, v_ext, T, offset)`` with ``z_ext_dot = T [v; r_dot]``
-        and ``z_ext_ddot = T [a; r_ddot] + offset``."""
+        and ``z_ext_ddot = T [a; r_ddot] + offset`` (``T, offset`` are ``None`` with ``state_only``)."""
         parts = expand_all(
             comps, [rv[roffs[k] : roffs[k + 1]] for k in range(len(comps))],
-            [rdv[roffs[k] : roffs[k + 1]] for k in range(len(comps))],
+            [rdv[roffs[k] : roffs[k + 1]] for k in range(len(comps))], curvature=not state_only,
         )  # fmt: skip
         xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
+        if state_only:
+            return (xs, xds, Ys, *asm.extended_state(system, qv, vv, xs, xds, maps=False)[:2], None, None)
         q_e, v_e, Tp, tdot = asm.extended_state(system, qv, vv, xs, xds)
         Y = np.zeros((nx, nr))
         for k, Yk in enumerate(Ys):
@@ -876,13 +895,16 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         for n in range(n_steps):
             t1 = (n + 1) * o.dt
 
-            def advance(Av, q=q, v=v, a=a, r=r, rd_=rd_, ra=ra, t1=t1):
+            motion1 = driven_motion(t1)  # the same for every iterate of the step
+
+            def advance(Av, q=q, v=v, a=a, r=r, rd_=rd_, ra=ra, motion1=motion1):
                 a1 = a.copy()
                 a1[free_v] = Av[:nF]
-                driven(t1, q.copy(), np.zeros(nv), a1)  # the driven accelerations at t1
+                for _, i, _, _, ddth in motion1:  # the driven accelerations at t1
+                    a1[i] = ddth
                 q1 = pin.integrate(model, q, o.dt * v + 0.25 * o.dt**2 * (a + a1))
                 v1 = v + 0.5 * o.dt * (a + a1)
-                driven(t1, q1, v1, a1)
+                apply_driven(motion1, q1, v1, a1)
                 ra1 = Av[nF:]
                 r1 = r + o.dt * rd_ + 0.25 * o.dt**2 * (ra + ra1)
                 rd1 = rd_ + 0.5 * o.dt * (ra + ra1)
@@ -953,7 +975,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                 ``T^T (Q_new - Q_0)``.
                 """
                 st1 = advance(Av)
-                nod2 = nodal(st1[0], st1[1], st1[3], st1[4])
+                nod2 = nodal(st1[0], st1[1], st1[3], st1[4], state_only=True)
                 T0 = nod0[5]
                 F1 = F0 + T0.T @ (parts0["M"] @ (T0[:, unknown] @ dA))
                 parts1 = dict(parts0, S=joint_loads(st1[0], st1[1]), B=None, kin=None)

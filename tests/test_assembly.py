@@ -282,6 +282,8 @@ def test_power_identity_through_the_ports():
         return 0.5 * zd @ full_map(T).T @ asm.system_mass_matrix(system, data, q_e, xt) @ full_map(T) @ zd
 
     q_e, v_e, T, tdot = asm.extended_state(system, q, v, xs, xd)
+    q_s, v_s, T_s, tdot_s = asm.extended_state(system, q, v, xs, xd, maps=False)  # the state alone: same bits
+    assert np.array_equal(q_s, q_e) and np.array_equal(v_s, v_e) and T_s is None and tdot_s is None
     Tf = full_map(T)
     zd = np.concatenate([v] + [y.reshape(-1) for y in xd])
     assert np.abs(Tf @ zd - np.concatenate([v_e] + [y.reshape(-1) for y in xd])).max() < 1e-14

@@ -335,3 +335,7 @@ def test_expanded_route_state_equals_the_route_polynomials():
         fd = (ec.route.tangent(r + e * rd) - ec.route.tangent(r - e * rd)) @ rd / (2 * e)
         np.testing.assert_allclose(c, fd, rtol=0, atol=1e-9 * max(1.0, np.abs(fd).max()))
     assert np.all(out[1][3] == 0)
+    for (x, xd, J, _), (x2, xd2, J2, c2) in zip(out, sim.expand_all(comps, rs, rds, curvature=False)):
+        assert c2 is None  # the same maps from the points alone (other matrix shapes: round-off apart)
+        for a, b in ((x, x2), (xd, xd2), (J, J2)):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-15 * max(1.0, np.abs(a).max()))
