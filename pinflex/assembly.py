@@ -929,3 +929,7 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
         out[off : off + n] = fx[1:].reshape(-1)
         off += n
     return out
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 f3 f2 f2 f2 f1")

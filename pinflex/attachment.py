@@ -1171,3 +1171,9 @@ def section_wrench(section_pose, X_L, f, c_L=None) -> np.ndarray:
     m = np.cross(np.asarray(X_L) - XS, f) + (0.0 if c_L is None else np.asarray(c_L, dtype=float))
     RT = np.swapaxes(R, -1, -2)
     return np.concatenate([_mv(RT, f), _mv(RT, m)], axis=-1)
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_pullback_kernel, "f3 f3 f2 f3 f2 i1r i1r f2 f2 f2")
+lie.load_kernel(_surface_kernel, "f3 f2 f2r f2r f2r f3r f3 i1r f3 f3 f2 f1 f3 f3 f3")
+lie.load_kernel(_velocity_kernel, "f3 f3 f2r f3 f2 i1r f2 i1r f2")

@@ -930,3 +930,8 @@ def _read_only(p: Poly) -> Poly:
     """Freeze a card's coefficients: cards are shared descriptions, not work arrays."""
     p.coeffs.setflags(write=False)
     return p
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_section_kernel, "f2 f2 f2 f1 f2 f2 f3 f3 b1 f1 i i")
+lie.load_kernel(_section_kernel_parallel, "f2 f2 f2 f1 f2 f2 f3 f3 b1 f1 i")

@@ -55,6 +55,38 @@ __all__ = [
 _SERIES_THRESHOLD = 1.0  # rad; compiled into the numba kernels
 _NTERMS = 10
 
+# ---------------------------------------------------------------------------------------------
+# compiled kernels: loaded with their module
+# ---------------------------------------------------------------------------------------------
+
+_KERNEL_TYPES = {"f": numba.types.float64, "i": numba.types.int64, "b": numba.types.int8, "?": numba.types.boolean}
+LOADED_KERNELS: list = []
+"""The kernels :func:`load_kernel` loaded, with their signatures (the tests check that the runs call
+them with exactly these types, so that no call compiles or loads another specialization)."""
+
+
+def load_kernel(kernel, signature: str) -> None:
+    """Load a numba kernel's machine code for one signature now, from numba's cache (or compile it).
+
+    pinflex's kernels take one array type each (C-contiguous float64 or integer arrays), so their
+    code is loaded when their module is imported rather than on the first call: a simulation's
+    first step does not stall on it (about 0.1 s for the step's fourteen kernels).
+
+    Parameters
+    ----------
+    kernel : numba dispatcher
+    signature : str
+        Argument types separated by spaces: ``f``, ``i``, ``?`` for a float64, int64 or bool
+        scalar; ``f2``, ``i1``, ``b1`` ... for a C-contiguous float64, int64 or int8 array of that
+        many dimensions, with ``r`` appended for a read-only one (``f3r``).
+    """
+    args = []
+    for code in signature.split():
+        base = _KERNEL_TYPES[code[0]]
+        args.append(base if len(code) == 1 else numba.types.Array(base, int(code[1]), "C", readonly=code.endswith("r")))
+    kernel.compile(tuple(args))
+    LOADED_KERNELS.append((kernel, tuple(args)))
+
 
 def bernoulli_numbers(n: int) -> tuple[float, ...]:
     """Bernoulli numbers ``B_0 .. B_n`` with ``B_1 = -1/2``, exact (rational arithmetic) then rounded.
@@ -239,7 +271,7 @@ def exp(x: np.ndarray) -> np.ndarray:
     """
     x = as_twists(x)
     lead = x.shape[:-1]
-    xf = np.ascontiguousarray(x.reshape(-1, 6))
+    xf = np.require(x.reshape(-1, 6), np.float64, ("C", "W"))  # the one type of the loaded kernel
     out = np.empty((xf.shape[0], 4, 4))
     _exp_kernel(xf, out)
     return out.reshape(lead + (4, 4))
@@ -341,7 +373,7 @@ def log(H: np.ndarray, *, check: bool = True, branch_tol: float = 1e-10, tol: fl
     if H.shape[-2:] != (4, 4):
         raise NotRigidTransformError(f"expected poses of shape (..., 4, 4), got {H.shape}")
     lead = H.shape[:-2]
-    Hf = np.ascontiguousarray(H.reshape(-1, 4, 4))
+    Hf = np.require(H.reshape(-1, 4, 4), np.float64, ("C", "W"))
     out = np.empty((Hf.shape[0], 6))
     status = np.zeros(Hf.shape[0], dtype=np.int8)
     info = np.zeros(Hf.shape[0])
@@ -476,7 +508,7 @@ def _dexp_kernel(x, out, inverse):
 
 def _dexp_batched(x, inverse):
     lead = x.shape[:-1]
-    xf = np.ascontiguousarray(x.reshape(-1, 6))
+    xf = np.require(x.reshape(-1, 6), np.float64, ("C", "W"))  # the one type of the loaded kernel
     out = np.empty((xf.shape[0], 6, 6))
     _dexp_kernel(xf, out, inverse)
     return out.reshape(lead + (6, 6))
@@ -655,3 +687,9 @@ def bch(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
     y = as_twists(y)
     x, y = np.broadcast_arrays(x, y)
     return sum(bch_series(x, y, degree, bracket))
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+load_kernel(_exp_kernel, "f2 f3")
+load_kernel(_dexp_kernel, "f2 f3 ?")
+load_kernel(_log_kernel, "f3 f2 ? f f b1 f1")

@@ -65,12 +65,13 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numba
 import numpy as np
 from scipy.linalg import block_diag
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from . import assembly as asm
 from . import beam as bm
@@ -637,8 +638,14 @@ def simulate(
         A system or options the simulator cannot run (before the first step).
     """
     # the step's dense matrices are small: BLAS threads only contend with the compiled kernels' own
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas_controller().limit(limits=1, user_api="blas"):
         return _simulate(system, options, out=out, progress=progress, observer=observer)
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The process's BLAS thread pools (found once: the search reads every loaded library's path)."""
+    return ThreadpoolController()
 
 
 def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
@@ -1160,3 +1167,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     if outdir:
         (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2))
     return res
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_elastic_kernel, "f2 f2 f3 f1 i1 f2 f1 b1 f1")

@@ -180,7 +180,7 @@ def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0
     qa, qb = 0.3 * rng.normal(size=(2, n, 6))
     lam = rng.uniform(0.0, 1.0, size=n)
     d, sig, sig_q, Y = el.section_state(d0, qa, qb, lam)  # the threaded kernel
-    flat = [np.ascontiguousarray(np.broadcast_to(a, (n, 6))) for a in (d0, qa, qb)]
+    flat = [np.array(np.broadcast_to(a, (n, 6)), order="C") for a in (d0, qa, qb)]  # writable: the kernel's one type
     out = [np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6, 12)), np.empty((n, 6, 12))]
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
     el._section_kernel(*flat, lam, *out, status, info, 0, n)  # one thread, in order

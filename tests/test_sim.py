@@ -339,3 +339,30 @@ def test_expanded_route_state_equals_the_route_polynomials():
         assert c2 is None  # the same maps from the points alone (other matrix shapes: round-off apart)
         for a, b in ((x, x2), (xd, xd2), (J, J2)):
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-15 * max(1.0, np.abs(a).max()))
+
+
+def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types():
+    # the kernels load with their modules (lie.load_kernel): a run that called one with other array types
+    # would compile or load a second specialization on its first step
+    from pinflex import lie
+
+    for name in ("folding_wing.urdf", "folding_wing_free.urdf"):
+        sim.simulate(asm.build_system(io.load_model(MODELS / name)), sim.SimulationOptions(t_end=0.03))
+    names = {k.py_func.__name__ for k, _ in lie.LOADED_KERNELS}
+    assert {"_section_kernel_parallel", "_section_terms", "_velocity", "_pressure_kernel", "_elastic_kernel"} <= names
+    for kernel, signature in lie.LOADED_KERNELS:
+        assert kernel.signatures == [signature], kernel.py_func.__name__
+
+
+def test_blas_runs_single_threaded_inside_a_run_only():
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    before, seen = blas_threads(), []
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    for _ in range(2):  # the second run reuses the process's controller
+        sim.simulate(system, sim.SimulationOptions(t_end=0.01), observer=lambda snap: seen.append(blas_threads()))
+        assert blas_threads() == before
+    assert seen and all(s == [1] * len(before) for s in seen)

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .. import lie
+
 __all__ = ["segment_velocity", "segment_normalwash_matrix"]
 
 _INV4PI = 1.0 / (4.0 * np.pi)
@@ -203,3 +205,8 @@ def segment_normalwash_matrix(
     if own.size and own.max() >= n_columns:
         raise ValueError(f"segment owner {own.max()} out of range for {n_columns} columns")
     return _normalwash(x, nrm, A, B, own, sg, int(n_columns), float(core) ** 2)
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_normalwash, "f2 f2 f2 f2 i2 f2 i f")
+lie.load_kernel(_velocity, "f2 f2 f2 f1 f")

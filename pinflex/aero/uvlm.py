@@ -46,6 +46,7 @@ import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
 from .. import attachment as at
+from .. import lie
 from .biot_savart import _velocity as _velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
 from .lattice import Lattice, ring_segments
@@ -805,3 +806,8 @@ def simulate_uvlm(
         if keep_loads or n == n_steps - 1:
             keep = (keep + [loads]) if keep_loads else [loads]
     return result()
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_pressure_kernel, "f1 f1 i1 i1 f1 f1 f f2 f2 f2 f3 f2 f2 f2 f1 f2 f ? f1 f2 f2")
+lie.load_kernel(_segment_strengths, "i2 f2 f1 f1")
