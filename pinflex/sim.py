@@ -41,17 +41,18 @@ Acceptance. A step ends where an evaluated iterate meets the tolerance, or, afte
 evaluation, on the estimate of simplified Newton methods (Hairer and Wanner's stopping rule with the
 contraction carried between steps): the first correction ``dA = -J^-1 F`` is accepted without a new
 evaluation where ``theta |F| <= tol``, with ``theta`` the largest residual ratio after / before the
-first correction measured on the last steps that evaluated it from the carried Jacobian (at least
-``1e-4``; a measurement at least every ``_VERIFY_EVERY + 1`` steps; the measurements are dropped when
-the Jacobian is renewed, and it is renewed when the UVLM's ``dGamma/dt`` turns second order at the
-third step). The
-correction moves the velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the
-UVLM step is solved again with the new surface rates on the iterate's positions and wake
+first correction measured on the last five steps that evaluated it from the carried Jacobian (at
+least ``1e-4``, so a first residual above 1e4 tolerances is always evaluated; a measuring step at
+least every ninth; the measurements are dropped when the Jacobian is renewed, and it is renewed
+when the UVLM's ``dGamma/dt`` turns second order at the third step). The correction moves the
+velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the UVLM step is solved
+again with the new surface rates on the iterate's positions and wake
 (:func:`pinflex.aero.uvlm.resolve_rates`: its circulation and wake carry on to the next step);
 the strain energy and the joint springs are evaluated at the new state, and the actuator torques
-take the inertial and aerodynamic parts of the change. A step of the default run takes 1.4
-evaluations on average (2.17 when every accepted iterate is evaluated), on the solution converged to
-1e-9 to 5e-7 in the coordinates and 3e-6 in the torques.
+take the inertial and aerodynamic parts of the change. A step of the default run takes 1.3
+evaluations on average (2.17 when every accepted iterate is evaluated; 169 of its 200 steps are
+accepted on the estimate), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6
+in the torques; the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);

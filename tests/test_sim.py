@@ -302,7 +302,7 @@ def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_soluti
     plain = sim.simulate(system, sim.SimulationOptions(accept_estimated=False))
     est = sim.simulate(system, sim.SimulationOptions())
     assert plain.summary["coupling_iterations_mean"] < 2.4 and plain.summary["coupling_steps_estimated"] == 0
-    assert est.summary["coupling_iterations_mean"] < 1.6 and est.summary["coupling_steps_estimated"] > 120
+    assert est.summary["coupling_iterations_mean"] < 1.45 and est.summary["coupling_steps_estimated"] > 150
 
     def deviation(res, name):
         a, b = np.array(getattr(res, name)), np.array(getattr(ref, name))
@@ -314,9 +314,16 @@ def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_soluti
         assert s["energy_residual_rel"] < 1e-4
         assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
         assert deviation(res, "x") < 3e-6  # measured: 4.9e-7 for both
-        assert deviation(res, "joint_torques") < 2e-5  # 8e-7 evaluated, 2.7e-6 on the estimate
-        assert deviation(res, "aero_force") < 1e-5  # 6e-7 and 1.2e-6
+        assert deviation(res, "joint_torques") < 1e-5  # 8.0e-7 evaluated, 8.3e-7 on the estimate
+        assert deviation(res, "aero_force") < 1e-5  # 6.2e-7 and 1.1e-6
         assert abs(s["energy_residual_rel"] - ref.summary["energy_residual_rel"]) < 1e-7
+    # the free-flying wing: the root's six coordinates among the unknowns
+    free = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
+    ref = sim.simulate(free, sim.SimulationOptions(t_end=0.3, tolerance=1e-10, accept_estimated=False))
+    est = sim.simulate(free, sim.SimulationOptions(t_end=0.3))
+    assert est.summary["coupling_steps_estimated"] > 30 and est.summary["stopped_because"] == "t_end reached"
+    assert deviation(est, "x") < 2e-6 and deviation(est, "q_pin") < 1e-7  # 2.6e-7 and 5.4e-9
+    assert deviation(est, "joint_torques") < 3e-5 and deviation(est, "aero_force") < 5e-5  # 3.5e-6, 9.9e-6
 
 
 def test_expanded_route_state_equals_the_route_polynomials():
