@@ -213,9 +213,9 @@ def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):
         raise AssemblyError(
             f"{system.spec.path}: the tree's configuration and velocity must be {tree.nq} and {tree.nv} finite numbers"
         )
-    qsrc, qdst, vsrc, vdst, cols = _extended_layout(system)
+    qsrc, qdst, vsrc, vdst, cols, n_cols = _extended_layout(system)
     q_ext, v_ext = np.zeros(model.nq), np.zeros(model.nv)
-    T = np.zeros((model.nv, tree.nv + int(np.sum(elastic_sizes(system))))) if maps else None
+    T = np.zeros((model.nv, n_cols)) if maps else None
     tdot = np.zeros(model.nv) if maps else None
     q_ext[qdst], v_ext[vdst] = q[qsrc], v[vsrc]
     if maps:
@@ -242,7 +242,8 @@ def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):
 
 
 def _extended_layout(system: System):
-    """Index maps of the file tree's coordinates into the extended tree's and each port's tip columns (cached)."""
+    """Index maps of the file tree's coordinates into the extended tree's, each port's tip columns and the
+    number of columns of ``T`` (cached)."""
     cached = system.__dict__.get("_extended_layout_cache")
     if cached is not None:
         return cached
@@ -256,7 +257,7 @@ def _extended_layout(system: System):
         vdst += range(b.idx_v, b.idx_v + b.nv)
     offs = np.cumsum([0] + elastic_sizes(system))
     cols = [tree.nv + int(offs[p.component + 1]) - 6 for p in system.ports]
-    cached = tuple(np.array(a_, dtype=int) for a_ in (qsrc, qdst, vsrc, vdst, cols))
+    cached = (*(np.array(a_, dtype=int) for a_ in (qsrc, qdst, vsrc, vdst, cols)), tree.nv + int(offs[-1]))
     object.__setattr__(system, "_extended_layout_cache", cached)
     return cached
 

@@ -17,10 +17,24 @@ from functools import lru_cache
 from math import comb
 from typing import Sequence
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
+from . import lie
+
 __all__ = ["MonomialBasis", "basis", "Poly", "bilinear", "stack"]
+
+
+@numba.njit(cache=True)
+def _monomials_kernel(pred, var, zt, out):
+    """``out[m] = out[pred[m]] * zt[var[m]]`` in the graded order (``pred[m] < m``), ``out[0] = 1``."""
+    for p in range(zt.shape[1]):
+        out[0, p] = 1.0
+    for m in range(1, out.shape[0]):
+        a, v = pred[m], var[m]
+        for p in range(zt.shape[1]):
+            out[m, p] = out[a, p] * zt[v, p]
 
 
 class MonomialBasis:
@@ -128,12 +142,9 @@ class MonomialBasis:
 
     def monomials(self, z: np.ndarray) -> np.ndarray:
         """Values of all monomials at points ``z`` ``(P, nvars)``; returns ``(M, P)`` (monomial-major)."""
-        zt = np.ascontiguousarray(np.asarray(z, dtype=float).T)
+        zt = np.require(np.asarray(z, dtype=float).T, np.float64, ("C", "W"))
         out = np.empty((self.size, zt.shape[1]))
-        out[0] = 1.0
-        for k in range(1, self.degree + 1):
-            b = self.block(k)
-            out[b] = out[self.pred[b]] * zt[self.var[b]]
+        _monomials_kernel(self.pred, self.var, zt, out)
         return out
 
 
@@ -440,3 +451,7 @@ def stack(polys: Sequence[Poly], axis: int = 0) -> Poly:
         raise ValueError("cannot stack polynomials on different bases")
     ax = axis if axis >= 0 else axis - 1
     return Poly(b, np.stack([p.coeffs for p in polys], axis=ax))
+
+
+# the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(_monomials_kernel, "i1 i1 f2 f2")

@@ -765,16 +765,8 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         F = inertia + elastic - Qr - Gr
         F[:nv] -= S
         parts = dict(
-            M=M,
-            U=U,
-            Qr=Qr,
-            Gr=Gr,
-            S=S,
-            inertia=inertia,
-            elastic=elastic,
-            B=None if kin is None else kin.poses,
-            kin=kin,
-        )
+            M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic, B=None if kin is None else kin.poses, kin=kin,
+        )  # fmt: skip
         return F, parts
 
     # aerodynamics: one lattice over all surfaces, each surface on its beam's component
