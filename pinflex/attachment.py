@@ -624,7 +624,19 @@ def _stacked_states(ps: PointSet, nodal_coordinates, root_poses):
     Bs = [None] * k if root_poses is None else list(root_poses)
     if len(xs) != k or len(Bs) != k:
         raise AttachmentError(f"need nodal coordinates and a root pose for each of the {k} surfaces")
-    states = [_state(att, x, B) for att, x, B in zip(ps.attachments, xs, Bs)]
+    xs_ = [
+        np.zeros((att.beam.n_nodes, 6)) if x_ is None else np.asarray(x_, dtype=float)
+        for att, x_ in zip(ps.attachments, xs)
+    ]
+    Bs_ = [_EYE4 if B_ is None else np.asarray(B_, dtype=float) for B_ in Bs]
+    if all(x_.shape == (att.beam.n_nodes, 6) for att, x_ in zip(ps.attachments, xs_)) and all(
+        B_.shape == (4, 4) for B_ in Bs_
+    ):  # one check of the whole stack; a failing input is named by the per-surface check below
+        x, B = np.concatenate(xs_), np.stack(Bs_)
+        R = B[:, :3, :3]
+        if np.isfinite(x).all() and np.isfinite(B).all() and np.abs(np.swapaxes(R, 1, 2) @ R - _EYE3).max() <= 1e-9:
+            return x, B
+    states = [_state(att, x_, B_) for att, x_, B_ in zip(ps.attachments, xs, Bs)]
     return np.concatenate([st[0] for st in states]), np.stack([st[1] for st in states])
 
 
