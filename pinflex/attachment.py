@@ -438,8 +438,8 @@ def _points(att: Attachment, patch, u, v):
     return patch.reshape(-1), u.reshape(-1), v.reshape(-1)
 
 
-_EYE3, _EYE4 = np.eye(3), np.eye(4)
-_EYE3.flags.writeable = _EYE4.flags.writeable = False
+_EYE3, _EYE4, _ZERO6 = np.eye(3), np.eye(4), np.zeros(6)
+_EYE3.flags.writeable = _EYE4.flags.writeable = _ZERO6.flags.writeable = False
 
 
 def _state(att: Attachment, x, root_pose):
@@ -835,6 +835,24 @@ def _pullback_kernel(Gc, W, rho, Y, f, node_a, surface, wrench, Qx, QB):
         QB[b, 5] += p0 * Rf[1] - p1 * Rf[0] + Rm[2]
 
 
+def _stacked_rates(ps: PointSet, nodal_rates, root_twists):
+    """``(x_dot (sum N, 6), V_B (k, 6))`` stacked and checked at once, or ``None`` where a surface's
+    own check must name its input (:func:`point_velocities`)."""
+    k = len(ps.attachments)
+    try:
+        xd = [np.asarray(nodal_rates[i], dtype=float) for i in range(k)]
+        VB = [_ZERO6 if root_twists is None or root_twists[i] is None else np.asarray(root_twists[i], dtype=float)
+              for i in range(k)]  # fmt: skip
+    except (TypeError, ValueError, IndexError):
+        return None
+    if not all(r.shape == (att.beam.n_nodes, 6) for r, att in zip(xd, ps.attachments)):
+        return None
+    if not all(V.shape == (6,) for V in VB):
+        return None
+    xd, VB = np.concatenate(xd), np.stack(VB)
+    return (xd, VB) if np.isfinite(xd).all() and np.isfinite(VB).all() else None
+
+
 def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twists=None, alpha_rates=None):
     """:func:`surface_velocity` of every surface of a :class:`PointSet` in one batch.
 
@@ -854,7 +872,8 @@ def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twis
     """
     k = len(ps.attachments)
     xd, VB = [], []
-    for i, att in enumerate(ps.attachments):
+    stacked = _stacked_rates(ps, nodal_rates, root_twists)
+    for i, att in enumerate(ps.attachments if stacked is None else ()):
         r = np.asarray(nodal_rates[i], dtype=float)
         if r.shape != (att.beam.n_nodes, 6) or not np.isfinite(r).all():
             raise AttachmentError(
@@ -864,12 +883,12 @@ def point_velocities(ps: PointSet, ev: SurfaceEvaluation, nodal_rates, root_twis
         if V.shape != (6,) or not np.isfinite(V).all():
             raise AttachmentError(f"surface {att.name!r}: root twist must be a finite (6,) vector, got {V}")
         xd.append(r), VB.append(V)
-    xd = np.concatenate(xd)
+    xd, VB = (np.concatenate(xd), np.stack(VB)) if stacked is None else stacked
     ad = np.zeros(k) if alpha_rates is None else np.asarray(alpha_rates, dtype=float)
     Xdot = np.empty((ps.n_points, 3))
     _velocity_kernel(
         np.ascontiguousarray(ev.component_pose), np.ascontiguousarray(ev.section_pose), np.ascontiguousarray(ev.rho),
-        np.ascontiguousarray(ev.section_jacobian), xd, ps.node_a, np.stack(VB), ps.surface, Xdot,
+        np.ascontiguousarray(ev.section_jacobian), xd, ps.node_a, VB, ps.surface, Xdot,
     )  # fmt: skip
     if np.any(ad):
         rates, a_ = ev.chart_rates, ad[ps.surface][:, None]
@@ -1018,12 +1037,12 @@ def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces, index=None) 
         names = ", ".join(repr(a.name) for a in ps.attachments)
         raise AttachmentError(f"surface {names}: forces must be finite with shape {(ps.n_points, 3)}, got {f.shape}")
     k = len(ps.attachments)
-    w, Qx, QB, Qa = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6)), np.zeros(k)
+    w, Qx, QB = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6))
     arrays = (rows(ev.component_pose), rows(ev.section_pose), rows(ev.rho), rows(ev.section_jacobian), f)
     _pullback_kernel(*(np.require(a_, np.float64, ("C", "W")) for a_ in arrays), ps.node_a, ps.surface, w, Qx, QB)
     rates = rows(ev.chart_rates)
     tangent = rows(ev.X_s) * rates[:, 0, None] + rows(ev.X_upsilon) * rates[:, 1, None]
-    np.add.at(Qa, ps.surface, np.sum(f * tangent, axis=1))
+    Qa = np.bincount(ps.surface, weights=np.einsum("ij,ij->i", f, tangent), minlength=k)
     out = []
     for i in range(k):
         pts = slice(ps.bounds[i], ps.bounds[i + 1])

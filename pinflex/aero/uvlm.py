@@ -43,7 +43,8 @@ from typing import Callable
 
 import numba
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
+from scipy.linalg import lu_factor
+from scipy.linalg.lapack import dgetrs as _getrs
 
 from .. import attachment as at
 from .. import lie
@@ -556,6 +557,14 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
     )  # fmt: skip
 
 
+def _lu_solve(lu, b):
+    """``scipy.linalg.lu_solve`` without its wrapper's checks (LAPACK getrs on the factors of ``lu_factor``)."""
+    x, info = _getrs(lu[0], lu[1], b)
+    if info != 0:
+        raise AeroError(f"LU back substitution failed (LAPACK getrs info {info})")
+    return x
+
+
 def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_old, first_order):
     """No penetration at the operator sites (eq:no_penetration) and the loads of one step: ``(Gamma, AeroLoads)``.
 
@@ -565,7 +574,7 @@ def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_ol
     """
     R, U, dt = lat.n_rings, np.asarray(flight.velocity, dtype=float), options.dt
     b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
-    g_new = lu_solve(lu, b, check_finite=False)
+    g_new = _lu_solve(lu, b)
     if not np.isfinite(g_new).all():
         return g_new, None
     u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
