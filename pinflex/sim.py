@@ -1071,6 +1071,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
                         if (
                             o.accept_estimated
                             and contractions
+                            and (ur is None or ur.last_step is not None)  # a step the UVLM can solve again
                             and estimated[0] < _VERIFY_EVERY
                             and max(max(contractions), _MIN_CONTRACTION) * size <= max(o.tolerance * scale, floor)
                         ):
