@@ -65,6 +65,42 @@ def test_normalwash_matrix_is_the_ring_velocity_dotted_with_the_normal():
         np.testing.assert_allclose(A[:, r], np.einsum("ij,ij->i", u, n), rtol=1e-12, atol=1e-14)
 
 
+def test_rows_kernel_is_the_segment_sum_of_a_structured_wake():
+    # two strips of trailing-edge segments (a gap between nodes 3 and 4, ends not in node order) on
+    # five rows: the rows kernel equals the sum over the same segments of the segment kernel
+    rng = np.random.default_rng(4)
+    R, N = 5, 8
+    rows, span = np.meshgrid(0.3 * np.arange(R), np.linspace(0.0, 2.0, N), indexing="ij")
+    W = np.stack([rows, span, np.zeros_like(rows)], axis=-1) + 0.05 * rng.standard_normal((R, N, 3))
+    ends = np.array([[0, 1], [1, 2], [3, 2], [4, 5], [5, 6], [6, 7]])
+    sg, cg = rng.standard_normal((R, len(ends))), rng.standard_normal((R - 1, N))
+    x = np.concatenate([rng.standard_normal((9, 3)), W[2, 5][None], W[0, 0][None]])  # two points on nodes
+    a = np.concatenate([W[:, ends[:, 0]].reshape(-1, 3), W[:-1].reshape(-1, 3)])
+    b = np.concatenate([W[:, ends[:, 1]].reshape(-1, 3), W[1:].reshape(-1, 3)])
+    g = np.concatenate([sg.reshape(-1), cg.reshape(-1)])
+    ref = bs.segment_velocity(x, a, b, g, 1e-3)
+    u = bs.rows_velocity(x, W, sg, cg, ends, 1e-3)
+    assert np.all(np.isfinite(u))
+    np.testing.assert_allclose(u, ref, rtol=1e-12, atol=1e-13 * np.abs(ref).max())
+    # one target per thread block and more blocks than targets: the same sums
+    np.testing.assert_allclose(bs.rows_velocity(x[:1], W, sg, cg, ends, 1e-3), ref[:1], rtol=1e-12, atol=1e-14)
+    assert bs.rows_velocity(np.zeros((0, 3)), W, sg, cg, ends, 1e-3).shape == (0, 3)
+    with pytest.raises(ValueError, match=r"span_gamma \(5, 6\) and chord_gamma \(4, 8\)"):
+        bs.rows_velocity(x, W, sg[:, :-1], cg, ends, 1e-3)
+    with pytest.raises(ValueError, match="span_ends index 8 is outside 0..7"):
+        bs.rows_velocity(x, W, sg, cg, ends + 1, 1e-3)
+    bad = W.copy()
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(ValueError, match=r"nodes \(flat index 10\) is not finite"):
+        bs.rows_velocity(x, bad, sg, cg, ends, 1e-3)
+    # the UVLM's wake velocity (rows kernel) equals the sum over its wake segments
+    lat = rectangular(4, 2, 4)
+    res = uv.simulate_uvlm(lat, uv.FlightCondition(), lambda t: [uv.SurfaceState()], 6, uv.UVLMOptions(dt=0.05))
+    pts = uv.lattice_geometry(lat).X_P
+    ref = bs.segment_velocity(pts, *uv._wake_segments(lat, res.wake), lat.core)
+    np.testing.assert_allclose(uv._wake_velocity(lat, res.wake, pts), ref, rtol=1e-12, atol=1e-15)
+
+
 def test_lattice_topology_merges_patches_and_finds_the_trailing_edge():
     one, two = (
         rectangular(6, 4, 12, patches=1, spacing=(Spacing.UNIFORM, Spacing.UNIFORM)),

@@ -356,7 +356,14 @@ def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types(
     for name in ("folding_wing.urdf", "folding_wing_free.urdf"):
         sim.simulate(asm.build_system(io.load_model(MODELS / name)), sim.SimulationOptions(t_end=0.03))
     names = {k.py_func.__name__ for k, _ in lie.LOADED_KERNELS}
-    assert {"_section_kernel_parallel", "_section_terms", "_velocity", "_pressure_kernel", "_elastic_kernel"} <= names
+    assert {
+        "_section_kernel_parallel",
+        "_section_terms",
+        "_velocity",
+        "_rows_velocity",
+        "_pressure_kernel",
+        "_elastic_kernel",
+    } <= names
     for kernel, signature in lie.LOADED_KERNELS:
         assert kernel.signatures == [signature], kernel.py_func.__name__
 

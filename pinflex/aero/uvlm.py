@@ -11,7 +11,7 @@ Per time step (``t_n -> t_{n+1}``):
    :func:`pinflex.aero.biot_savart.segment_velocity`); then a new row is shed from the current trailing edge (the wake's
    first row spans the trailing edge at ``t_{n+1}`` and its own former position);
 3. no penetration at ``X_O`` (eq:no_penetration, eq:AIC), ``A_b Gamma = -n . (U_inf + u_wake -
-   X_dot)``: the new wake row carries the trailing-edge strengths of the previous step (Katz and
+   X_dot)`` (the wake's velocity on its structured rows, :func:`pinflex.aero.biot_savart.rows_velocity`): the new wake row carries the trailing-edge strengths of the previous step (Katz and
    Plotkin's Kutta condition), so the vorticity shed during the step sits on the trailing-edge
    ring's rear segment, ``ring_offset`` of a panel (or ``LatticeOptions.te_offset``) behind the
    trailing edge -- Katz and Plotkin recommend 0.2 to 0.3 ``U dt``; a shed vortex a whole ``U dt``
@@ -48,6 +48,7 @@ from scipy.linalg.lapack import dgetrs as _getrs
 
 from .. import attachment as at
 from .. import lie
+from .biot_savart import _rows_velocity as _rows_velocity_kernel
 from .biot_savart import _velocity as _velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
 from .lattice import Lattice, ring_segments
@@ -343,26 +344,58 @@ def _wake_rings(lat: Lattice, rows: int) -> np.ndarray:
     return ring.reshape(-1, 4)
 
 
-def _wake_segments(lat: Lattice, wake: Wake):
-    """Wake segments and their net strengths, from the structured rows (each segment once).
+def _wake_strengths(lat: Lattice, wake: Wake):
+    """Net strengths of the wake's segments on its structured rows: ``span (rows + 1, T)``, ``chord (rows, Nt)``.
 
     Spanwise lines ``r = 0..rows`` carry ``Gamma[r] - Gamma[r-1]`` (the ring ahead minus the ring
     behind), the streamwise lines at trailing-edge node ``i`` carry the ring on whose tip side
     they are minus the ring on whose root side they are.
     """
+    G, rows = wake.gamma, wake.rows
+    Gpad = np.concatenate([np.zeros((1, G.shape[1])), G, np.zeros((1, G.shape[1]))])
+    tip_of, root_of = _te_node_rings(lat)
+    Gz = np.concatenate([G, np.zeros((rows, 1))], axis=1)  # index T is "no ring"
+    return Gpad[1:] - Gpad[:-1], Gz[:, tip_of] - Gz[:, root_of]
+
+
+def _wake_segments(lat: Lattice, wake: Wake):
+    """Wake segments ``(a, b, Gamma)`` and their net strengths (:func:`_wake_strengths`), each segment once:
+    the spanwise ones row by row, then the streamwise ones."""
     rows = wake.rows
     if rows == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    W, G = wake.nodes, wake.gamma
+    W = wake.nodes
     p, q = lat.te_segment_nodes[:, 0], lat.te_segment_nodes[:, 1]
-    Gpad = np.concatenate([np.zeros((1, G.shape[1])), G, np.zeros((1, G.shape[1]))])
-    span_g = (Gpad[1:] - Gpad[:-1]).reshape(-1)  # (rows + 1) * T
+    span_g, chord_g = _wake_strengths(lat, wake)
     span_a, span_b = W[:, p].reshape(-1, 3), W[:, q].reshape(-1, 3)
-    tip_of, root_of = _te_node_rings(lat)
-    Gz = np.concatenate([G, np.zeros((rows, 1))], axis=1)  # index T is "no ring"
-    chord_g = (Gz[:, tip_of] - Gz[:, root_of]).reshape(-1)  # rows * Nt
     chord_a, chord_b = W[:-1].reshape(-1, 3), W[1:].reshape(-1, 3)
-    return (np.concatenate([span_a, chord_a]), np.concatenate([span_b, chord_b]), np.concatenate([span_g, chord_g]))
+    return (
+        np.concatenate([span_a, chord_a]), np.concatenate([span_b, chord_b]),
+        np.concatenate([span_g.reshape(-1), chord_g.reshape(-1)]),
+    )  # fmt: skip
+
+
+def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
+    """Velocity induced by the wake at ``points (n, 3)`` (checked, finite) on its structured rows
+    (:func:`pinflex.aero.biot_savart.rows_velocity`): the same sum as the segments of
+    :func:`_wake_segments`, with each node's distance to a point taken once."""
+    if wake.rows == 0:
+        return np.zeros_like(points)
+    span_g, chord_g = _wake_strengths(lat, wake)
+    return _rows_velocity_kernel(
+        np.ascontiguousarray(points.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
+        np.ascontiguousarray(chord_g), *_te_segment_ends(lat), float(lat.core) ** 2,
+        min(numba.get_num_threads(), max(len(points), 1)),
+    ).T  # fmt: skip
+
+
+def _te_segment_ends(lat: Lattice):
+    """The trailing-edge segments' root and tip node indices (into ``te_nodes``), contiguous int64 (cached)."""
+    cached = lat.__dict__.get("_te_segment_ends_cache")
+    if cached is None:
+        cached = tuple(np.array(lat.te_segment_nodes[:, k], dtype=np.int64) for k in (0, 1))
+        object.__setattr__(lat, "_te_segment_ends_cache", cached)
+    return cached
 
 
 def _te_node_rings(lat: Lattice):
@@ -796,7 +829,7 @@ def simulate_uvlm(
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
-        u_w = _induced(np.concatenate([geom.X_O, geom.X_P]), _wake_segments(lat, wake), lat.core)
+        u_w = _wake_velocity(lat, wake, np.concatenate([geom.X_O, geom.X_P]))
         step_lu = lu if rigid else lu_factor(_bound_aic(lat, geom), check_finite=False)  # the solution is checked
         g_new, loads = _solve_and_load(
             lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order
