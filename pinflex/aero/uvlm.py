@@ -43,7 +43,7 @@ from typing import Callable
 
 import numba
 import numpy as np
-from scipy.linalg import lu_factor
+from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
 
 from .. import attachment as at
@@ -590,6 +590,15 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
     )  # fmt: skip
 
 
+def _lu_factor(A):
+    """``scipy.linalg.lu_factor(A, check_finite=False)`` without its wrapper's overhead (LAPACK getrf, the
+    same factors): a singular matrix is not an error here, its solution is checked for finiteness."""
+    lu, piv, info = _getrf(A, overwrite_a=True)
+    if info < 0:
+        raise AeroError(f"LU factorization: LAPACK getrf argument {-info} is invalid")
+    return lu, piv
+
+
 def _lu_solve(lu, b):
     """``scipy.linalg.lu_solve`` without its wrapper's checks (LAPACK getrs on the factors of ``lu_factor``)."""
     x, info = _getrs(lu[0], lu[1], b)
@@ -828,9 +837,9 @@ def simulate_uvlm(
             nodes, gam = nodes[: options.max_wake_rows + 1], gam[: options.max_wake_rows]
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
-            lu = lu_factor(_bound_aic(lat, geom), check_finite=False)  # finite geometry; the solution is checked
+            lu = _lu_factor(_bound_aic(lat, geom))  # finite geometry; the solution is checked
         u_w = _wake_velocity(lat, wake, np.concatenate([geom.X_O, geom.X_P]))
-        step_lu = lu if rigid else lu_factor(_bound_aic(lat, geom), check_finite=False)  # the solution is checked
+        step_lu = lu if rigid else _lu_factor(_bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(
             lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order
         )
