@@ -543,11 +543,22 @@ def _split(system: System, xs):
 
 def _stacked(system: System, xs) -> np.ndarray:
     """The components' nodal coordinates stacked ``(sum N_i, 6)``, root nodes (zeros) included, checked."""
-    parts = _split(system, xs)
     batch = _section_batch(system)
-    X = np.zeros((int(batch.node_offsets[-1]), 6))
-    for k, x in enumerate(parts):
-        X[batch.node_offsets[k] + 1 : batch.node_offsets[k + 1]] = x
+    offs = batch.node_offsets
+    X = np.zeros((int(offs[-1]), 6))
+    if len(xs) == len(system.components):
+        try:
+            for k, x in enumerate(xs):
+                X[offs[k] + 1 : offs[k + 1]] = x  # shapes (N_k - 1, 6) only; others go to the full check
+                if np.shape(x) != (offs[k + 1] - offs[k] - 1, 6):
+                    raise ValueError
+        except (ValueError, TypeError):
+            pass
+        else:
+            if np.isfinite(X).all():  # one check of the whole stack; a failing input is named by _split
+                return X
+    for k, x in enumerate(_split(system, xs)):
+        X[offs[k] + 1 : offs[k + 1]] = x
     return X
 
 
@@ -628,12 +639,23 @@ def _batch_sections(batch: _SectionBatch, X):
     from . import element as el
 
     n, S = X.shape[0], len(batch.lam)
+    d0, lam = _tiled_references(batch, n)
     _, sig, _, Y = el.section_batch(
-        np.ascontiguousarray(np.broadcast_to(batch.d0, (n, S, 6)).reshape(-1, 6)),
-        X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6),
-        np.ascontiguousarray(np.broadcast_to(batch.lam, (n, S)).reshape(-1)), sigma_q=False,
-    )  # fmt: skip
+        d0, X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6), lam, sigma_q=False
+    )
     return sig[:S], Y.reshape(n, S, 6, 12)
+
+
+def _tiled_references(batch: _SectionBatch, n: int):
+    """The batch's reference logs and element coordinates repeated for ``n`` states, ``(n S, 6), (n S,)``
+    (cached per ``n``; private writable arrays, as the section kernels take them, never written)."""
+    cache = batch.__dict__.setdefault("_tiled_cache", {})
+    if n not in cache:
+        cache[n] = (
+            np.ascontiguousarray(np.broadcast_to(batch.d0, (n,) + batch.d0.shape).reshape(-1, 6)),
+            np.ascontiguousarray(np.broadcast_to(batch.lam, (n,) + batch.lam.shape).reshape(-1)),
+        )
+    return cache[n]
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -696,12 +718,14 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 for m in range(6):
                     acc_ += A[m, i] * MY[m, j]
                 AMY[i, j] += w * acc_
-        for i in range(12):
-            for j in range(12):
+        for i in range(12):  # Y^T M Y is symmetric: its upper triangle, mirrored (M_xx exactly symmetric)
+            for j in range(i, 12):
                 acc_ = 0.0
                 for m in range(6):
                     acc_ += Y[s, m, i] * MY[m, j]
                 YMY[i, j] += w * acc_
+                if j > i:
+                    YMY[j, i] = YMY[i, j]
         if s % g == g - 1:  # the element's sums are complete: onto the free coordinates
             for c in range(12):
                 pc = col[e, c]
@@ -789,7 +813,7 @@ def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, X
     M[:nv, :nv] = (np.swapaxes(J, 1, 2) @ M_BB @ J).sum(axis=0)
     M[nv:, :nv] = M_xB
     M[:nv, nv:] = M_xB.T
-    M[nv:, nv:] = 0.5 * (M_xx + M_xx.T)
+    M[nv:, nv:] = M_xx  # symmetric by construction (_section_terms)
     return M, b
 
 
@@ -814,12 +838,14 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
 
 
 def _with_tree_mass(system: System, data, q, M):
-    """``M`` plus the tree's own links (``pin.crba``, upper triangle mirrored)."""
+    """``M`` plus the tree's own links (``pin.crba``, upper triangle mirrored), in place."""
     import pinocchio as pin
 
     nv = system.model.nv
-    Mt = pin.crba(system.model, data, q)
-    M[:nv, :nv] += np.triu(Mt) + np.triu(Mt, 1).T
+    Mt = np.array(pin.crba(system.model, data, q))  # a copy: Pinocchio may hand out data.M itself
+    iu = np.triu_indices(nv, 1)
+    Mt[iu[::-1]] = Mt[iu]
+    M[:nv, :nv] += Mt
     return M
 
 
@@ -858,9 +884,8 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=
     b[:nv] = pin.rnea(tree, tdata, q, v, np.zeros(nv))
     kin = root_kinematics(system, data, q, v) if kin is None else kin
     J = kin.jacobians
-    M = _with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None
     if not system.components:
-        return b, M
+        return b, (_with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None)
     X, XD = _stacked(system, xs), _stacked(system, xdots)
     nodes = np.diff(batch.node_offsets)
     rate = np.maximum.reduceat(np.abs(XD).max(axis=1), batch.node_offsets[:-1])  # per component
@@ -873,11 +898,9 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=
         sig, Ys = _batch_sections(batch, X[None])
     inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
     VB, aB = J @ v, kin.bias_accelerations  # J_dot v
-    Mc, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
+    M, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
     b += bc
-    if with_mass:
-        M += Mc
-    return b, M
+    return b, (_with_tree_mass(system, data, q, M) if with_mass else None)
 
 
 def kinetic_energy(system: System, data, q, v, xs, xdots) -> float:

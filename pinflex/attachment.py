@@ -805,34 +805,42 @@ def _velocity_kernel(Gc, W, rho, Y, xd, node_a, VB, surface, out):
 
 
 @numba.njit(cache=True)
-def _pullback_kernel(Gc, W, rho, Y, f, node_a, surface, wrench, Qx, QB):
+def _pullback_kernel(rows, Gc, W, rho, Y, X_s, X_w, rates, f, node_a, surface, wrench, Qx, QB, Qa):
     """Section wrenches ``w = [R_w^T f; rho x R_w^T f]`` (eq:section_wrench), ``Q_x += Y^T w`` on the
-    element's end nodes and ``Q_B += Ad(G_S^-1)^T w = [R f_S; p x R f_S + R m_S]`` (eq:force_pullback)."""
-    for i in range(rho.shape[0]):
-        a, b = node_a[i], surface[i]
+    element's end nodes, ``Q_B += Ad(G_S^-1)^T w = [R f_S; p x R f_S + R m_S]`` (eq:force_pullback) and
+    the morphing load ``Q_alpha += f . dX/dalpha``; point ``i`` reads row ``rows[i]`` of the evaluation's
+    arrays (``Gc .. rates``)."""
+    for i in range(f.shape[0]):
+        a, b, e = node_a[i], surface[i], rows[i]
         for r in range(3):
-            wrench[i, r] = W[i, 0, r] * f[i, 0] + W[i, 1, r] * f[i, 1] + W[i, 2, r] * f[i, 2]
-        wrench[i, 3] = rho[i, 1] * wrench[i, 2] - rho[i, 2] * wrench[i, 1]
-        wrench[i, 4] = rho[i, 2] * wrench[i, 0] - rho[i, 0] * wrench[i, 2]
-        wrench[i, 5] = rho[i, 0] * wrench[i, 1] - rho[i, 1] * wrench[i, 0]
+            wrench[i, r] = W[e, 0, r] * f[i, 0] + W[e, 1, r] * f[i, 1] + W[e, 2, r] * f[i, 2]
+        wrench[i, 3] = rho[e, 1] * wrench[i, 2] - rho[e, 2] * wrench[i, 1]
+        wrench[i, 4] = rho[e, 2] * wrench[i, 0] - rho[e, 0] * wrench[i, 2]
+        wrench[i, 5] = rho[e, 0] * wrench[i, 1] - rho[e, 1] * wrench[i, 0]
         for c in range(6):
             qa, qb = 0.0, 0.0
             for r in range(6):
-                qa += Y[i, r, c] * wrench[i, r]
-                qb += Y[i, r, c + 6] * wrench[i, r]
+                qa += Y[e, r, c] * wrench[i, r]
+                qb += Y[e, r, c + 6] * wrench[i, r]
             Qx[a, c] += qa
             Qx[a + 1, c] += qb
         Rf, Rm = np.empty(3), np.empty(3)
         for r in range(3):
-            Rf[r] = Gc[i, r, 0] * wrench[i, 0] + Gc[i, r, 1] * wrench[i, 1] + Gc[i, r, 2] * wrench[i, 2]
-            Rm[r] = Gc[i, r, 0] * wrench[i, 3] + Gc[i, r, 1] * wrench[i, 4] + Gc[i, r, 2] * wrench[i, 5]
-        p0, p1, p2 = Gc[i, 0, 3], Gc[i, 1, 3], Gc[i, 2, 3]
+            Rf[r] = Gc[e, r, 0] * wrench[i, 0] + Gc[e, r, 1] * wrench[i, 1] + Gc[e, r, 2] * wrench[i, 2]
+            Rm[r] = Gc[e, r, 0] * wrench[i, 3] + Gc[e, r, 1] * wrench[i, 4] + Gc[e, r, 2] * wrench[i, 5]
+        p0, p1, p2 = Gc[e, 0, 3], Gc[e, 1, 3], Gc[e, 2, 3]
         QB[b, 0] += Rf[0]
         QB[b, 1] += Rf[1]
         QB[b, 2] += Rf[2]
         QB[b, 3] += p1 * Rf[2] - p2 * Rf[1] + Rm[0]
         QB[b, 4] += p2 * Rf[0] - p0 * Rf[2] + Rm[1]
         QB[b, 5] += p0 * Rf[1] - p1 * Rf[0] + Rm[2]
+        r0, r1 = rates[e, 0], rates[e, 1]
+        Qa[b] += (
+            f[i, 0] * (X_s[e, 0] * r0 + X_w[e, 0] * r1)
+            + f[i, 1] * (X_s[e, 1] * r0 + X_w[e, 1] * r1)
+            + f[i, 2] * (X_s[e, 2] * r0 + X_w[e, 2] * r1)
+        )
 
 
 def _stacked_rates(ps: PointSet, nodal_rates, root_twists):
@@ -1029,20 +1037,24 @@ def pullback_point_set(ps: PointSet, ev: SurfaceEvaluation, forces, index=None) 
     :class:`PulledBackForce` per surface.
     """
 
-    def rows(a):
-        return a if index is None else a[index]
-
     f = np.asarray(forces, dtype=float)
     if f.shape != (ps.n_points, 3) or not np.isfinite(f).all():
         names = ", ".join(repr(a.name) for a in ps.attachments)
         raise AttachmentError(f"surface {names}: forces must be finite with shape {(ps.n_points, 3)}, got {f.shape}")
     k = len(ps.attachments)
+    n_rows = len(ev.rho)
+    index = np.arange(ps.n_points) if index is None else np.asarray(index)
+    if index.shape != (ps.n_points,) or (len(index) and not (0 <= index.min() and index.max() < n_rows)):
+        raise AttachmentError(f"pullback: {ps.n_points} rows into an evaluation of {n_rows} points, got {index}")
     w, Qx, QB = np.empty((ps.n_points, 6)), np.zeros((int(ps.node_offsets[-1]), 6)), np.zeros((k, 6))
-    arrays = (rows(ev.component_pose), rows(ev.section_pose), rows(ev.rho), rows(ev.section_jacobian), f)
-    _pullback_kernel(*(np.require(a_, np.float64, ("C", "W")) for a_ in arrays), ps.node_a, ps.surface, w, Qx, QB)
-    rates = rows(ev.chart_rates)
-    tangent = rows(ev.X_s) * rates[:, 0, None] + rows(ev.X_upsilon) * rates[:, 1, None]
-    Qa = np.bincount(ps.surface, weights=np.einsum("ij,ij->i", f, tangent), minlength=k)
+    Qa = np.zeros(k)
+    arrays = (
+        ev.component_pose, ev.section_pose, ev.rho, ev.section_jacobian, ev.X_s, ev.X_upsilon, ev.chart_rates, f,
+    )  # fmt: skip
+    _pullback_kernel(
+        np.require(index, np.int64, ("C", "W")), *(np.require(a_, np.float64, ("C", "W")) for a_ in arrays),
+        ps.node_a, ps.surface, w, Qx, QB, Qa,
+    )  # fmt: skip
     out = []
     for i in range(k):
         pts = slice(ps.bounds[i], ps.bounds[i + 1])
@@ -1205,6 +1217,6 @@ def section_wrench(section_pose, X_L, f, c_L=None) -> np.ndarray:
 
 
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_pullback_kernel, "f3 f3 f2 f3 f2 i1r i1r f2 f2 f2")
+lie.load_kernel(_pullback_kernel, "i1 f3 f3 f2 f3 f2 f2 f2 f2 i1r i1r f2 f2 f2 f1")
 lie.load_kernel(_surface_kernel, "f3 f2 f2r f2r f2r f3r f3 i1r f3 f3 f2 f1 f3 f3 f3")
 lie.load_kernel(_velocity_kernel, "f3 f3 f2r f3 f2 i1r f2 i1r f2")

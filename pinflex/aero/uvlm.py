@@ -508,8 +508,16 @@ class AeroLoads:
             _, ps, _ = _lattice_points(lat, tuple(float(st.alpha) for st in self.states))
             xs = [_rates_or_zero(att, st)[0] for att, st in zip(lat.surfaces, self.states)]
             ev, rows = at.evaluate_points(ps, xs, [st.B for st in self.states]), None
-        s_P = np.concatenate([np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))])
-        return at.pullback_point_set(ps, ev, self.forces[s_P], rows)
+        return at.pullback_point_set(ps, ev, self.forces[_pressure_order(lat)], rows)
+
+
+def _pressure_order(lat: Lattice) -> np.ndarray:
+    """The pressure sites surface by surface (the order of the lattice's pressure point set), cached."""
+    cached = lat.__dict__.get("_pressure_order_cache")
+    if cached is None:
+        cached = np.concatenate([np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))])
+        object.__setattr__(lat, "_pressure_order_cache", cached)
+    return cached
 
 
 def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureForm) -> np.ndarray:
@@ -615,7 +623,7 @@ def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_ol
     start and one step before.
     """
     R, U, dt = lat.n_rings, np.asarray(flight.velocity, dtype=float), options.dt
-    b = -np.einsum("ri,ri->r", geom.n_O, U + u_w[:R] - geom.V_O)
+    b = -(geom.n_O * (U + u_w[:R] - geom.V_O)).sum(axis=1)
     g_new = _lu_solve(lu, b)
     if not np.isfinite(g_new).all():
         return g_new, None
