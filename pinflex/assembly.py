@@ -20,6 +20,7 @@ coupled equations of motion build on it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numba
@@ -659,14 +660,16 @@ def _tiled_references(batch: _SectionBatch, n: int):
 
 
 @numba.njit(cache=True, fastmath=True)
-def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD,
-                   M_BB, M_xB, M_xx, root, b_x):  # fmt: skip
+def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD, with_mass, M, b):
     """Section by section: the pose ``G = G_ref Exp(sigma)``, ``A = Ad(G^-1)``, the inertia sums
     ``w A^T M A`` (per component) and, on the free coordinates, ``w J^T A^T M Y`` and ``w Y^T M Y``, and
     the Euler-Poincare force (eq:EP) ``f = w (M xi_dot - ad_xi^T M xi)`` with ``xi = A V_B + Y x_e``,
     ``xi_dot = A a_B - ad_{Y x_e} A V_B + (Y_+ - Y_-) x_e / (2 h)``, pulled back to the root
-    (``A^T f``, per component) and to the element's free coordinates (``Y^T f``)."""
+    (``A^T f``, per component) and to the element's free coordinates (``Y^T f``). Adds into ``b (nv + nf)``
+    and, ``with_mass``, ``M (nv + nf, nv + nf)`` on ``(v, free nodal coordinates)``: the root blocks through
+    each component's Jacobian ``J (n_comp, 6, nv)``, ``J^T sym(M_BB) J`` and ``J^T A^T f``."""
     nv = J.shape[2]
+    M_BB, root = np.zeros((J.shape[0], 6, 6)), np.zeros((J.shape[0], 6))
     E, G, A = np.empty((4, 4)), np.empty((4, 4)), np.zeros((6, 6))
     MA, MY, AMY, YMY = np.empty((6, 6)), np.empty((6, 12)), np.empty((6, 12)), np.empty((12, 12))
     xe, rel, AV, xi, acc, Mxi, f = (np.empty(12), np.empty(6), np.empty(6), np.empty(6), np.empty(6),
@@ -693,53 +696,54 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
             A[i, 3] = p1 * r2 - p2 * r1
             A[i, 4] = p2 * r0 - p0 * r2
             A[i, 5] = p0 * r1 - p1 * r0
-        for i in range(6):
-            for j in range(6):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += mass[s, i, m] * A[m, j]
-                MA[i, j] = acc_
-            for j in range(12):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += mass[s, i, m] * Y[s, m, j]
-                MY[i, j] = acc_
-        if s % g == 0:  # the element's sums start
-            AMY[:, :] = 0.0
-            YMY[:, :] = 0.0
-        for i in range(6):
-            for j in range(6):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += A[m, i] * MA[m, j]
-                M_BB[k, i, j] += w * acc_
-            for j in range(12):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += A[m, i] * MY[m, j]
-                AMY[i, j] += w * acc_
-        for i in range(12):  # Y^T M Y is symmetric: its upper triangle, mirrored (M_xx exactly symmetric)
-            for j in range(i, 12):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += Y[s, m, i] * MY[m, j]
-                YMY[i, j] += w * acc_
-                if j > i:
-                    YMY[j, i] = YMY[i, j]
-        if s % g == g - 1:  # the element's sums are complete: onto the free coordinates
-            for c in range(12):
-                pc = col[e, c]
-                if pc < 0:
-                    continue
-                for j in range(nv):
+        if with_mass:  # the mass sums (the force below needs none of them)
+            for i in range(6):
+                for j in range(6):
                     acc_ = 0.0
-                    for i in range(6):
-                        acc_ += AMY[i, c] * J[k, i, j]
-                    M_xB[pc, j] += acc_
-                for c2 in range(12):
-                    p2_ = col[e, c2]
-                    if p2_ >= 0:
-                        M_xx[pc, p2_] += YMY[c, c2]
+                    for m in range(6):
+                        acc_ += mass[s, i, m] * A[m, j]
+                    MA[i, j] = acc_
+                for j in range(12):
+                    acc_ = 0.0
+                    for m in range(6):
+                        acc_ += mass[s, i, m] * Y[s, m, j]
+                    MY[i, j] = acc_
+            if s % g == 0:  # the element's sums start
+                AMY[:, :] = 0.0
+                YMY[:, :] = 0.0
+            for i in range(6):
+                for j in range(6):
+                    acc_ = 0.0
+                    for m in range(6):
+                        acc_ += A[m, i] * MA[m, j]
+                    M_BB[k, i, j] += w * acc_
+                for j in range(12):
+                    acc_ = 0.0
+                    for m in range(6):
+                        acc_ += A[m, i] * MY[m, j]
+                    AMY[i, j] += w * acc_
+            for i in range(12):  # Y^T M Y is symmetric: its upper triangle, mirrored (M_xx exactly symmetric)
+                for j in range(i, 12):
+                    acc_ = 0.0
+                    for m in range(6):
+                        acc_ += Y[s, m, i] * MY[m, j]
+                    YMY[i, j] += w * acc_
+                    if j > i:
+                        YMY[j, i] = YMY[i, j]
+            if s % g == g - 1:  # the element's sums are complete: onto the free coordinates
+                for c in range(12):
+                    pc = col[e, c]
+                    if pc < 0:
+                        continue
+                    for j in range(nv):
+                        acc_ = 0.0
+                        for i in range(6):
+                            acc_ += AMY[i, c] * J[k, i, j]
+                        M[nv + pc, j] += acc_
+                    for c2 in range(12):
+                        p2_ = col[e, c2]
+                        if p2_ >= 0:
+                            M[nv + pc, nv + p2_] += YMY[c, c2]
         # the Euler-Poincare force of the section
         for j in range(6):
             xe[j], xe[j + 6] = XD[na, j], XD[na + 1, j]
@@ -752,7 +756,7 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 av += A[i, j] * VB[k, j]
                 ab += A[i, j] * aB[k, j]
             rel[i], AV[i] = r_, av
-            acc[i] = ab + d_ * inv2h[s]
+            acc[i] = ab + d_ * inv2h[k]
         for i in range(6):
             xi[i] = AV[i] + rel[i]
         # - ad_rel AV = -[w_r x AV_v + v_r x AV_w; w_r x AV_w]
@@ -788,33 +792,48 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 acc_ = 0.0
                 for i in range(6):
                     acc_ += Y[s, i, c] * f[i]
-                b_x[pc] += acc_
+                b[nv + pc] += acc_
+    JM = np.empty(6)
+    for k in range(J.shape[0]):  # the roots' blocks through each component's Jacobian
+        for j in range(nv):
+            acc_ = 0.0
+            for i in range(6):
+                acc_ += J[k, i, j] * root[k, i]
+            b[j] += acc_
+        if with_mass:
+            for i in range(6):
+                for j in range(i + 1, 6):
+                    M_BB[k, i, j] = M_BB[k, j, i] = 0.5 * (M_BB[k, i, j] + M_BB[k, j, i])
+            for a in range(nv):
+                for c in range(6):
+                    acc_ = 0.0
+                    for i in range(6):
+                        acc_ += J[k, i, a] * M_BB[k, i, c]
+                    JM[c] = acc_
+                for j in range(nv):
+                    acc_ = 0.0
+                    for c in range(6):
+                        acc_ += JM[c] * J[k, c, j]
+                    M[a, j] += acc_
+    if with_mass:
+        for i in range(M.shape[0] - nv):
+            for j in range(nv):
+                M[j, nv + i] = M[nv + i, j]
 
 
 def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, XD, J, with_mass: bool):
     """``(M or None, b)`` of the components (the tree's own links excluded) from the section batch."""
     nv = system.model.nv
-    S, n_comp, E = len(batch.lam), len(system.components), len(batch.element_free)
-    nf = 6 * len(batch.free)
-    M_BB, M_xB, M_xx = np.zeros((n_comp, 6, 6)), np.zeros((nf, nv)), np.zeros((nf, nf))
-    root, b_x = np.zeros((n_comp, 6)), np.zeros(nf)
+    S, E = len(batch.lam), len(batch.element_free)
+    n = nv + 6 * len(batch.free)
+    M, b = np.zeros((n, n) if with_mass else (0, 0)), np.zeros(n)
     Y = Ys[0]
     Yp, Ym = (Ys[1], Ys[2]) if len(Ys) == 3 else (Y, Y)
     _section_terms(
         batch.G_ref, np.ascontiguousarray(sig), Y, Yp, Ym, inv2h, batch.mass, batch.weight, batch.comp,
-        batch.node_a, S // max(E, 1), batch.element_free, np.ascontiguousarray(J), VB, aB, XD,
-        M_BB, M_xB, M_xx, root, b_x,
+        batch.node_a, S // max(E, 1), batch.element_free, np.ascontiguousarray(J), VB, aB, XD, with_mass, M, b,
     )  # fmt: skip
-    b = np.concatenate([(np.swapaxes(J, 1, 2) @ root[..., None]).sum(axis=0)[:, 0], b_x])
-    if not with_mass:
-        return None, b
-    M = np.empty((nv + nf,) * 2)
-    M_BB = 0.5 * (M_BB + np.swapaxes(M_BB, -1, -2))
-    M[:nv, :nv] = (np.swapaxes(J, 1, 2) @ M_BB @ J).sum(axis=0)
-    M[nv:, :nv] = M_xB
-    M[:nv, nv:] = M_xB.T
-    M[nv:, nv:] = M_xx  # symmetric by construction (_section_terms)
-    return M, b
+    return (M if with_mass else None), b
 
 
 def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
@@ -833,8 +852,16 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     X = _stacked(system, xs)
     sig, Ys = _batch_sections(batch, X[None])
     zero = np.zeros((len(system.components), 6))
-    M, _ = _batch_terms(system, batch, sig, Ys, np.zeros(len(batch.lam)), zero, zero, np.zeros_like(X), J, True)
+    M, _ = _batch_terms(system, batch, sig, Ys, np.zeros(len(system.components)), zero, zero, np.zeros_like(X), J, True)
     return _with_tree_mass(system, data, q, M)
+
+
+@lru_cache(maxsize=None)
+def _upper_triangle(n: int):
+    """Row and column indices of the strict upper triangle of an ``n x n`` matrix (``np.triu_indices``, cached)."""
+    rows, cols = np.triu_indices(n, 1)
+    rows.flags.writeable = cols.flags.writeable = False
+    return rows, cols
 
 
 def _with_tree_mass(system: System, data, q, M):
@@ -843,8 +870,8 @@ def _with_tree_mass(system: System, data, q, M):
 
     nv = system.model.nv
     Mt = np.array(pin.crba(system.model, data, q))  # a copy: Pinocchio may hand out data.M itself
-    iu = np.triu_indices(nv, 1)
-    Mt[iu[::-1]] = Mt[iu]
+    rows, cols = _upper_triangle(nv)
+    Mt[cols, rows] = Mt[rows, cols]
     M[:nv, :nv] += Mt
     return M
 
@@ -870,6 +897,27 @@ def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: flo
     return M, b
 
 
+@numba.njit(cache=True)
+def _rate_neighbours(X, XD, node_offsets, fd_step, states, inv2h):
+    """``states = [X, X + h XD, X - h XD]`` with each component's step ``h = fd_step / max |x_dot|`` (zero for
+    a component at rest) and ``inv2h = 1 / (2 h)`` (zero at rest); returns whether any component moves."""
+    moving = False
+    for k in range(node_offsets.shape[0] - 1):
+        lo, hi = node_offsets[k], node_offsets[k + 1]
+        rate = 0.0
+        for n in range(lo, hi):
+            for j in range(6):
+                rate = max(rate, abs(XD[n, j]))
+        h = fd_step / rate if rate > 0 else 0.0
+        inv2h[k] = 0.5 / h if rate > 0 else 0.0
+        moving = moving or rate > 0
+        for n in range(lo, hi):
+            for j in range(6):
+                step = h * XD[n, j]
+                states[0, n, j], states[1, n, j], states[2, n, j] = X[n, j], X[n, j] + step, X[n, j] - step
+    return moving
+
+
 def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=None):
     """``(b, M or None)``: every component's sections in one batch, with each moving component's two
     neighbours along its ``x_dot`` for the central difference of ``Y``."""
@@ -887,16 +935,12 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=
     if not system.components:
         return b, (_with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None)
     X, XD = _stacked(system, xs), _stacked(system, xdots)
-    nodes = np.diff(batch.node_offsets)
-    rate = np.maximum.reduceat(np.abs(XD).max(axis=1), batch.node_offsets[:-1])  # per component
-    moving = rate > 0
-    h = np.where(moving, fd_step / np.maximum(rate, 1e-300), 0.0)  # per component
-    if moving.any():
-        step = np.repeat(h, nodes)[:, None] * XD
-        sig, Ys = _batch_sections(batch, np.stack([X, X + step, X - step]))
+    states = np.empty((3,) + X.shape)
+    inv2h = np.empty(len(system.components))  # per component
+    if _rate_neighbours(X, XD, batch.node_offsets, float(fd_step), states, inv2h):
+        sig, Ys = _batch_sections(batch, states)
     else:
         sig, Ys = _batch_sections(batch, X[None])
-    inv2h = np.where(moving, 0.5 / np.where(moving, h, 1.0), 0.0)[batch.comp]
     VB, aB = J @ v, kin.bias_accelerations  # J_dot v
     M, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
     b += bc
@@ -956,4 +1000,5 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
 
 
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 f3 f2 f2 f2 f1")
+lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1")
+lie.load_kernel(_rate_neighbours, "f2 f2 i1r f f3 f1")
