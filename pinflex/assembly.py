@@ -26,6 +26,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from . import element as el
 from . import lie
 
 __all__ = [
@@ -641,10 +642,33 @@ def _batch_sections(batch: _SectionBatch, X):
 
     n, S = X.shape[0], len(batch.lam)
     d0, lam = _tiled_references(batch, n)
-    _, sig, _, Y = el.section_batch(
-        d0, X[:, batch.node_a].reshape(-1, 6), X[:, batch.node_a + 1].reshape(-1, 6), lam, sigma_q=False
+    m = n * S
+    qa, qb, d, sig, Y = np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6, 12))
+    status, info = np.zeros(m, dtype=np.int8), np.zeros(m)
+    chunks = min(numba.get_num_threads(), m) if m >= el._PARALLEL_SECTIONS else 1
+    _sections_kernel(
+        np.require(X, np.float64, ("C", "W")), batch.node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info
     )
+    if status.any():
+        el._raise_section_failure(status, info)
     return sig[:S], Y.reshape(n, S, 6, 12)
+
+
+@numba.njit(cache=True)
+def _sections_kernel(X, node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info):
+    """The section kernel (:func:`pinflex.element.section_batch` without ``sigma_q``) of every state
+    ``X[j] (Ntot, 6)`` on the batch's sections: their end nodes gathered into ``qa, qb`` state by state."""
+    S = node_a.shape[0]
+    for j in range(X.shape[0]):
+        for s in range(S):
+            a = node_a[s]
+            for c in range(6):
+                qa[j * S + s, c], qb[j * S + s, c] = X[j, a, c], X[j, a + 1, c]
+    sig_q = np.empty((0, 6, 12))
+    if chunks > 1:
+        el._section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks)
+    else:
+        el._section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, 0, qa.shape[0])
 
 
 def _tiled_references(batch: _SectionBatch, n: int):
@@ -653,8 +677,8 @@ def _tiled_references(batch: _SectionBatch, n: int):
     cache = batch.__dict__.setdefault("_tiled_cache", {})
     if n not in cache:
         cache[n] = (
-            np.ascontiguousarray(np.broadcast_to(batch.d0, (n,) + batch.d0.shape).reshape(-1, 6)),
-            np.ascontiguousarray(np.broadcast_to(batch.lam, (n,) + batch.lam.shape).reshape(-1)),
+            np.array(np.broadcast_to(batch.d0, (n,) + batch.d0.shape).reshape(-1, 6)),  # copies: writable
+            np.array(np.broadcast_to(batch.lam, (n,) + batch.lam.shape).reshape(-1)),
         )
     return cache[n]
 
@@ -1002,3 +1026,4 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
 lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1")
 lie.load_kernel(_rate_neighbours, "f2 f2 i1r f f3 f1")
+lie.load_kernel(_sections_kernel, "f3 i1r f2 f1 i f2 f2 f2 f2 f3 b1 f1")

@@ -691,6 +691,70 @@ def _surface_kernel(Gc, k, rho, rho_s, rho_w, D, B, surface, comp, world, normal
                 )
 
 
+@numba.njit(cache=True)
+def _points_kernel(x, B, first, inverse, node_a, surface, d0, lam, L, G0, rho, rho_s, rho_w, D, chunks,
+                   d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, G_s, status, info,
+                   Gc, Y, k, comp, world, normal, area, g, dual, W):  # fmt: skip
+    """:func:`evaluate_points` in one pass: the distinct sections ``first`` (their inputs gathered into
+    ``d0_s .. lam_s``) through the section kernel (eq:d_exact, eq:sigma_exact), their poses
+    ``G_s = G0 Exp(sigma)``, each point's section (``inverse``) and strain ``k = d / L``, then
+    :func:`_surface_kernel`. Stops after the section kernel where a section failed (``status``)."""
+    n_sec = first.shape[0]
+    for f in range(n_sec):
+        i, a = first[f], node_a[first[f]]
+        for c in range(6):
+            d0_s[f, c], qa_s[f, c], qb_s[f, c] = d0[i, c], x[a, c], x[a + 1, c]
+        lam_s[f] = lam[i]
+    if chunks > 1:
+        el._section_kernel_parallel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, chunks)
+    else:
+        el._section_kernel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, 0, n_sec)
+    for f in range(n_sec):
+        if status[f] != 0:
+            return
+    E, t = np.empty((4, 4)), np.empty(6)
+    for f in range(n_sec):
+        i = first[f]
+        for c in range(6):
+            t[c] = sig_s[f, c]
+        lie._exp_into(t, E)
+        for r in range(4):
+            for c in range(4):
+                G_s[f, r, c] = (
+                    G0[i, r, 0] * E[0, c] + G0[i, r, 1] * E[1, c] + G0[i, r, 2] * E[2, c] + G0[i, r, 3] * E[3, c]
+                )
+    for p in range(inverse.shape[0]):
+        f = inverse[p]
+        for r in range(4):
+            for c in range(4):
+                Gc[p, r, c] = G_s[f, r, c]
+        for r in range(6):
+            k[p, r] = d_s[f, r] / L[p, 0]
+            for c in range(12):
+                Y[p, r, c] = Y_s[f, r, c]
+    _surface_kernel(Gc, k, rho, rho_s, rho_w, D, B, surface, comp, world, normal, area, g, dual, W)
+
+
+def _index_arrays(ps: PointSet):
+    """``(first, inverse, node_a, surface)`` of a point set as the compiled kernels take them (read-only int64,
+    cached)."""
+    cached = ps.__dict__.get("_index_arrays_cache")
+    if cached is None:
+        cached = tuple(
+            _read_only(np.asarray(a_, dtype=np.int64)) for a_ in (ps.first, ps.inverse, ps.node_a, ps.surface)
+        )
+        object.__setattr__(ps, "_index_arrays_cache", cached)
+    return cached
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a`` (C-contiguous) as a read-only view (one array type for the compiled kernels)."""
+    if a.flags.writeable or not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a).view()
+        a.flags.writeable = False
+    return a
+
+
 def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, jacobians: bool = False):
     """:func:`evaluate_surface` of every surface of a :class:`PointSet` in one batch.
 
@@ -711,17 +775,14 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
     """
     x, B = _stacked_states(ps, nodal_coordinates, root_poses)
     s, ups, D, rates, e, lam, d0, L, G0, rho, rho_s, rho_w = ps.fields
-    first, inverse = ps.first, ps.inverse
-    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section
-    na = ps.node_a[first]
-    d, sig, _, Y = el.section_batch(
-        d0[first], x[na], x[na + 1], lam[first], sigma_q=False
-    )  # Y (., 6, 12): section variation
-    Gc = (G0[first] @ lie.exp(sig))[inverse]
-    d, Y = d[inverse], Y[inverse]
-    k = d / L
-    n_pts = len(k)
-    # component-frame point and tangents (Xc, X_s, X_upsilon, X_u, X_v), world ones, normal, area, metric, dual
+    n_pts, n_sec = len(lam), len(ps.first)
+    # current section pose from sigma (eq:sigma_exact) and element strain kappa = d / L, once per section;
+    # component-frame point and tangents (Xc, X_s, X_upsilon, X_u, X_v), world ones, normal, area, metric,
+    # dual basis and section pose, point by point: one compiled pass
+    sec = (np.empty((n_sec, 6)), np.empty((n_sec, 6)), np.empty((n_sec, 6)), np.empty(n_sec), np.empty((n_sec, 6)),
+           np.empty((n_sec, 6)), np.empty((0, 6, 12)), np.empty((n_sec, 6, 12)), np.empty((n_sec, 4, 4)))  # fmt: skip
+    status, info = np.zeros(n_sec, dtype=np.int8), np.zeros(n_sec)
+    Gc, Y, k = np.empty((n_pts, 4, 4)), np.empty((n_pts, 6, 12)), np.empty((n_pts, 6))
     comp, world = np.empty((5, n_pts, 3)), np.empty((5, n_pts, 3))
     normal, area, g, dual, W = (
         np.empty((n_pts, 3)),
@@ -730,9 +791,13 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
         np.empty((n_pts, 2, 3)),
         np.empty((n_pts, 4, 4)),
     )
-    _surface_kernel(
-        np.ascontiguousarray(Gc), k, rho, rho_s, rho_w, D, B, ps.surface, comp, world, normal, area, g, dual, W
-    )
+    chunks = min(numba.get_num_threads(), n_sec) if n_sec >= el._PARALLEL_SECTIONS else 1
+    _points_kernel(
+        x, B, *_index_arrays(ps), d0, lam, L, G0, rho, rho_s, rho_w, D, chunks, *sec, status, info,
+        Gc, Y, k, comp, world, normal, area, g, dual, W,
+    )  # fmt: skip
+    if status.any():
+        el._raise_section_failure(status, info)
     Xc, _, _, Xu_c, Xv_c = comp
     X, X_s, X_w, X_u, X_v = world
     bad = np.flatnonzero(~(area > 0))
@@ -1217,6 +1282,10 @@ def section_wrench(section_pose, X_L, f, c_L=None) -> np.ndarray:
 
 
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
+lie.load_kernel(
+    _points_kernel,
+    "f2 f3 i1r i1r i1r i1r f2r f1r f2r f3r f2r f2r f2r f3r i f2 f2 f2 f1 f2 f2 f3 f3 f3 b1 f1 f3 f3 f2 f3 f3 f2 f1 f3 f3 f3",
+)
 lie.load_kernel(_pullback_kernel, "i1 f3 f3 f2 f3 f2 f2 f2 f2 i1r i1r f2 f2 f2 f1")
 lie.load_kernel(_surface_kernel, "f3 f2 f2r f2r f2r f3r f3 i1r f3 f3 f2 f1 f3 f3 f3")
 lie.load_kernel(_velocity_kernel, "f3 f3 f2r f3 f2 i1r f2 i1r f2")

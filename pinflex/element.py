@@ -466,19 +466,25 @@ def section_batch(d0, qa, qb, lam, *, sigma_q: bool = True):
         _section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
     else:
         _section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
-    if np.any(status):
-        i = int(np.argmax(status != 0))
-        if status[i] == _CHART_JUMP:
-            raise lie.LogBranchError(
-                f"the relative rotation left the principal log chart around d0 (rotation of d - d0 reaches "
-                f"{info[i]:.4f} rad at flat batch index {i}): the endpoint perturbation is too large for this "
-                "reference element"
-            )
-        raise lie.LogBranchError(
-            f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within 1e-10 of pi: "
-            "the principal logarithm is not unique there"
-        )
+    if status.any():
+        _raise_section_failure(status, info)
     return d, sig, sig_q, Y
+
+
+def _raise_section_failure(status: np.ndarray, info: np.ndarray) -> None:
+    """Raise the :class:`pinflex.lie.LogBranchError` of the first failed section of a compiled section batch
+    (``status (n,)`` and ``info (n,)`` as the section kernels write them)."""
+    i = int(np.argmax(status != 0))
+    if status[i] == _CHART_JUMP:
+        raise lie.LogBranchError(
+            f"the relative rotation left the principal log chart around d0 (rotation of d - d0 reaches "
+            f"{info[i]:.4f} rad at flat batch index {i}): the endpoint perturbation is too large for this "
+            "reference element"
+        )
+    raise lie.LogBranchError(
+        f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within 1e-10 of pi: "
+        "the principal logarithm is not unique there"
+    )
 
 
 _CHART_JUMP = 9
