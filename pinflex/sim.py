@@ -78,6 +78,7 @@ from . import assembly as asm
 from . import beam as bm
 from . import element as el
 from . import lie
+from . import poly
 from . import reduction as rd
 from .aero import lattice as la
 from .aero import uvlm as uv
@@ -288,16 +289,20 @@ def expand_all(comps, rs, r_dots, *, curvature: bool = True) -> list:
     for route, members in groups.values():
         r = np.array([m[1] for m in members])
         rd = np.array([m[2] for m in members])
+        P, (n6, m) = len(members), route.tangent.shape
+        if route.chart.basis is route.tangent.basis:  # one table of monomials for both maps, in one pass
+            b_ = route.chart.basis
+            x, xd, J = np.empty((P, n6)), np.empty((P, n6)), np.empty((P, n6, m))
+            c = np.empty((P, n6) if curvature else (0, n6))
+            chart, tangent = _route_coefficients(route)
+            _route_kernel(b_.pred, b_.var, chart, tangent, r, rd, x, xd, J, c)
+            for i, (k, _, _) in enumerate(members):
+                out[k] = (x[i].reshape(-1, 6), xd[i].reshape(-1, 6), J[i], c[i] if curvature else None)
+            continue
         size = np.abs(rd).max(axis=1)
         h = np.where(size > 0, 1.0 / np.maximum(size, 1e-300), 0.0)[:, None]
-        P = len(members)
         z = np.concatenate([r, r + h * rd, r - h * rd]) if curvature else r
-        if route.chart.basis is route.tangent.basis:  # one table of monomials for both maps
-            Z = route.chart.basis.monomials(z)  # (size, 3P)
-            x = (route.chart.coeffs.reshape(-1, Z.shape[0]) @ Z[:, :P]).T
-            J = (route.tangent.coeffs.reshape(-1, Z.shape[0]) @ Z).T.reshape((len(z),) + route.tangent.shape)
-        else:
-            x, J = route.chart(r), route.tangent(z)  # (P, 6n), (3P, 6n, m)
+        x, J = route.chart(r), route.tangent(z)  # (P, 6n), (3P, 6n, m)
         for i, (k, _, _) in enumerate(members):
             Jk = J[i]
             if not curvature:
@@ -308,6 +313,61 @@ def expand_all(comps, rs, r_dots, *, curvature: bool = True) -> list:
                 c = np.zeros(Jk.shape[0])
             out[k] = (x[i].reshape(-1, 6), (Jk @ rd[i]).reshape(-1, 6), Jk, c)
     return out
+
+
+def _route_coefficients(route):
+    """A route's chart and tangent coefficients as ``(6n, M)`` and ``(6n m, M)`` C arrays (cached on the route)."""
+    cached = route.__dict__.get("_coefficients_cache")
+    if cached is None:
+        M = route.chart.basis.size
+        cached = tuple(
+            np.ascontiguousarray(p_.coeffs.reshape(-1, M), dtype=np.float64) for p_ in (route.chart, route.tangent)
+        )
+        object.__setattr__(route, "_coefficients_cache", cached)
+    return cached
+
+
+@numba.njit(cache=True)
+def _route_kernel(pred, var, chart, tangent, r, rd, x, xd, J, c):
+    """Point by point ``x = chart(r)``, ``J = tangent(r) (6n, m)``, ``x_dot = J r_dot`` and, where ``c`` has
+    rows, the curvature ``c = (dJ/dt) r_dot`` as the central difference of the tangent at ``r +- h r_dot``
+    (``h = 1 / max |r_dot|``; zero at rest), from one monomial table per point (:class:`pinflex.poly.MonomialBasis`)."""
+    P, m = r.shape
+    n6, M = chart.shape[0], chart.shape[1]
+    Z = np.empty((M, 3))
+    zt = np.empty((m, 3))
+    for i in range(P):
+        size = 0.0
+        for b in range(m):
+            size = max(size, abs(rd[i, b]))
+        h = 1.0 / size if size > 0 else 0.0
+        for b in range(m):
+            zt[b, 0], zt[b, 1], zt[b, 2] = r[i, b], r[i, b] + h * rd[i, b], r[i, b] - h * rd[i, b]
+        poly._monomials_kernel(pred, var, zt, Z)
+        for a in range(n6):
+            acc = 0.0
+            for z in range(M):
+                acc += chart[a, z] * Z[z, 0]
+            x[i, a] = acc
+            v = 0.0
+            for b in range(m):
+                acc = 0.0
+                for z in range(M):
+                    acc += tangent[a * m + b, z] * Z[z, 0]
+                J[i, a, b] = acc
+                v += acc * rd[i, b]
+            xd[i, a] = v
+            if c.shape[0] > 0:
+                cur = 0.0
+                if size > 0:
+                    for b in range(m):
+                        jp, jm = 0.0, 0.0
+                        for z in range(M):
+                            jp += tangent[a * m + b, z] * Z[z, 1]
+                            jm += tangent[a * m + b, z] * Z[z, 2]
+                        cur += (jp - jm) * rd[i, b]
+                    cur = cur / (2.0 * h)
+                c[i, a] = cur
 
 
 def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple:
@@ -1165,3 +1225,4 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
 
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
 lie.load_kernel(_elastic_kernel, "f2 f2 f3 f1 i1 f2 f1 b1 f1")
+lie.load_kernel(_route_kernel, "i1 i1 f2 f2 f2 f2 f2 f2 f3 f2")
