@@ -204,9 +204,6 @@ def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):
     T_dot_z_dot : ndarray (model.nv,)
         ``(dT/dt) [v; x_dot]`` (a central difference of ``dexp`` along ``x_dot``).
     """
-    import pinocchio as pin
-
-    from . import lie
 
     tree, model = system.tree, system.model
     q = np.asarray(q, dtype=float)
@@ -225,22 +222,87 @@ def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):
     if system.ports:
         xN = np.array([np.asarray(xs[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
         xdN = np.array([np.asarray(xdots[p.component], dtype=float).reshape(-1, 6)[-1] for p in system.ports])
-        size = np.abs(xdN).max(axis=1)
-        h = (1e-5 / np.maximum(size, 1e-300))[:, None]
         P = len(system.ports)
-        # the tips and their neighbours along x_dot
-        D = lie.dexp(-(np.concatenate([xN, xN + h * xdN, xN - h * xdN]) if maps else xN))
-        H = lie.exp(xN)
-        for i, port in enumerate(system.ports):
-            b = model.joints[port.joint]
-            q_ext[b.idx_q : b.idx_q + 7] = pin.SE3ToXYZQUAT(pin.SE3(H[i]))
-            v_ext[b.idx_v : b.idx_v + 6] = D[i] @ xdN[i]
-            if not maps:
-                continue
-            T[b.idx_v : b.idx_v + 6, cols[i] : cols[i] + 6] = D[i]
-            if size[i] > 0:
-                tdot[b.idx_v : b.idx_v + 6] = (D[P + i] - D[2 * P + i]) @ xdN[i] / (2 * h[i, 0])
+        qp, vp, Dp, tp = np.empty((P, 7)), np.empty((P, 6)), np.empty((P, 6, 6)), np.zeros((P, 6))
+        _port_kernel(xN, xdN, maps, qp, vp, Dp, tp)
+        port_q, port_v, port_cols = _port_layout(system)
+        q_ext[port_q], v_ext[port_v] = qp, vp
+        if maps:
+            T[port_v[:, :, None], port_cols[:, None, :]] = Dp
+            tdot[port_v] = tp
     return q_ext, v_ext, T, tdot
+
+
+def _port_layout(system: System):
+    """Each port joint's configuration and velocity indices in the extended tree, ``(P, 7)`` and ``(P, 6)``,
+    and its tip's columns of ``T``, ``(P, 6)`` (cached)."""
+    cached = system.__dict__.get("_port_layout_cache")
+    if cached is None:
+        joints = [system.model.joints[p.joint] for p in system.ports]
+        cols = _extended_layout(system)[4]
+        cached = (
+            np.array([np.arange(b.idx_q, b.idx_q + 7) for b in joints], dtype=int).reshape(-1, 7),
+            np.array([np.arange(b.idx_v, b.idx_v + 6) for b in joints], dtype=int).reshape(-1, 6),
+            (np.asarray(cols, dtype=int)[:, None] + np.arange(6)).reshape(-1, 6),
+        )
+        object.__setattr__(system, "_port_layout_cache", cached)
+    return cached
+
+
+@numba.njit(cache=True)
+def _port_kernel(xN, xdN, maps, q, v, D, tdot):
+    """Port by port from its component's tip node ``x_N`` and rate: the configuration ``Exp(x_N)`` as
+    Pinocchio's ``XYZQUAT`` (the quaternion of Eigen's rotation-matrix conversion; equal to ``pin.SE3ToXYZQUAT`` to round-off), the right Jacobian
+    ``D = dexp_{-x_N}``, the velocity ``D x_N_dot`` and, with ``maps``, ``(dD/dt) x_N_dot`` by the central
+    difference of ``dexp`` at ``x_N +- h x_N_dot``, ``h = 1e-5 / max |x_N_dot|`` (zero at rest)."""
+    S, H, Dp, Dm, t = np.empty((11, 3, 3)), np.empty((4, 4)), np.empty((6, 6)), np.empty((6, 6)), np.empty(6)
+    for i in range(xN.shape[0]):
+        for k in range(6):
+            t[k] = xN[i, k]
+        lie._exp_into(t, H)
+        q[i, 0], q[i, 1], q[i, 2] = H[0, 3], H[1, 3], H[2, 3]
+        tr = H[0, 0] + H[1, 1] + H[2, 2]
+        if tr > 0.0:  # Eigen's quaternion of a rotation matrix, (x, y, z, w)
+            r = np.sqrt(tr + 1.0)
+            q[i, 6] = 0.5 * r
+            r = 0.5 / r
+            q[i, 3], q[i, 4], q[i, 5] = (H[2, 1] - H[1, 2]) * r, (H[0, 2] - H[2, 0]) * r, (H[1, 0] - H[0, 1]) * r
+        else:
+            a = 0
+            if H[1, 1] > H[0, 0]:
+                a = 1
+            if H[2, 2] > H[a, a]:
+                a = 2
+            b, c = (a + 1) % 3, (a + 2) % 3
+            r = np.sqrt(H[a, a] - H[b, b] - H[c, c] + 1.0)
+            q[i, 3 + a] = 0.5 * r
+            r = 0.5 / r
+            q[i, 6] = (H[c, b] - H[b, c]) * r
+            q[i, 3 + b] = (H[b, a] + H[a, b]) * r
+            q[i, 3 + c] = (H[c, a] + H[a, c]) * r
+        for k in range(6):
+            t[k] = -xN[i, k]
+        lie._dexp_into(t, D[i], False, S)
+        size = 0.0
+        for k in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += D[i, k, j] * xdN[i, j]
+            v[i, k] = acc
+            size = max(size, abs(xdN[i, k]))
+        if maps and size > 0:
+            h = 1e-5 / size
+            for k in range(6):
+                t[k] = -(xN[i, k] + h * xdN[i, k])
+            lie._dexp_into(t, Dp, False, S)
+            for k in range(6):
+                t[k] = -(xN[i, k] - h * xdN[i, k])
+            lie._dexp_into(t, Dm, False, S)
+            for k in range(6):
+                acc = 0.0
+                for j in range(6):
+                    acc += (Dp[k, j] - Dm[k, j]) * xdN[i, j]
+                tdot[i, k] = acc / (2.0 * h)
 
 
 def _extended_layout(system: System):
@@ -668,7 +730,9 @@ def _sections_kernel(X, node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info
     if chunks > 1:
         el._section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks)
     else:
-        el._section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, 0, qa.shape[0])
+        el._section_kernel(
+            d0, qa, qb, lam, d, sig, sig_q, Y, status, info, np.int64(0), qa.shape[0]
+        )  # int64, not a literal
 
 
 def _tiled_references(batch: _SectionBatch, n: int):
@@ -1026,4 +1090,5 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
 lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1")
 lie.load_kernel(_rate_neighbours, "f2 f2 i1r f f3 f1")
+lie.load_kernel(_port_kernel, "f2 f2 ? f2 f2 f3 f2")
 lie.load_kernel(_sections_kernel, "f3 i1r f2 f1 i f2 f2 f2 f2 f3 b1 f1")

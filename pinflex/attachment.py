@@ -708,7 +708,9 @@ def _points_kernel(x, B, first, inverse, node_a, surface, d0, lam, L, G0, rho, r
     if chunks > 1:
         el._section_kernel_parallel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, chunks)
     else:
-        el._section_kernel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, 0, n_sec)
+        el._section_kernel(
+            d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, np.int64(0), n_sec
+        )  # int64, not a literal
     for f in range(n_sec):
         if status[f] != 0:
             return

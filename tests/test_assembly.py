@@ -327,3 +327,28 @@ def test_root_kinematics_in_one_pass_equal_the_separate_maps():
     np.testing.assert_allclose(
         kin.bias_accelerations, (Jp - Jm) @ v / (2 * h), atol=1e-6 * np.abs(kin.bias_accelerations).max()
     )
+
+
+def test_port_states_equal_pinocchio_and_the_group_maps():
+    # the compiled port kernel (extended_state): XYZQUAT of Exp(x_N) as Pinocchio's conversion, on every
+    # branch of the quaternion (trace > 0 and each largest diagonal), D = dexp_{-x_N}, D x_dot and the
+    # central difference of D along x_dot
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.standard_normal((300, 3)), 2.0 * rng.standard_normal((300, 3))], axis=1)
+    x[:4, 3:] = [[np.pi - 1e-3, 0.0, 0.0], [0.0, np.pi - 1e-4, 0.3], [0.2, 0.1, 3.1], [0.0, 0.0, 0.0]]
+    xd = rng.standard_normal((300, 6))
+    xd[5] = 0.0  # a port at rest: no difference
+    q, v, D, tdot = np.empty((300, 7)), np.empty((300, 6)), np.empty((300, 6, 6)), np.zeros((300, 6))
+    asm._port_kernel(x, xd, True, q, v, D, tdot)
+    H = lie.exp(x)
+    assert {int(np.argmax(np.diag(h[:3, :3]))) for h in H if np.trace(h[:3, :3]) <= 0} == {0, 1, 2}
+    np.testing.assert_allclose(q, [pin.SE3ToXYZQUAT(pin.SE3(h)) for h in H], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(D, lie.dexp(-x))
+    np.testing.assert_allclose(v, np.einsum("nij,nj->ni", D, xd), rtol=1e-14, atol=1e-14)
+    h = 1e-5 / np.maximum(np.abs(xd).max(axis=1), 1e-300)[:, None]
+    ref = np.einsum("nij,nj->ni", lie.dexp(-(x + h * xd)) - lie.dexp(-(x - h * xd)), xd) / (2 * h)
+    np.testing.assert_allclose(tdot, ref, rtol=1e-12, atol=1e-12)
+    # the rate of D along x_dot (a central difference with a 1e-5 step: truncation ~1e-10)
+    e = 1e-6
+    fd = np.einsum("nij,nj->ni", (lie.dexp(-(x + e * xd)) - lie.dexp(-(x - e * xd))) / (2 * e), xd)
+    np.testing.assert_allclose(tdot, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
