@@ -73,15 +73,21 @@ def _velocity(x, A, B, g, core2):
 def _pair_terms(A, B, e0, e1, e2, e3, g, acc):
     """Add the velocity (times ``4 pi``) of one segment, ``r0 = (e0, e1, e2)``, ``e3 = delta^2 |r0|^2`` and
     strength ``g``, at every target of ``acc (3, m)``, from the targets' offsets and distances to its
-    end points ``A, B (4, m)`` (``x - a, |x - a|`` and ``x - b, |x - b|``)."""
+    start ``A (4, m)`` (``x - a, |x - a|``) and their distances to its end ``B[3]``.
+
+    With ``r2 = r1 - r0``: ``r1 x r2 = r0 x r1`` and ``r0 . r2 = r0 . r1 - |r0|^2``, so the kernel's
+    numerator ``r0 . (r1 |r2| - r2 |r1|)`` is ``(|r2| - |r1|) r0 . r1 + |r1| |r0|^2``. A target on either
+    end point (``|r1| |r2| = 0``) gets no velocity from the segment."""
+    ee = e0 * e0 + e1 * e1 + e2 * e2
     for t in range(acc.shape[1]):
-        r10, r11, r12, n1 = A[0, t], A[1, t], A[2, t], A[3, t]
-        r20, r21, r22, n2 = B[0, t], B[1, t], B[2, t], B[3, t]
-        c0 = r11 * r22 - r12 * r21
-        c1 = r12 * r20 - r10 * r22
-        c2 = r10 * r21 - r11 * r20
-        num = e0 * (r10 * n2 - r20 * n1) + e1 * (r11 * n2 - r21 * n1) + e2 * (r12 * n2 - r22 * n1)
-        k = g * num / (n1 * n2 * (c0 * c0 + c1 * c1 + c2 * c2 + e3) + 1e-300)
+        r10, r11, r12, n1, n2 = A[0, t], A[1, t], A[2, t], A[3, t], B[3, t]
+        c0 = e1 * r12 - e2 * r11
+        c1 = e2 * r10 - e0 * r12
+        c2 = e0 * r11 - e1 * r10
+        er = e0 * r10 + e1 * r11 + e2 * r12
+        num = (n2 - n1) * er + n1 * ee
+        den = n1 * n2 * (c0 * c0 + c1 * c1 + c2 * c2 + e3)
+        k = g * num / den if den > 0.0 else 0.0  # a target on an end point: no velocity
         acc[0, t] += k * c0
         acc[1, t] += k * c1
         acc[2, t] += k * c2
