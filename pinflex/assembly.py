@@ -610,17 +610,18 @@ def _stacked(system: System, xs) -> np.ndarray:
     batch = _section_batch(system)
     offs = batch.node_offsets
     X = np.zeros((int(offs[-1]), 6))
-    if len(xs) == len(system.components):
-        try:
-            for k, x in enumerate(xs):
-                X[offs[k] + 1 : offs[k + 1]] = x  # shapes (N_k - 1, 6) only; others go to the full check
-                if np.shape(x) != (offs[k + 1] - offs[k] - 1, 6):
-                    raise ValueError
-        except (ValueError, TypeError):
-            pass
-        else:
-            if np.isfinite(X).all():  # one check of the whole stack; a failing input is named by _split
-                return X
+    try:  # the common case at once: one (N_k - 1, 6) array per component, checked as one stack
+        if len(xs) != len(system.components):
+            raise ValueError
+        for k, x in enumerate(xs):
+            if np.shape(x) != (offs[k + 1] - offs[k] - 1, 6):
+                raise ValueError
+            X[offs[k] + 1 : offs[k + 1]] = x
+    except (ValueError, TypeError):
+        pass
+    else:
+        if np.isfinite(X).all():
+            return X
     for k, x in enumerate(_split(system, xs)):
         X[offs[k] + 1 : offs[k + 1]] = x
     return X
