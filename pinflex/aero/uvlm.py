@@ -11,7 +11,8 @@ Per time step (``t_n -> t_{n+1}``):
    :func:`pinflex.aero.biot_savart.segment_velocity`); then a new row is shed from the current trailing edge (the wake's
    first row spans the trailing edge at ``t_{n+1}`` and its own former position);
 3. no penetration at ``X_O`` (eq:no_penetration, eq:AIC), ``A_b Gamma = -n . (U_inf + u_wake -
-   X_dot)`` (the wake's velocity on its structured rows, :func:`pinflex.aero.biot_savart.rows_velocity`): the new wake row carries the trailing-edge strengths of the previous step (Katz and
+   X_dot)`` (the wake's velocity on its structured rows, :func:`pinflex.aero.biot_savart.rows_velocity`):
+   the new wake row carries the trailing-edge strengths of the previous step (Katz and
    Plotkin's Kutta condition), so the vorticity shed during the step sits on the trailing-edge
    ring's rear segment, ``ring_offset`` of a panel (or ``LatticeOptions.te_offset``) behind the
    trailing edge -- Katz and Plotkin recommend 0.2 to 0.3 ``U dt``; a shed vortex a whole ``U dt``
