@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import assembly as asm
-from . import beam as bm
+from . import lie
 from .aero import lattice as la
 from .aero import uvlm as uv
 
@@ -296,6 +296,10 @@ class FrameRecorder:
         self._buf = {k: [] for k in ("t", "nodes", "pressure", "body", "joint", "wake")}
         self._beam_nodes = [[] for _ in system.components]
         self._beam_frames = [[] for _ in system.components]
+        beams = [system.spec.beams[c.name].model for c in system.components]
+        # every component's nodes in one batch: reference poses stacked, offsets per component
+        self._reference_poses = np.concatenate([b.reference_poses for b in beams]) if beams else np.zeros((0, 4, 4))
+        self._node_offsets = np.cumsum([0] + [b.n_nodes for b in beams])
         self._count = 0
         self._pending = None
 
@@ -312,10 +316,13 @@ class FrameRecorder:
         pin, system, data = self._pin, self.system, self._data
         B = getattr(snap, "root_poses", None)
         B = asm.root_poses(system, data, snap.q_ext) if B is None else B
-        for i, comp in enumerate(system.components):
-            G = B[i] @ bm.poses_from_coordinates(system.spec.beams[comp.name].model, snap.nodal[i])
-            self._beam_nodes[i].append(G[:, :3, 3].astype(np.float32))
-            self._beam_frames[i].append(G[:, :3, :3].astype(np.float32))
+        if system.components:  # G_k = B G0_k Exp(x_k) (bm.poses_from_coordinates), all components at once
+            local = self._reference_poses @ lie.exp(np.concatenate(snap.nodal))
+            offs = self._node_offsets
+            for i in range(len(system.components)):
+                G = (B[i] @ local[offs[i] : offs[i + 1]]).astype(np.float32)
+                self._beam_nodes[i].append(G[:, :3, 3].copy())
+                self._beam_frames[i].append(G[:, :3, :3].copy())
         if self.lattice is not None:
             if snap.loads is not None and snap.loads.geometry is not None:
                 nodes, p = snap.loads.geometry.nodes, snap.loads.pi * self._density()

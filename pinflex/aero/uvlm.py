@@ -429,10 +429,31 @@ def _segment_strengths(owner, sign, gamma, out):
 
 def _bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
     g = np.empty(lat.owner.shape[0])
-    _segment_strengths(
-        lat.owner, np.ascontiguousarray(lat.sign, dtype=float), np.ascontiguousarray(gamma, dtype=float), g
-    )
+    _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
+
+
+def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> np.ndarray:
+    """Velocity induced by the bound rings of strengths ``gamma (R,)`` at the pressure sites ``X_P``
+    (:func:`_induced` of :func:`_bound_segments`); the segments' end points are gathered once per lattice
+    geometry (a geometry with new rates, :func:`lattice_rates`, shares its nodes and them)."""
+    cached = lat.__dict__.get("_bound_ends_cache")
+    if cached is None or cached[0] is not geom.nodes:
+        ends = tuple(np.ascontiguousarray(geom.nodes[lat.segments[:, k]].T) for k in (0, 1))
+        cached = (geom.nodes, *ends)
+        object.__setattr__(lat, "_bound_ends_cache", cached)
+    g = np.empty(lat.owner.shape[0])
+    _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
+    return _velocity_kernel(np.ascontiguousarray(geom.X_P), cached[1], cached[2], g, float(lat.core) ** 2)
+
+
+def _float_signs(lat: Lattice) -> np.ndarray:
+    """The lattice's segment orientations ``sign`` as contiguous float64 (cached)."""
+    cached = lat.__dict__.get("_float_signs_cache")
+    if cached is None:
+        cached = np.ascontiguousarray(lat.sign, dtype=float)
+        object.__setattr__(lat, "_float_signs_cache", cached)
+    return cached
 
 
 def _induced(points, part, core) -> np.ndarray:
@@ -628,7 +649,7 @@ def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_ol
     g_new = _lu_solve(lu, b)
     if not np.isfinite(g_new).all():
         return g_new, None
-    u_b = _induced(geom.X_P, _bound_segments(lat, geom, g_new), lat.core)
+    u_b = _bound_velocity(lat, geom, g_new)
     # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
     # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
     g_dot = (g_new - gamma) / dt if first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
