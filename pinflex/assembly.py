@@ -252,9 +252,10 @@ def _port_layout(system: System):
 @numba.njit(cache=True)
 def _port_kernel(xN, xdN, maps, q, v, D, tdot):
     """Port by port from its component's tip node ``x_N`` and rate: the configuration ``Exp(x_N)`` as
-    Pinocchio's ``XYZQUAT`` (the quaternion of Eigen's rotation-matrix conversion; equal to ``pin.SE3ToXYZQUAT`` to round-off), the right Jacobian
-    ``D = dexp_{-x_N}``, the velocity ``D x_N_dot`` and, with ``maps``, ``(dD/dt) x_N_dot`` by the central
-    difference of ``dexp`` at ``x_N +- h x_N_dot``, ``h = 1e-5 / max |x_N_dot|`` (zero at rest)."""
+    Pinocchio's ``XYZQUAT`` (the quaternion of Eigen's rotation-matrix conversion, equal to
+    ``pin.SE3ToXYZQUAT`` to round-off), the right Jacobian ``D = dexp_{-x_N}``, the velocity
+    ``D x_N_dot`` and, with ``maps``, ``(dD/dt) x_N_dot`` by the central difference of ``dexp`` at
+    ``x_N +- h x_N_dot``, ``h = 1e-5 / max |x_N_dot|`` (zero at rest)."""
     S, H, Dp, Dm, t = np.empty((11, 3, 3)), np.empty((4, 4)), np.empty((6, 6)), np.empty((6, 6)), np.empty(6)
     for i in range(xN.shape[0]):
         for k in range(6):
