@@ -28,6 +28,7 @@ import numpy as np
 
 from . import element as el
 from . import lie
+from .errors import InputError
 
 __all__ = [
     "AssemblyError",
@@ -56,7 +57,7 @@ __all__ = [
 ]
 
 
-class AssemblyError(ValueError):
+class AssemblyError(InputError):
     """A system that cannot be assembled (names the component, link or joint)."""
 
 

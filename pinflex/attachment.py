@@ -45,6 +45,7 @@ import numpy as np
 from . import beam as bm
 from . import element as el
 from . import lie
+from .errors import InputError
 from .planform import Planform, Spacing
 
 __all__ = [
@@ -78,7 +79,7 @@ __all__ = [
 ]
 
 
-class AttachmentError(ValueError):
+class AttachmentError(InputError):
     """An attachment that cannot be built or evaluated as requested (names the surface, patch, cell or point)."""
 
 

@@ -32,6 +32,7 @@ import scipy.sparse.linalg as spla
 
 from . import element as el
 from . import lie
+from .errors import InputError, NumericalFailure
 
 __all__ = [
     "Section",
@@ -72,7 +73,7 @@ __all__ = [
 ]
 
 
-class BeamInputError(ValueError):
+class BeamInputError(InputError):
     """Non-physical beam data (the message names the component and element)."""
 
 
@@ -849,7 +850,7 @@ class StaticResult:
     residual_norm: float
 
 
-class StaticConvergenceError(RuntimeError):
+class StaticConvergenceError(NumericalFailure, RuntimeError):
     """The Newton solver stopped before the full load; carries the last converged state."""
 
     def __init__(self, message: str, result: StaticResult):
@@ -992,7 +993,7 @@ class DynamicResult:
     iterations: int
 
 
-class DynamicsDivergenceError(RuntimeError):
+class DynamicsDivergenceError(NumericalFailure, RuntimeError):
     """A time step could not be solved; ``.result`` holds everything computed before it."""
 
     def __init__(self, message: str, result: DynamicResult):

@@ -112,9 +112,8 @@ def _cmd_verify_manifold(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify_cantilever(args: argparse.Namespace) -> int:
-    from .verify.cantilever import CantileverStudyOptions, plot_cantilever_study, run_cantilever_study
-
     from .reduction import CondensedBasisKind
+    from .verify.cantilever import CantileverStudyOptions, plot_cantilever_study, run_cantilever_study
 
     opts = CantileverStudyOptions(
         follower=args.load == "follower",

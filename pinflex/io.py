@@ -39,6 +39,7 @@ import numpy as np
 
 from . import attachment as at
 from . import beam as bm
+from .errors import InputError
 from .planform import Camber, Planform, PlanformError, Spacing
 
 __all__ = [
@@ -61,7 +62,7 @@ _LIMIT = 1e15  # no physical input of a model file comes near this; larger value
 _KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
 
 
-class ModelFileError(ValueError):
+class ModelFileError(InputError):
     """A model file that cannot be loaded; the message names the file, the element and the value."""
 
 

@@ -29,6 +29,8 @@ from typing import Callable, TypeVar
 import numba
 import numpy as np
 
+from .errors import InputError, NumericalFailure
+
 __all__ = [
     "LogBranchError",
     "NotRigidTransformError",
@@ -102,11 +104,11 @@ def bernoulli_numbers(n: int) -> tuple[float, ...]:
 _BERNOULLI = bernoulli_numbers(2 * _NTERMS + 2)
 
 
-class LogBranchError(ValueError):
+class LogBranchError(NumericalFailure, ValueError):
     """Raised where the principal logarithm of a rotation is not unique (angle at pi)."""
 
 
-class NotRigidTransformError(ValueError):
+class NotRigidTransformError(InputError):
     """Raised where an input that must be a rigid transform is not one."""
 
 

@@ -56,12 +56,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = ["PlanformError", "Spacing", "Camber", "Planform"]
 
 _MAX_ANGLE_DEG = 89.0
 
 
-class PlanformError(ValueError):
+class PlanformError(InputError):
     """Invalid planform data or query (the message names the surface, the field or parameter, the station or
     patch index and the bad value)."""
 

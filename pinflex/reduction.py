@@ -25,6 +25,7 @@ import numpy as np
 from . import beam as bm
 from . import element as el
 from . import lie
+from .errors import InputError, NumericalFailure
 from .poly import Poly, basis, bilinear
 
 __all__ = [
@@ -55,7 +56,7 @@ DECOUPLING_TOLERANCE = 1e-10
 """Largest ``|Psi^T K Phi| / |K|`` accepted as decoupled (eq:linear_decoupling)."""
 
 
-class ReductionError(ValueError):
+class ReductionError(InputError):
     """A reduction that cannot be built as requested (singular K_yy, failed decoupling, ...)."""
 
 
@@ -628,7 +629,7 @@ class ReducedResult:
     external_work: np.ndarray
 
 
-class ReducedDivergenceError(RuntimeError):
+class ReducedDivergenceError(NumericalFailure, RuntimeError):
     """A reduced time step did not converge; ``.result`` holds the states so far."""
 
     def __init__(self, message: str, result: ReducedResult):

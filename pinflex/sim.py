@@ -77,11 +77,11 @@ from threadpoolctl import ThreadpoolController
 from . import assembly as asm
 from . import beam as bm
 from . import element as el
-from . import lie
-from . import poly
+from . import lie, poly
 from . import reduction as rd
 from .aero import lattice as la
 from .aero import uvlm as uv
+from .errors import InputError
 from .poly import Poly
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
@@ -103,7 +103,7 @@ __all__ = [
 ]
 
 
-class SimulationError(ValueError):
+class SimulationError(InputError):
     """A system the simulator cannot run as declared (names the joint or component)."""
 
 

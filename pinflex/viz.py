@@ -39,6 +39,7 @@ from . import assembly as asm
 from . import lie
 from .aero import lattice as la
 from .aero import uvlm as uv
+from .errors import InputError
 
 __all__ = [
     "VizError",
@@ -59,7 +60,7 @@ __all__ = [
 ]
 
 
-class VizError(ValueError):
+class VizError(InputError):
     """Frames or a results folder that cannot be shown (names the file and what is missing)."""
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pinflex
 
 ORDER = [
+    "errors",
     "lie",
     "poly",
     "element",

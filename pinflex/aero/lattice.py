@@ -36,12 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import attachment as at
+from ..errors import InputError
 from ..planform import Spacing
 
 __all__ = ["LatticeError", "LatticeOptions", "MaterialPoints", "Lattice", "build_lattice", "ring_segments"]
 
 
-class LatticeError(ValueError):
+class LatticeError(InputError):
     """A lattice that cannot be built (names the surface and patch)."""
 
 

@@ -49,6 +49,7 @@ from scipy.linalg.lapack import dgetrs as _getrs
 
 from .. import attachment as at
 from .. import lie
+from ..errors import InputError, NumericalFailure
 from .biot_savart import _rows_velocity as _rows_velocity_kernel
 from .biot_savart import _velocity as _velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
@@ -75,11 +76,11 @@ __all__ = [
 ]
 
 
-class AeroError(ValueError):
+class AeroError(InputError):
     """Bad aerodynamic input (names the quantity and the value)."""
 
 
-class AeroDivergenceError(RuntimeError):
+class AeroDivergenceError(NumericalFailure, RuntimeError):
     """A UVLM run that produced a non-finite state; ``.result`` holds the steps so far."""
 
     def __init__(self, message: str, result):

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import beam as bm
 from .. import reduction as rd
-from .beam import F_REF, F1_LOAD_LAW, table1_section
+from .beam import F1_LOAD_LAW, F_REF, table1_section
 
 __all__ = ["CantileverStudyOptions", "run_cantilever_study", "plot_cantilever_study"]
 
