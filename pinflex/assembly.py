@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
 
 import numba
 import numpy as np
@@ -29,6 +28,7 @@ import numpy as np
 from . import element as el
 from . import lie
 from .errors import InputError
+from .spec import JointLaw, JointLawKind, ModelSpec
 
 __all__ = [
     "AssemblyError",
@@ -36,6 +36,10 @@ __all__ = [
     "Port",
     "System",
     "build_system",
+    "JointRole",
+    "joint_roles",
+    "joint_angle",
+    "set_joint_angle",
     "extended_state",
     "root_poses",
     "root_jacobians",
@@ -97,8 +101,8 @@ class System:
 
     Attributes
     ----------
-    spec : pinflex.io.ModelSpec
-        What the model file declares (:func:`pinflex.io.load_model`; ``io`` builds on this module).
+    spec : pinflex.spec.ModelSpec
+        What the model file declares (:func:`pinflex.io.load_model` fills it).
     model : pinocchio.Model
         The extended tree: the file's tree with a 6-DoF port joint between every flexible link and
         the joints it carries (identical to ``tree`` when no joint hangs from a flexible link). The
@@ -112,7 +116,7 @@ class System:
         ``joint_map[j]``: the extended model's joint for the tree's joint ``j``.
     """
 
-    spec: Any
+    spec: ModelSpec
     model: object
     components: tuple
     tree: object = None
@@ -124,7 +128,7 @@ class System:
         return self.model.createData()
 
 
-def _extended_tree(spec):
+def _extended_tree(spec: ModelSpec):
     """The file's tree with port joints: every joint whose parent link carries a beam hangs from that beam's tip.
 
     Returns ``(model, ports, joint_map)``; ports as ``(beam name, port joint)``.
@@ -160,7 +164,7 @@ def _extended_tree(spec):
     return ext, port_of, tuple(jmap)
 
 
-def build_system(spec) -> System:
+def build_system(spec: ModelSpec) -> System:
     """Mount every beam of the model file on its link's body frame; joints carried by a flexible link hang from its tip.
 
     Raises
@@ -181,6 +185,81 @@ def build_system(spec) -> System:
     index = {c.name: k for k, c in enumerate(comps)}
     ports = tuple(Port(component=index[b], joint=j) for b, j in port_of.items())
     return System(spec=spec, model=model, components=tuple(comps), tree=spec.pin_model, ports=ports, joint_map=jmap)
+
+
+# ---------------------------------------------------------------------------------------------
+# joints: what a run does with each, and their angles
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JointRole:
+    """What a run does with one joint of the file's tree.
+
+    ``driven``: its motion is imposed (prescribed law, locked, or no law: locked at its neutral angle)
+    and its row gives the actuator torque; otherwise its accelerations are unknowns, with a
+    spring-damper ``stiffness`` (N m/rad), ``damping`` (N m s/rad) about ``rest`` (rad) when declared.
+    """
+
+    joint: int
+    name: str
+    driven: bool
+    law: JointLaw | None = None
+    stiffness: float = 0.0
+    damping: float = 0.0
+    rest: float = 0.0
+
+    @property
+    def spring(self) -> bool:
+        """Whether the joint carries a spring or a damper."""
+        return self.stiffness > 0 or self.damping > 0
+
+
+def joint_roles(system: System) -> tuple[JointRole, ...]:
+    """One :class:`JointRole` per joint of the file's tree (joint 0, the universe, excluded).
+
+    A free-flying root is free; a joint with a law follows it (:class:`pinflex.spec.JointLawKind`).
+
+    Raises
+    ------
+    AssemblyError
+        A law on a free-flying root, or a joint that is neither 1-DoF nor a free-flying root.
+    """
+    model, spec = system.tree, system.spec
+    roles = []
+    for j in range(1, model.njoints):
+        name = model.names[j]
+        law = spec.joint_laws.get(name)
+        nv = model.joints[j].nv
+        if nv == 6:
+            if law is not None:
+                raise AssemblyError(f"{spec.path}: joint {name!r}: a free-flying root takes no law")
+            roles.append(JointRole(j, name, driven=False))
+        elif nv != 1:
+            raise AssemblyError(f"{spec.path}: joint {name!r}: only 1-DoF joints and a free-flying root are supported")
+        elif law is None or law.kind.driven:
+            roles.append(JointRole(j, name, driven=True, law=law))
+        elif law.kind is JointLawKind.SPRING_DAMPER:
+            roles.append(JointRole(j, name, False, law, law.stiffness, law.damping, law.rest))
+        else:
+            roles.append(JointRole(j, name, driven=False, law=law))
+    return tuple(roles)
+
+
+def set_joint_angle(model, q: np.ndarray, joint: int, angle: float) -> None:
+    """Write a 1-DoF joint's angle (rad) into the configuration ``q`` in place (revolute: ``angle``;
+    continuous: ``(cos, sin)``)."""
+    iq, nq = model.joints[joint].idx_q, model.joints[joint].nq
+    if nq == 1:
+        q[iq] = angle
+    else:
+        q[iq : iq + 2] = np.cos(angle), np.sin(angle)
+
+
+def joint_angle(model, q: np.ndarray, joint: int) -> float:
+    """A 1-DoF joint's angle (rad) in the configuration ``q`` (continuous joints by ``atan2``)."""
+    iq, nq = model.joints[joint].idx_q, model.joints[joint].nq
+    return float(q[iq]) if nq == 1 else float(np.arctan2(q[iq + 1], q[iq]))
 
 
 def extended_state(system: System, q, v, xs, xdots, *, maps: bool = True):

@@ -30,9 +30,7 @@ value.
 
 from __future__ import annotations
 
-import enum
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +39,7 @@ from . import attachment as at
 from . import beam as bm
 from .errors import InputError
 from .planform import Camber, Planform, PlanformError, Spacing
+from .spec import BeamSpec, FlightSpec, JointLaw, JointLawKind, ModelSpec, RootKind, RouteKind, SurfaceSpec
 
 __all__ = [
     "NAMESPACE",
@@ -49,6 +48,10 @@ __all__ = [
     "JointLawKind",
     "BeamSpec",
     "ModelSpec",
+    "RootKind",
+    "RouteKind",
+    "SurfaceSpec",
+    "FlightSpec",
     "load_model",
     "loads_model",
 ]
@@ -57,97 +60,12 @@ NAMESPACE = "https://pinflex.dev/schema/1"
 _NS = "{" + NAMESPACE + "}"
 _LENGTH = {"m": 1.0, "mm": 1e-3}
 _ANGLE = {"rad": 1.0, "deg": np.pi / 180.0}
-_ROUTES = ("full", "linear", "H2", "H2+H3")
 _LIMIT = 1e15  # no physical input of a model file comes near this; larger values would overflow squares
 _KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
 
 
 class ModelFileError(InputError):
     """A model file that cannot be loaded; the message names the file, the element and the value."""
-
-
-class JointLawKind(enum.Enum):
-    PRESCRIBED = "prescribed"
-    LOCKED = "locked"
-    FREE = "free"
-    SPRING_DAMPER = "spring_damper"
-
-
-@dataclass(frozen=True)
-class JointLaw:
-    """The morphing law of a joint (angles in rad, times in s, N m/rad, N m s/rad).
-
-    ``PRESCRIBED``: ``q(t) = a + (b - a) S((t - start) / duration)`` with the quintic smooth step
-    ``S(s) = 10 s^3 - 15 s^4 + 6 s^5`` (zero rate and acceleration at both ends).
-    """
-
-    joint: str
-    kind: JointLawKind
-    start_angle: float = 0.0
-    end_angle: float = 0.0
-    start: float = 0.0
-    duration: float = 1.0
-    stiffness: float = 0.0
-    damping: float = 0.0
-    rest: float = 0.0
-
-    def angle(self, t: float) -> tuple[float, float, float]:
-        """``(q, q_dot, q_ddot)`` of a prescribed law at time ``t``; constant ``start_angle`` otherwise."""
-        if self.kind is not JointLawKind.PRESCRIBED:
-            return self.start_angle, 0.0, 0.0
-        s = min(max((t - self.start) / self.duration, 0.0), 1.0)
-        d = self.end_angle - self.start_angle
-        S, dS, ddS = (
-            10 * s**3 - 15 * s**4 + 6 * s**5,
-            30 * s**2 - 60 * s**3 + 30 * s**4,
-            60 * s - 180 * s**2 + 120 * s**3,
-        )
-        inside = 0.0 < (t - self.start) / self.duration < 1.0
-        return (
-            self.start_angle + d * S,
-            d * dS / self.duration if inside else 0.0,
-            d * ddS / self.duration**2 if inside else 0.0,
-        )
-
-
-@dataclass(frozen=True, eq=False)
-class BeamSpec:
-    """A beam component: the beam model (link frame), its link and its reduction route."""
-
-    name: str
-    link: str
-    model: bm.BeamModel
-    route: str = "full"
-    retained: int = 3
-    condensed: int | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class ModelSpec:
-    """Everything a model file declares (Model): the Pinocchio tree and the pinflex components.
-
-    Attributes
-    ----------
-    name, path : str
-    pin_model : pinocchio.Model
-        The joint tree (with a free-flyer root when ``root == "free"``).
-    root : str
-    sections : dict of str -> Section
-    beams : dict of str -> BeamSpec
-    surfaces : dict of str -> (Attachment, beam name)
-    joint_laws : dict of str -> JointLaw
-    flight : FlightCondition-like dict ``velocity``, ``density``, ``gravity``
-    """
-
-    name: str
-    path: str
-    pin_model: object
-    root: str
-    sections: dict
-    beams: dict
-    surfaces: dict
-    joint_laws: dict
-    flight: dict = field(default_factory=dict)
 
 
 class _Ctx:
@@ -263,11 +181,13 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
         if an not in _ANGLE:
             ctx.fail(el, f"unknown angle unit {an!r} (known: {', '.join(_ANGLE)})")
         ctx.length, ctx.angle = _LENGTH[ln], _ANGLE[an]
-    root_type = "fixed"
+    root_type = RootKind.FIXED
     for el in pf("root"):
-        root_type = ctx.text(el, "type", "fixed")
-        if root_type not in ("fixed", "free"):
-            ctx.fail(el, f"root type must be 'fixed' or 'free', got {root_type!r}")
+        text_ = ctx.text(el, "type", "fixed")
+        try:
+            root_type = RootKind(text_)
+        except ValueError:
+            ctx.fail(el, f"root type must be 'fixed' or 'free', got {text_!r}")
     pin_model = _pinocchio_tree(ctx, text, root_type)
     sections = {}
     for el in pf("section"):
@@ -293,24 +213,24 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
         if law.joint in laws:
             ctx.fail(el, "a second law for the same joint")
         laws[law.joint] = law
-    flight = {"velocity": np.zeros(3), "density": 1.225, "gravity": np.zeros(3)}
+    flight = FlightSpec()
     for el in pf("flight"):
-        flight = {
-            "velocity": ctx.vector(el, "velocity", 3, np.zeros(3)),
-            "density": ctx.number(el, "density", 1.225, positive=True),
-            "gravity": ctx.vector(el, "gravity", 3, np.zeros(3)),
-        }
+        flight = FlightSpec(
+            velocity=ctx.vector(el, "velocity", 3, np.zeros(3)),
+            density=ctx.number(el, "density", 1.225, positive=True),
+            gravity=ctx.vector(el, "gravity", 3, np.zeros(3)),
+        )
     return ModelSpec(name=name, path=path, pin_model=pin_model, root=root_type, sections=sections, beams=beams,
                      surfaces=surfaces, joint_laws=laws, flight=flight)  # fmt: skip
 
 
-def _pinocchio_tree(ctx: _Ctx, text: str, root_type: str):
+def _pinocchio_tree(ctx: _Ctx, text: str, root_type: RootKind):
     import pinocchio as pin
 
     try:
         model = (
             pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
-            if root_type == "free"
+            if root_type is RootKind.FREE
             else pin.buildModelFromXML(text)
         )
     except Exception as exc:  # noqa: BLE001 - Pinocchio's URDF errors come as several types
@@ -391,18 +311,20 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         model = bm.beam_from_poses(name, poses, sections[sec])
     except bm.BeamInputError as exc:
         ctx.fail(el, str(exc))
-    route, retained, condensed = "full", 3, None
+    route, retained, condensed = RouteKind.FULL, 3, None
     red = el.find(_NS + "reduction")
     if red is not None:
-        route = ctx.text(red, "route", "full")
-        if route not in _ROUTES:
-            ctx.fail(red, f"route must be one of {', '.join(_ROUTES)}, got {route!r}")
+        text_ = ctx.text(red, "route", "full")
+        try:
+            route = RouteKind(text_)
+        except ValueError:
+            ctx.fail(red, f"route must be one of {', '.join(k.value for k in RouteKind)}, got {text_!r}")
         retained = ctx.number(red, "retained", 3, positive=True, integer=True)
         condensed = ctx.number(red, "condensed", None, positive=True, integer=True)
     return BeamSpec(name=name, link=link, model=model, route=route, retained=retained, condensed=condensed)
 
 
-def _surface(ctx: _Ctx, el, beams, links):
+def _surface(ctx: _Ctx, el, beams, links) -> SurfaceSpec:
     name = ctx.text(el, "name", required=True)
     beam = el.get("beam")
     if beam is None:
@@ -456,7 +378,7 @@ def _surface(ctx: _Ctx, el, beams, links):
         )
     except (PlanformError, at.AttachmentError) as exc:
         ctx.fail(el, str(exc))
-    return att, beam
+    return SurfaceSpec(att, beam)
 
 
 def _joint_law(ctx: _Ctx, el, joints) -> JointLaw:

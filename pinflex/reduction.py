@@ -41,6 +41,7 @@ __all__ = [
     "condensed_force",
     "closure",
     "potential_consistency",
+    "RouteKind",
     "ReducedRoute",
     "reduced_route",
     "reduced_mass_polynomial",
@@ -54,6 +55,36 @@ CARD_DEGREE = 5
 
 DECOUPLING_TOLERANCE = 1e-10
 """Largest ``|Psi^T K Phi| / |K|`` accepted as decoupled (eq:linear_decoupling)."""
+
+
+class RouteKind(enum.Enum):
+    """How a component's elastic state is parameterized, as a model file's ``<pinflex:reduction route=...>``.
+
+    ``FULL``: the nodal coordinates of the free nodes; ``LINEAR``: ``x = Phi q`` (plus the linear
+    condensation where the bases do not decouple); ``H2`` and ``H2_H3``: the static manifold through
+    degree 2 or 3 (eq:H2, eq:H23). :attr:`degree` is the manifold's degree (``None`` at full order).
+    """
+
+    FULL = "full"
+    LINEAR = "linear"
+    H2 = "H2"
+    H2_H3 = "H2+H3"
+
+    @property
+    def degree(self) -> int | None:
+        """The route's degree ``upto`` of :func:`reduced_route` (1, 2, 3), ``None`` for ``FULL``."""
+        return _ROUTE_DEGREE[self]
+
+    @classmethod
+    def of_degree(cls, upto: int) -> RouteKind:
+        """The route of degree ``upto`` (1, 2 or 3)."""
+        for kind, deg in _ROUTE_DEGREE.items():
+            if deg == upto:
+                return kind
+        raise ReductionError(f"no route of degree {upto} (known: 1, 2, 3)")
+
+
+_ROUTE_DEGREE = {RouteKind.FULL: None, RouteKind.LINEAR: 1, RouteKind.H2: 2, RouteKind.H2_H3: 3}
 
 
 class ReductionError(InputError):
@@ -559,8 +590,8 @@ def reduced_route(
         if manifold is None or manifold.degree < upto:
             raise ReductionError(f"route H{upto} needs a static manifold through degree {upto}")
         chart = manifold.x(upto=upto)
-    degree = {1: 2, 2: 4, 3: 6}[upto]
-    name = {1: "linear", 2: "H2", 3: "H2+H3"}[upto]
+    degree = 2 * upto
+    name = RouteKind.of_degree(upto).value
     return ReducedRoute(
         model=model,
         chart=chart,

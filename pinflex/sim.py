@@ -96,8 +96,6 @@ __all__ = [
     "elastic_coordinates",
     "expand_all",
     "route_cache_dir",
-    "JointRole",
-    "joint_roles",
     "StepSnapshot",
     "simulate",
 ]
@@ -380,20 +378,20 @@ def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tupl
     for c in system.components:
         spec = system.spec.beams[c.name]
         beam = spec.model
-        if full_order or spec.route == "full":
+        if full_order or spec.route is rd.RouteKind.FULL:
             out.append(ElasticCoordinates(c.name, beam, None))
             continue
         key = (_digest(beam), spec.route, spec.retained, spec.condensed)
         if key not in _ROUTES:
             route = _stored_route(key, beam)
             if route is None:
-                upto = {"linear": 1, "H2": 2, "H2+H3": 3}[spec.route]
+                upto = spec.route.degree
                 try:
                     bases = rd.reduction_bases(beam, spec.retained, spec.condensed)
                     manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
                     route = rd.reduced_route(beam, manifold, bases, upto)
                 except rd.ReductionError as exc:
-                    raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route}: {exc}") from exc
+                    raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route.value}: {exc}") from exc
                 _store_route(key, route)
             _ROUTES[key] = route
         out.append(ElasticCoordinates(c.name, beam, _ROUTES[key]))
@@ -487,61 +485,6 @@ def _digest(beam: bm.BeamModel) -> str:
 # ---------------------------------------------------------------------------------------------
 # joints
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class JointRole:
-    """What the simulator does with one joint of the tree.
-
-    ``driven``: its motion is imposed (prescribed law, locked, or no law: locked at zero) and its
-    row gives the actuator torque; otherwise its accelerations are unknowns, with a spring-damper
-    ``stiffness`` (N m/rad), ``damping`` (N m s/rad) about ``rest`` (rad) when declared.
-    """
-
-    joint: int
-    name: str
-    driven: bool
-    law: object = None
-    stiffness: float = 0.0
-    damping: float = 0.0
-    rest: float = 0.0
-
-
-def joint_roles(system: asm.System) -> list[JointRole]:
-    """One :class:`JointRole` per joint of the tree (joint 0, the universe, excluded).
-
-    A free-flying root is free; a joint with a law follows it (``pinflex.io.JointLawKind``).
-    """
-    model, spec = system.tree, system.spec
-    roles = []
-    for j in range(1, model.njoints):
-        name = model.names[j]
-        law = spec.joint_laws.get(name)
-        kind = None if law is None else law.kind.value
-        if model.joints[j].nv == 6:
-            if law is not None:
-                raise SimulationError(f"{spec.path}: joint {name!r}: a free-flying root takes no law")
-            roles.append(JointRole(j, name, driven=False))
-        elif kind in (None, "prescribed", "locked"):
-            roles.append(JointRole(j, name, driven=True, law=law))
-        elif kind == "spring_damper":
-            roles.append(JointRole(j, name, False, law, law.stiffness, law.damping, law.rest))
-        else:
-            roles.append(JointRole(j, name, driven=False, law=law))
-        if model.joints[j].nv not in (1, 6):
-            raise SimulationError(
-                f"{spec.path}: joint {name!r}: only 1-DoF joints and a free-flying root are supported"
-            )
-    return roles
-
-
-def _set_angle(model, q, j, theta):
-    """Write a 1-DoF joint's angle into ``q`` (revolute: ``theta``; continuous: ``(cos, sin)``)."""
-    iq, nq = model.joints[j].idx_q, model.joints[j].nq
-    if nq == 1:
-        q[iq] = theta
-    else:
-        q[iq : iq + 2] = np.cos(theta), np.sin(theta)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -668,11 +611,6 @@ def _elastic_stiffness(ec, x):
     return (Jr.T @ K @ Jr)[6:, 6:]
 
 
-def _angle(model, q, j) -> float:
-    iq, nq = model.joints[j].idx_q, model.joints[j].nq
-    return float(q[iq]) if nq == 1 else float(np.arctan2(q[iq + 1], q[iq]))
-
-
 def simulate(
     system: asm.System,
     options: SimulationOptions = SimulationOptions(),
@@ -719,7 +657,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     model, spec = system.tree, system.spec  # the file's tree: the user's coordinates
     data = system.data()
     nv, nv_e = model.nv, system.model.nv
-    roles = joint_roles(system)
+    roles = asm.joint_roles(system)
     comps = elastic_coordinates(system, full_order=o.full_order)
     sizes = [ec.size for ec in comps]
     elastic_batch = _elastic_batch(comps)
@@ -765,7 +703,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     def apply_driven(motion, q, v, a):
         """Write a :func:`driven_motion` into ``(q, v, a)`` (in place)."""
         for j, i, th, dth, ddth in motion:
-            _set_angle(model, q, j, th)
+            asm.set_joint_angle(model, q, j, th)
             v[i], a[i] = dth, ddth
 
     def driven(t, q, v, a):
@@ -775,7 +713,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     q = pin.neutral(model)
     for r_ in roles:
         if model.joints[r_.joint].nv == 1 and r_.law is not None:
-            _set_angle(model, q, r_.joint, r_.law.start_angle)
+            asm.set_joint_angle(model, q, r_.joint, r_.law.start_angle)
     v, a = np.zeros(nv), np.zeros(nv)
     driven(0.0, q, v, a)
 
@@ -805,10 +743,10 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
         S = np.zeros(nv)
         for r_ in springs:
             i = model.joints[r_.joint].idx_v
-            S[i] = -r_.stiffness * (_angle(model, qv, r_.joint) - r_.rest) - r_.damping * vv[i]
+            S[i] = -r_.stiffness * (asm.joint_angle(model, qv, r_.joint) - r_.rest) - r_.damping * vv[i]
         return S
 
-    g_vec = np.asarray(spec.flight.get("gravity", np.zeros(3)), dtype=float)
+    g_vec = spec.flight.gravity
     use_gravity = bool(o.gravity and np.any(g_vec))
 
     def forces(qv, vv, av, rav, nod, Qz, kin=None):
@@ -836,7 +774,7 @@ def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
     if o.aero and surf:
         B0 = asm.root_poses(system, data, nodal(q, v, r, rd_)[3])
         lat = la.build_lattice([att for att, _ in surf], root_poses=[B0[comp_of[b_]] for _, b_ in surf])
-    flight = uv.FlightCondition(velocity=tuple(spec.flight["velocity"]), density=spec.flight["density"])
+    flight = uv.FlightCondition(velocity=tuple(spec.flight.velocity), density=spec.flight.density)
     if lat is not None and not np.any(flight.velocity):
         raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
     rows = o.wake_rows

@@ -352,7 +352,7 @@ class FrameRecorder:
             self.on_frame(self, len(self._buf["t"]) - 1)
 
     def _density(self) -> float:
-        return float(self.system.spec.flight.get("density", 1.0))
+        return self.system.spec.flight.density
 
     def frames(self) -> SceneFrames:
         """The frames recorded so far (the last instant included)."""
@@ -395,9 +395,9 @@ def reference_frames(system: asm.System) -> SceneFrames:
     from . import sim
 
     q = pin.neutral(system.tree)
-    for role in sim.joint_roles(system):
+    for role in asm.joint_roles(system):
         if role.law is not None and system.tree.joints[role.joint].nv == 1:
-            sim._set_angle(system.tree, q, role.joint, role.law.start_angle)
+            asm.set_joint_angle(system.tree, q, role.joint, role.law.start_angle)
     nodal = [np.zeros((system.spec.beams[c.name].model.n_nodes, 6)) for c in system.components]
     q_ext = asm.extended_state(system, q, np.zeros(system.tree.nv), [x[1:] for x in nodal],
                                [x[1:] for x in nodal])[0]  # fmt: skip

@@ -28,7 +28,7 @@ def test_folding_wing_contents():
     m = io.load_model(MODELS / "folding_wing.urdf")
     assert m.pin_model.nq == 2 and [m.pin_model.names[i] for i in (1, 2)] == ["fold1", "fold2"]
     free = io.load_model(MODELS / "folding_wing_free.urdf")
-    assert free.pin_model.nq == 9 and free.root == "free"
+    assert free.pin_model.nq == 9 and free.root is io.RootKind.FREE
     assert set(m.beams) == {"spar1", "spar2", "spar3"} and len(m.surfaces) == 3
     law = m.joint_laws["fold1"]
     assert law.kind is io.JointLawKind.PRESCRIBED
@@ -39,7 +39,7 @@ def test_folding_wing_contents():
     assert qm == pytest.approx(np.deg2rad(30.0)) and qdm == pytest.approx(np.deg2rad(60.0) * 1.875)
     h = 1e-6
     assert (law.angle(0.3 + h)[0] - law.angle(0.3 - h)[0]) / (2 * h) == pytest.approx(law.angle(0.3)[1], rel=1e-7)
-    np.testing.assert_allclose(m.flight["velocity"], [20.0, 0.0, 0.0])
+    np.testing.assert_allclose(m.flight.velocity, [20.0, 0.0, 0.0])
     hale = io.load_model(MODELS / "hale_wing.urdf")
     K = hale.beams["spar"].model.stiffness[0]
     assert (K[3, 3], K[4, 4], K[5, 5]) == (1e4, 2e4, 4e6) and hale.beams["spar"].model.mass[0, 0, 0] == 0.75

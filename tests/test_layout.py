@@ -17,6 +17,7 @@ ORDER = [
     "planform",
     "attachment",
     "aero",
+    "spec",
     "assembly",
     "sim",
     "io",

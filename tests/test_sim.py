@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -116,7 +117,7 @@ def test_suddenly_applied_gravity_doubles_the_static_deflection(full_order):
     # a step load on an undamped, nearly linear cantilever: the peak is twice the static deflection,
     # which beam.solve_static gives independently (and equals q L^4 / (8 EI) to 0.1%)
     spec = io.load_model(MODELS / "cantilever.urdf")
-    spec.flight["gravity"] = np.array([0.0, 0.0, -9.81])
+    spec = dataclasses.replace(spec, flight=dataclasses.replace(spec.flight, gravity=np.array([0.0, 0.0, -9.81])))
     system = asm.build_system(spec)
     beam = spec.beams["strip"].model
     static = abs(bm.solve_static(beam, [bm.Gravity((0.0, 0.0, -9.81))]).poses[-1][2, 3])

@@ -1,0 +1,159 @@
+"""The typed model spec: what a model file declares, as dataclasses and enums (the Model of the Model/Data split).
+
+:mod:`pinflex.io` parses XML into these types and does nothing else; :mod:`pinflex.assembly` and
+:mod:`pinflex.sim` read them. No kind here is a string: a joint's law is a :class:`JointLawKind`,
+a component's reduction route a :class:`pinflex.reduction.RouteKind` (which knows its degree), the
+tree's root a :class:`RootKind`. Units are SI and radians throughout (``io`` converts the file's
+declared units); the schema is ``docs/design.md`` section 4.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from . import attachment as at
+from . import beam as bm
+from .reduction import RouteKind
+
+__all__ = [
+    "RootKind",
+    "RouteKind",
+    "JointLawKind",
+    "JointLaw",
+    "BeamSpec",
+    "SurfaceSpec",
+    "FlightSpec",
+    "ModelSpec",
+]
+
+
+class RootKind(enum.Enum):
+    """The tree's root: clamped to the world (a wind tunnel) or a free-flying joint."""
+
+    FIXED = "fixed"
+    FREE = "free"
+
+
+class JointLawKind(enum.Enum):
+    """A joint's morphing law: a prescribed angle history, locked at its angle, free, or a spring-damper."""
+
+    PRESCRIBED = "prescribed"
+    LOCKED = "locked"
+    FREE = "free"
+    SPRING_DAMPER = "spring_damper"
+
+    @property
+    def driven(self) -> bool:
+        """Whether the law imposes the joint's motion (its row then gives the actuator torque)."""
+        return self in (JointLawKind.PRESCRIBED, JointLawKind.LOCKED)
+
+
+@dataclass(frozen=True)
+class JointLaw:
+    """The morphing law of a joint (angles in rad, times in s, N m/rad, N m s/rad).
+
+    ``PRESCRIBED``: ``q(t) = a + (b - a) S((t - start) / duration)`` with the quintic smooth step
+    ``S(s) = 10 s^3 - 15 s^4 + 6 s^5`` (zero rate and acceleration at both ends).
+    """
+
+    joint: str
+    kind: JointLawKind
+    start_angle: float = 0.0
+    end_angle: float = 0.0
+    start: float = 0.0
+    duration: float = 1.0
+    stiffness: float = 0.0
+    damping: float = 0.0
+    rest: float = 0.0
+
+    def angle(self, t: float) -> tuple[float, float, float]:
+        """``(q, q_dot, q_ddot)`` of a prescribed law at time ``t`` (rad, rad/s, rad/s^2); constant
+        ``start_angle`` otherwise."""
+        if self.kind is not JointLawKind.PRESCRIBED:
+            return self.start_angle, 0.0, 0.0
+        s = min(max((t - self.start) / self.duration, 0.0), 1.0)
+        d = self.end_angle - self.start_angle
+        S, dS, ddS = (
+            10 * s**3 - 15 * s**4 + 6 * s**5,
+            30 * s**2 - 60 * s**3 + 30 * s**4,
+            60 * s - 180 * s**2 + 120 * s**3,
+        )
+        inside = 0.0 < (t - self.start) / self.duration < 1.0
+        return (
+            self.start_angle + d * S,
+            d * dS / self.duration if inside else 0.0,
+            d * ddS / self.duration**2 if inside else 0.0,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class BeamSpec:
+    """A beam component: the beam model (link frame), its link and its reduction route.
+
+    ``retained``: the route's retained modes; ``condensed``: its condensed directions (``None``: the
+    default basis of modal derivatives, :func:`pinflex.reduction.reduction_bases`).
+    """
+
+    name: str
+    link: str
+    model: bm.BeamModel
+    route: RouteKind = RouteKind.FULL
+    retained: int = 3
+    condensed: int | None = None
+
+
+class SurfaceSpec(NamedTuple):
+    """A lifting surface: its attachment to a beam's sections and the beam's name (unpacks as a pair)."""
+
+    attachment: at.Attachment
+    beam: str
+
+
+@dataclass(frozen=True, eq=False)
+class FlightSpec:
+    """The flight condition: the air's velocity in the world frame ``(3,)`` (m/s; the air moves, the root
+    does not), its density (kg/m^3) and gravity ``(3,)`` (m/s^2)."""
+
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    density: float = 1.225
+    gravity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        object.__setattr__(self, "velocity", np.array(self.velocity, dtype=float).reshape(3))
+        object.__setattr__(self, "gravity", np.array(self.gravity, dtype=float).reshape(3))
+        object.__setattr__(self, "density", float(self.density))
+
+
+@dataclass(frozen=True, eq=False)
+class ModelSpec:
+    """Everything a model file declares: the Pinocchio tree and the pinflex components.
+
+    Attributes
+    ----------
+    name, path : str
+        The model's name and the file it was read from (named in every error message).
+    pin_model : pinocchio.Model
+        The joint tree (with a free-flyer root when ``root is RootKind.FREE``).
+    root : RootKind
+    sections : dict of str -> pinflex.beam.Section
+    beams : dict of str -> BeamSpec
+        In file order (the order of the system's components).
+    surfaces : dict of str -> SurfaceSpec
+    joint_laws : dict of str -> JointLaw
+        By joint name; a joint without a law is locked at its neutral angle.
+    flight : FlightSpec
+    """
+
+    name: str
+    path: str
+    pin_model: object
+    root: RootKind
+    sections: dict
+    beams: dict
+    surfaces: dict
+    joint_laws: dict
+    flight: FlightSpec = field(default_factory=FlightSpec)
