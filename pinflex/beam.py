@@ -26,9 +26,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg import block_diag
 
 from . import element as el
 from . import lie
@@ -41,6 +43,11 @@ __all__ = [
     "straight_beam",
     "arc_beam",
     "strain_energy",
+    "StrainBatch",
+    "strain_batch",
+    "strain_gradient",
+    "coordinate_stiffness",
+    "ElementChartError",
     "element_forces",
     "internal_force",
     "tangent_stiffness",
@@ -1174,3 +1181,160 @@ def simulate_dynamics(
         if (step + 1) % options.record_every == 0 or step == n_steps - 1:
             record((step + 1) * h, G, V)
     return result()
+
+
+# ---------------------------------------------------------------------------------------------
+# strain energy in nodal coordinates, several beams in one compiled pass (the simulator's elastic forces)
+# ---------------------------------------------------------------------------------------------
+
+
+class ElementChartError(NumericalFailure, ValueError):
+    """An element whose relative pose left the log chart about its reference during a run (names the
+    beam and the element): a numerical failure of the run, which stops with this diagnosis."""
+
+
+@dataclass(frozen=True, eq=False)
+class StrainBatch:
+    """The elements of several beams as one batch for :func:`strain_gradient` (built once per run).
+
+    Nodes are stacked beam after beam; each beam's node 0 is its root (clamped to its root frame)."""
+
+    d0: np.ndarray  # (E, 6)
+    stiffness: np.ndarray  # (E, 6, 6)
+    lengths: np.ndarray  # (E,)
+    node_a: np.ndarray  # (E,) stacked start node of each element (end node: + 1)
+    element: np.ndarray  # (E,) the element's index on its beam
+    comp: np.ndarray  # (E,)
+    names: tuple  # component names
+    n_nodes: int
+    free: np.ndarray  # stacked free nodes (every node but each component's root)
+
+
+def strain_batch(beams, names) -> StrainBatch:
+    """The :class:`StrainBatch` of ``beams`` (a sequence of BeamModel) named ``names`` in error messages."""
+    beams = list(beams)
+    offs = np.cumsum([0] + [b.n_nodes for b in beams])
+    cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape)  # noqa: E731
+    return StrainBatch(
+        d0=cat([b.d0 for b in beams], (0, 6)),
+        stiffness=cat([b.stiffness for b in beams], (0, 6, 6)),
+        lengths=cat([b.lengths for b in beams], (0,)),
+        node_a=cat([offs[k] + np.arange(b.n_elements) for k, b in enumerate(beams)], (0,)).astype(int),
+        element=cat([np.arange(b.n_elements) for b in beams], (0,)).astype(int),
+        comp=cat([np.full(b.n_elements, k) for k, b in enumerate(beams)], (0,)).astype(int),
+        names=tuple(names),
+        n_nodes=int(offs[-1]),
+        free=np.setdiff1d(np.arange(offs[-1]), offs[:-1]).astype(int),
+    )
+
+
+@numba.njit(cache=True)
+def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
+    """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
+    right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g`` added into ``f`` and the strain
+    energy ``1/2 (d - d0) . g`` into ``energy[0]``; then ``f_k <- dexp_{-x_k}^T f_k`` on every node."""
+    S = np.empty((11, 3, 3))
+    E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    D = np.empty((6, 6))
+    t, di, dd, g = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    for e in range(L.shape[0]):
+        a = node_a[e]
+        code, val = el._relative_log_into(d0[e], X[a], X[a + 1], di, E0, E1, E2, E3, t)
+        if code != 0:
+            status[e], info[e] = code, val
+            continue
+        for k in range(6):
+            dd[k] = di[k] - d0[e, k]
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += K[e, i, j] * dd[j]
+            g[i] = acc / L[e]
+            energy[0] += 0.5 * dd[i] * g[i]
+        lie._dexp_into(di, D, True, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * g[i]
+            f[a, j] -= acc
+        for k in range(6):
+            t[k] = -di[k]
+        lie._dexp_into(t, D, True, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * g[i]
+            f[a + 1, j] += acc
+    fn = np.empty(6)
+    for n in range(X.shape[0]):
+        for k in range(6):
+            t[k] = -X[n, k]
+        lie._dexp_into(t, D, False, S)
+        for j in range(6):
+            acc = 0.0
+            for i in range(6):
+                acc += D[i, j] * f[n, i]
+            fn[j] = acc
+        for j in range(6):
+            f[n, j] = fn[j]
+
+
+def strain_gradient(batch: StrainBatch, xs):
+    """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy.
+
+    Per element ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))`` (eq:d_exact), ``g = K (d - d0) / L``, the
+    nodal right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g``
+    (:func:`internal_force`), then ``dexp_{-x}^T f`` on the coordinates; all beams' elements in one
+    compiled pass.
+
+    Parameters
+    ----------
+    batch : StrainBatch
+    xs : sequence of ndarray, each (N_k - 1, 6)
+        Each beam's nodal coordinates of its free nodes, ``G = G^0 Exp(x)``.
+
+    Returns
+    -------
+    grad : ndarray (sum 6 (N_k - 1),)
+        ``grad_x U`` (N, N m), beam after beam.
+    energy : float
+        The strain energy (J).
+
+    Raises
+    ------
+    ElementChartError
+        An element whose relative rotation left the log chart about its reference, or has no
+        principal logarithm (names the beam and the element).
+    """
+    if not len(batch.d0):
+        return np.zeros(0), 0.0
+    X = np.concatenate([np.concatenate([np.zeros((1, 6)), x]) for x in xs])
+    f, energy = np.zeros((batch.n_nodes, 6)), np.zeros(1)
+    status, info = np.zeros(len(batch.lengths), dtype=np.int8), np.zeros(len(batch.lengths))
+    strain_kernel(X, batch.d0, batch.stiffness, batch.lengths, batch.node_a, f, energy, status, info)
+    if np.any(status):
+        i = int(np.argmax(status != 0))
+        where = f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}"
+        if status[i] == el._CHART_JUMP:
+            raise ElementChartError(
+                f"{where}: relative rotation left the log chart around its reference ({info[i]:.3f} rad from d0); "
+                "refine the mesh"
+            )
+        raise ElementChartError(
+            f"{where}: the relative pose has no principal logarithm (rotation angle {info[i]:.6f} rad)"
+        )
+    return f[batch.free].reshape(-1), float(energy[0])
+
+
+def coordinate_stiffness(model: BeamModel, x) -> np.ndarray:
+    """``Jr^T K Jr`` on the free nodes' coordinates ``x (N - 1, 6)``: the Hessian of the strain energy in
+    the nodal coordinates up to the gradient's curvature term, ``(6 (N - 1), 6 (N - 1))`` (N/m, N, N m).
+    """
+    xf = np.concatenate([np.zeros((1, 6)), x])
+    K = tangent_stiffness(model, poses_from_coordinates(model, xf)).toarray()
+    Jr = block_diag(*lie.dexp(-xf))
+    return (Jr.T @ K @ Jr)[6:, 6:]
+
+
+# the compiled kernel loads with the module (pinflex.lie.load_kernel)
+lie.load_kernel(strain_kernel, "f2 f2 f3 f1 i1 f2 f1 b1 f1")

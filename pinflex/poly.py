@@ -27,7 +27,7 @@ __all__ = ["MonomialBasis", "basis", "Poly", "bilinear", "stack"]
 
 
 @numba.njit(cache=True)
-def _monomials_kernel(pred, var, zt, out):
+def monomials_kernel(pred, var, zt, out):
     """``out[m] = out[pred[m]] * zt[var[m]]`` in the graded order (``pred[m] < m``), ``out[0] = 1``."""
     for p in range(zt.shape[1]):
         out[0, p] = 1.0
@@ -144,7 +144,7 @@ class MonomialBasis:
         """Values of all monomials at points ``z`` ``(P, nvars)``; returns ``(M, P)`` (monomial-major)."""
         zt = np.require(np.asarray(z, dtype=float).T, np.float64, ("C", "W"))
         out = np.empty((self.size, zt.shape[1]))
-        _monomials_kernel(self.pred, self.var, zt, out)
+        monomials_kernel(self.pred, self.var, zt, out)
         return out
 
 
@@ -454,4 +454,4 @@ def stack(polys: Sequence[Poly], axis: int = 0) -> Poly:
 
 
 # the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_monomials_kernel, "i1 i1 f2 f2")
+lie.load_kernel(monomials_kernel, "i1 i1 f2 f2")

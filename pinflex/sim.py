@@ -69,20 +69,18 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-import numba
 import numpy as np
-from scipy.linalg import block_diag
 from threadpoolctl import ThreadpoolController
 
 from . import assembly as asm
 from . import beam as bm
-from . import element as el
-from . import lie, poly
+from . import lie
 from . import reduction as rd
+from . import routes
 from .aero import lattice as la
 from .aero import uvlm as uv
-from .errors import InputError
-from .poly import Poly
+from .errors import InputError, NumericalFailure
+from .routes import ElasticCoordinates, expand_all
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
 _VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
@@ -92,17 +90,51 @@ __all__ = [
     "SimulationOptions",
     "SimulationResult",
     "SimulationError",
+    "StepConvergenceError",
     "ElasticCoordinates",
     "elastic_coordinates",
     "expand_all",
-    "route_cache_dir",
     "StepSnapshot",
+    "SimulationModel",
+    "build_model",
+    "ExtendedState",
+    "Residual",
+    "Iterate",
+    "WorkLedger",
+    "StepRecord",
+    "SimulationState",
+    "StepSolver",
+    "initial_state",
+    "extended_state",
+    "evaluate",
+    "residual",
+    "step",
+    "SUMMARY_KEYS",
+    "summary",
     "simulate",
 ]
 
 
 class SimulationError(InputError):
-    """A system the simulator cannot run as declared (names the joint or component)."""
+    """A system or options the simulator cannot run as declared (names the joint or component)."""
+
+
+class StepConvergenceError(NumericalFailure):
+    """A step whose coupled equations did not converge; the state before the step is ``.state``.
+
+    Attributes
+    ----------
+    state : SimulationState
+        The last accepted state (nothing of the failed step is in it).
+    evaluations : int
+        Residual evaluations the failed step spent.
+    reason : str
+        The residual left, against the step's force scale.
+    """
+
+    def __init__(self, message: str, state: SimulationState, evaluations: int, reason: str):
+        super().__init__(message)
+        self.state, self.evaluations, self.reason = state, evaluations, reason
 
 
 @dataclass(frozen=True)
@@ -177,6 +209,8 @@ class SimulationResult:
     """World resultant of the aerodynamic panel forces ``(3,)`` per step (N); zeros without aerodynamics."""
     generalized_aero: list = field(default_factory=list)
     """Aerodynamic generalized forces ``(nv + nr,)`` per step on ``(v, r_dot)`` (N, N m)."""
+    work_external: list = field(default_factory=list)
+    """Work of the caller's joint torques and generalized loads (:func:`step`) since ``t = 0`` (J)."""
 
 
 @dataclass(frozen=True)
@@ -206,409 +240,1152 @@ class StepSnapshot:
     root_poses: np.ndarray | None = None
 
 
+
+
 # ---------------------------------------------------------------------------------------------
-# elastic coordinates of the components
+# the simulation model: everything fixed for a run, built once (Model)
 # ---------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
-class ElasticCoordinates:
-    """How one component's elastic state is parameterized (Model).
+def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple[ElasticCoordinates, ...]:
+    """The elastic coordinates of every component as its model file's ``<pinflex:reduction>`` declares
+    (:func:`pinflex.routes.component_coordinates`); nodal for every component with ``full_order``.
 
-    Attributes
-    ----------
-    name : str
-        The component (beam) name.
-    beam : pinflex.beam.BeamModel
-    route : pinflex.reduction.ReducedRoute or None
-        ``None``: the nodal coordinates of the free nodes are the unknowns.
-    """
-
-    name: str
-    beam: bm.BeamModel
-    route: rd.ReducedRoute | None
-
-    @property
-    def n_nodal(self) -> int:
-        return 6 * (self.beam.n_nodes - 1)
-
-    @property
-    def size(self) -> int:
-        return self.n_nodal if self.route is None else self.route.tangent.shape[1]
-
-    def expand(self, r: np.ndarray, r_dot: np.ndarray):
-        """Nodal state of the component from its coordinates.
-
-        Returns
-        -------
-        x, x_dot : ndarray (N - 1, 6)
-            Nodal coordinates and rates of the free nodes.
-        tangent : ndarray (6 (N - 1), size)
-            ``dx/dr`` (identity at full order, ``J_h(r)`` on a route).
-        curvature : ndarray (6 (N - 1),)
-            ``(dJ_h/dt) r_dot``; a central difference along ``r_dot``, exact because ``J_h`` is a
-            polynomial of degree at most 2.
-        """
-        return expand_all([self], [r], [r_dot])[0]
-
-
-def expand_all(comps, rs, r_dots, *, curvature: bool = True) -> list:
-    """:meth:`ElasticCoordinates.expand` of several components; those on one route share its
-    polynomial evaluations (one batch of points per route, one monomial table for chart and tangent).
-
-    Parameters
-    ----------
-    comps : sequence of ElasticCoordinates
-    rs, r_dots : sequence of ndarray, each (size,)
-        Each component's coordinates and rates (route coordinates, or nodal ones at full order).
-    curvature : bool
-        Also the curvature term; without it that entry is ``None`` (the tangent is evaluated at
-        the points only, not at their neighbours along the rates).
-
-    Returns
-    -------
-    list of tuple
-        Per component ``(x (N - 1, 6), x_dot (N - 1, 6), tangent (6 (N - 1), size), curvature (6 (N - 1),))``
-        as :meth:`ElasticCoordinates.expand`.
-    """
-    out = [None] * len(comps)
-    groups: dict = {}
-    for k, ec in enumerate(comps):
-        r, rd = np.asarray(rs[k], dtype=float), np.asarray(r_dots[k], dtype=float)
-        if ec.route is None:
-            out[k] = (
-                r.reshape(-1, 6),
-                rd.reshape(-1, 6),
-                np.eye(ec.n_nodal),
-                np.zeros(ec.n_nodal) if curvature else None,
-            )
-        else:
-            groups.setdefault(id(ec.route), (ec.route, []))[1].append((k, r, rd))
-    for route, members in groups.values():
-        r = np.array([m[1] for m in members])
-        rd = np.array([m[2] for m in members])
-        P, (n6, m) = len(members), route.tangent.shape
-        if route.chart.basis is route.tangent.basis:  # one table of monomials for both maps, in one pass
-            b_ = route.chart.basis
-            x, xd, J = np.empty((P, n6)), np.empty((P, n6)), np.empty((P, n6, m))
-            c = np.empty((P, n6) if curvature else (0, n6))
-            chart, tangent = _route_coefficients(route)
-            _route_kernel(b_.pred, b_.var, chart, tangent, r, rd, x, xd, J, c)
-            for i, (k, _, _) in enumerate(members):
-                out[k] = (x[i].reshape(-1, 6), xd[i].reshape(-1, 6), J[i], c[i] if curvature else None)
-            continue
-        size = np.abs(rd).max(axis=1)
-        h = np.where(size > 0, 1.0 / np.maximum(size, 1e-300), 0.0)[:, None]
-        z = np.concatenate([r, r + h * rd, r - h * rd]) if curvature else r
-        x, J = route.chart(r), route.tangent(z)  # (P, 6n), (3P, 6n, m)
-        for i, (k, _, _) in enumerate(members):
-            Jk = J[i]
-            if not curvature:
-                c = None
-            elif size[i] > 0:
-                c = (J[P + i] - J[2 * P + i]) @ rd[i] / (2 * h[i, 0])
-            else:
-                c = np.zeros(Jk.shape[0])
-            out[k] = (x[i].reshape(-1, 6), (Jk @ rd[i]).reshape(-1, 6), Jk, c)
-    return out
-
-
-def _route_coefficients(route):
-    """A route's chart and tangent coefficients as ``(6n, M)`` and ``(6n m, M)`` C arrays (cached on the route)."""
-    cached = route.__dict__.get("_coefficients_cache")
-    if cached is None:
-        M = route.chart.basis.size
-        cached = tuple(
-            np.ascontiguousarray(p_.coeffs.reshape(-1, M), dtype=np.float64) for p_ in (route.chart, route.tangent)
-        )
-        object.__setattr__(route, "_coefficients_cache", cached)
-    return cached
-
-
-@numba.njit(cache=True)
-def _route_kernel(pred, var, chart, tangent, r, rd, x, xd, J, c):
-    """Point by point ``x = chart(r)``, ``J = tangent(r) (6n, m)``, ``x_dot = J r_dot`` and, where ``c`` has
-    rows, the curvature ``c = (dJ/dt) r_dot`` as the central difference of the tangent at ``r +- h r_dot``
-    (``h = 1 / max |r_dot|``; zero at rest), from one monomial table per point (:class:`pinflex.poly.MonomialBasis`)."""
-    P, m = r.shape
-    n6, M = chart.shape[0], chart.shape[1]
-    Z = np.empty((M, 3))
-    zt = np.empty((m, 3))
-    for i in range(P):
-        size = 0.0
-        for b in range(m):
-            size = max(size, abs(rd[i, b]))
-        h = 1.0 / size if size > 0 else 0.0
-        for b in range(m):
-            zt[b, 0], zt[b, 1], zt[b, 2] = r[i, b], r[i, b] + h * rd[i, b], r[i, b] - h * rd[i, b]
-        poly._monomials_kernel(pred, var, zt, Z)
-        for a in range(n6):
-            acc = 0.0
-            for z in range(M):
-                acc += chart[a, z] * Z[z, 0]
-            x[i, a] = acc
-            v = 0.0
-            for b in range(m):
-                acc = 0.0
-                for z in range(M):
-                    acc += tangent[a * m + b, z] * Z[z, 0]
-                J[i, a, b] = acc
-                v += acc * rd[i, b]
-            xd[i, a] = v
-            if c.shape[0] > 0:
-                cur = 0.0
-                if size > 0:
-                    for b in range(m):
-                        jp, jm = 0.0, 0.0
-                        for z in range(M):
-                            jp += tangent[a * m + b, z] * Z[z, 1]
-                            jm += tangent[a * m + b, z] * Z[z, 2]
-                        cur += (jp - jm) * rd[i, b]
-                    cur = cur / (2.0 * h)
-                c[i, a] = cur
-
-
-def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple:
-    """The elastic coordinates of every component as its model file's ``<pinflex:reduction>`` declares.
-
-    A route is built from the beam's retained modes (``retained``), its condensed basis of modal
-    derivatives (``condensed``) and the static manifold (:mod:`pinflex.reduction`).
+    Raises
+    ------
+    SimulationError
+        A route that cannot be built (names the file, the beam and the route).
     """
     out = []
     for c in system.components:
         spec = system.spec.beams[c.name]
-        beam = spec.model
-        if full_order or spec.route is rd.RouteKind.FULL:
-            out.append(ElasticCoordinates(c.name, beam, None))
-            continue
-        key = (_digest(beam), spec.route, spec.retained, spec.condensed)
-        if key not in _ROUTES:
-            route = _stored_route(key, beam)
-            if route is None:
-                upto = spec.route.degree
-                try:
-                    bases = rd.reduction_bases(beam, spec.retained, spec.condensed)
-                    manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
-                    route = rd.reduced_route(beam, manifold, bases, upto)
-                except rd.ReductionError as exc:
-                    raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {spec.route.value}: {exc}") from exc
-                _store_route(key, route)
-            _ROUTES[key] = route
-        out.append(ElasticCoordinates(c.name, beam, _ROUTES[key]))
+        kind = rd.RouteKind.FULL if full_order else spec.route
+        try:
+            out.append(routes.component_coordinates(c.name, spec.model, kind, spec.retained, spec.condensed))
+        except rd.ReductionError as exc:
+            raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {exc}") from exc
     return tuple(out)
 
 
-# routes already built, by the beam's content: identical segments (and repeated runs) share one
-_ROUTES: dict = {}
-# the modules whose code builds a route: a change to any of them retires the stored routes
-_ROUTE_SOURCES = ("lie.py", "poly.py", "element.py", "beam.py", "reduction.py", "sim.py")
+@dataclass(frozen=True, eq=False)
+class SimulationModel:
+    """A run's fixed description (the Model of Pinocchio's Model/Data split): built once by
+    :func:`build_model`, read by every step, never changed.
 
-
-def route_cache_dir() -> Path | None:
-    """Where built reduction routes are kept between runs: ``$PINFLEX_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/pinflex`` or ``~/.cache/pinflex``; ``PINFLEX_CACHE_DIR=""`` keeps none.
-
-    A route (its chart, tangent and potential polynomials) is stored under a digest of the beam's
-    content, the route's declaration and the source of the modules that build it, so an edited
-    beam or a changed pinflex never meets a stale route; an unreadable entry is rebuilt.
+    Attributes
+    ----------
+    system : pinflex.assembly.System
+    options : SimulationOptions
+    data : pinocchio.Data
+        Scratch buffers of the extended tree for Pinocchio's algorithms (no state is carried in them
+        from one call to the next).
+    roles : tuple of pinflex.assembly.JointRole
+        One per joint of the file's tree.
+    comps : tuple of ElasticCoordinates
+        One per component, in the system's order.
+    strain : pinflex.beam.StrainBatch
+        Every component's elements, for the strain-energy gradient.
+    r_offsets, n_offsets : ndarray (n_components + 1,)
+        Offsets of each component's elastic coordinates in ``r`` and of its nodal coordinates in ``x``.
+    nv, nv_ext, nr, nx : int
+        Velocity sizes of the file's tree and the extended tree, elastic coordinates, nodal coordinates.
+    driven_v, free_v : ndarray of int
+        Velocity indices of the driven joints and of the free (unknown) tree coordinates.
+    unknown : ndarray of int
+        Rows of ``[v; r_dot]`` whose accelerations the step solves for (``free_v``, then every ``r``).
+    stiffness_v, damping_v : ndarray (nv,)
+        Spring-damper joints' stiffness (N m/rad) and damping (N m s/rad) by velocity index.
+    one_dof : tuple of JointRole
+        The 1-DoF joints (the history's and summary's torque columns).
+    gravity : ndarray (3,) or None
+        Gravity (m/s^2) where the run applies it.
+    lattice : pinflex.aero.lattice.Lattice or None
+        One lattice over every surface, each on its beam's component; ``None`` without aerodynamics.
+    surface_components : tuple of int
+        The component of each surface (the lattice's order).
+    flight : pinflex.aero.uvlm.FlightCondition
+    wake_rows : int or None
+    uvlm_options : pinflex.aero.uvlm.UVLMOptions
+    tips : tuple of ndarray (4, 4)
+        Each component's tip reference pose (beam frame).
+    round_off : float
+        The elastic forces' round-off floor (N): a strain of 100 ulp times the largest stiffness.
+    n_steps : int
     """
-    import os
 
-    env = os.environ.get("PINFLEX_CACHE_DIR")
-    if env is not None:
-        return Path(env) if env.strip() else None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "pinflex"
+    system: asm.System
+    options: SimulationOptions
+    data: object
+    roles: tuple
+    comps: tuple
+    strain: bm.StrainBatch
+    r_offsets: np.ndarray
+    n_offsets: np.ndarray
+    nv: int
+    nv_ext: int
+    nr: int
+    nx: int
+    driven_v: np.ndarray
+    free_v: np.ndarray
+    unknown: np.ndarray
+    stiffness_v: np.ndarray
+    damping_v: np.ndarray
+    one_dof: tuple
+    gravity: np.ndarray | None
+    lattice: object
+    surface_components: tuple
+    flight: uv.FlightCondition
+    wake_rows: int | None
+    uvlm_options: uv.UVLMOptions | None
+    tips: tuple
+    round_off: float
+    n_steps: int
+
+    @property
+    def tree(self):
+        """The file's joint tree (``pinocchio.Model``): the user's coordinates ``q, v``."""
+        return self.system.tree
+
+    @property
+    def n_free(self) -> int:
+        """The number of free tree coordinates among the unknowns."""
+        return len(self.free_v)
+
+    @property
+    def springs(self) -> tuple:
+        """The joints with a spring or a damper."""
+        return tuple(r_ for r_ in self.roles if r_.spring)
+
+    def split(self, r: np.ndarray) -> list[np.ndarray]:
+        """``r`` (nr,) as each component's coordinates."""
+        o = self.r_offsets
+        return [r[o[k] : o[k + 1]] for k in range(len(self.comps))]
 
 
-def _route_file(key) -> Path | None:
-    import hashlib
-    import sys
+def build_model(system: asm.System, options: SimulationOptions = SimulationOptions()) -> SimulationModel:
+    """The :class:`SimulationModel` of ``system`` under ``options`` (routes built or read from the cache,
+    the lattice on the surfaces at the initial configuration, index maps).
 
-    folder = route_cache_dir()
-    if folder is None:
-        return None
-    h = hashlib.sha256(repr((key, sys.version_info[:2], np.__version__)).encode())
-    here = Path(__file__).resolve().parent
-    for name in _ROUTE_SOURCES:
-        h.update((here / name).read_bytes())
-    return folder / "routes" / f"{h.hexdigest()[:32]}.pkl"
-
-
-def _stored_route(key, beam: bm.BeamModel) -> rd.ReducedRoute | None:
-    """The route stored for ``key`` on this beam, or None (none stored, unreadable or not a route)."""
-    import pickle
-
-    path = _route_file(key)
-    if path is None or not path.is_file():
-        return None
+    Raises
+    ------
+    SimulationError
+        Options or a system the simulator cannot run (names the file, joint or component).
+    """
+    o = options
+    if not (o.dt > 0 and o.t_end > 0):
+        raise SimulationError(f"dt and t_end must be positive, got {o.dt}, {o.t_end}")
+    model, spec = system.tree, system.spec
     try:
-        tag, chart, tangent, potential, name = pickle.loads(path.read_bytes())
-    except Exception:  # noqa: BLE001 - a damaged or foreign entry is rebuilt, never trusted
-        return None
-    if tag != ("pinflex-route", key) or not all(isinstance(p_, Poly) for p_ in (chart, tangent, potential)):
-        return None
-    return rd.ReducedRoute(model=beam, chart=chart, tangent=tangent, potential=potential, name=name)
+        roles = asm.joint_roles(system)
+    except asm.AssemblyError as exc:
+        raise SimulationError(str(exc)) from exc
+    comps = elastic_coordinates(system, full_order=o.full_order)
+    names = [ec.name for ec in comps]
+    for k in o.initial_coordinates:
+        if k not in names:
+            raise SimulationError(f"{spec.path}: initial coordinates for unknown component {k!r}")
+    nv = model.nv
+    roffs = np.cumsum([0] + [ec.size for ec in comps])
+    noffs = np.cumsum([0] + [ec.n_nodal for ec in comps])
+    nr = int(roffs[-1])
+    driven_v = np.array([model.joints[r_.joint].idx_v for r_ in roles if r_.driven], dtype=int)
+    free_v = np.array(
+        [model.joints[r_.joint].idx_v + i for r_ in roles if not r_.driven for i in range(model.joints[r_.joint].nv)],
+        dtype=int,
+    )
+    k_v, c_v = np.zeros(nv), np.zeros(nv)
+    for r_ in roles:
+        if r_.spring:
+            k_v[model.joints[r_.joint].idx_v] = r_.stiffness
+            c_v[model.joints[r_.joint].idx_v] = r_.damping
+    g_vec = spec.flight.gravity
+    partial = dict(
+        system=system, options=o, data=system.data(), roles=roles, comps=comps,
+        strain=bm.strain_batch([ec.beam for ec in comps], names), r_offsets=roffs, n_offsets=noffs,
+        nv=nv, nv_ext=system.model.nv, nr=nr, nx=int(noffs[-1]), driven_v=driven_v, free_v=free_v,
+        unknown=np.concatenate([free_v, nv + np.arange(nr)]).astype(int), stiffness_v=k_v, damping_v=c_v,
+        one_dof=tuple(r_ for r_ in roles if model.joints[r_.joint].nv == 1),
+        gravity=g_vec if (o.gravity and np.any(g_vec)) else None,
+        tips=tuple(ec.beam.reference_poses[-1] for ec in comps),
+        # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
+        round_off=100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0]),
+        n_steps=int(round(o.t_end / o.dt)),
+    )  # fmt: skip
+    return SimulationModel(**partial, **_aerodynamics(system, o, comps, roles, roffs))
 
 
-def _store_route(key, route: rd.ReducedRoute) -> None:
-    """Keep ``route`` for later runs (written to a temporary file, then renamed; a failure only costs the rebuild)."""
-    import os
-    import pickle
-    import tempfile
+def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
+    """The lattice (at the initial configuration), flight condition, wake rows and UVLM options of a run."""
+    spec = system.spec
+    surf = list(spec.surfaces.values())
+    comp_of = {ec.name: k for k, ec in enumerate(comps)}
+    flight = uv.FlightCondition(velocity=tuple(spec.flight.velocity), density=spec.flight.density)
+    out = dict(lattice=None, surface_components=tuple(comp_of[s.beam] for s in surf), flight=flight,
+               wake_rows=o.wake_rows, uvlm_options=None)  # fmt: skip
+    if not (o.aero and surf):
+        return out
+    q, v, _ = _initial_tree(system.tree, roles)
+    r = np.concatenate(_initial_coordinates(spec.path, comps, o)) if comps else np.zeros(0)
+    xs = [r[roffs[k] : roffs[k + 1]] for k in range(len(comps))]
+    parts = expand_all(comps, xs, [np.zeros_like(x) for x in xs], curvature=False)
+    q_e = asm.extended_state(system, q, v, [p_[0] for p_ in parts], [p_[1] for p_ in parts], maps=False)[0]
+    B0 = asm.root_poses(system, system.data(), q_e)
+    lat = la.build_lattice([s.attachment for s in surf], root_poses=[B0[comp_of[s.beam]] for s in surf])
+    if not np.any(flight.velocity):
+        raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
+    rows = o.wake_rows
+    if rows is None:
+        chord = max(float(np.max(s.attachment.planform.chord)) for s in surf)
+        rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
+    out.update(lattice=lat, wake_rows=rows, uvlm_options=uv.UVLMOptions(dt=o.dt, max_wake_rows=rows))
+    return out
 
-    path = _route_file(key)
-    if path is None:
-        return
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        blob = pickle.dumps(
-            (("pinflex-route", key), route.chart, route.tangent, route.potential, route.name), protocol=5
-        )
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(blob)
-        os.replace(tmp, path)
-    except OSError:
-        return
+
+def _initial_coordinates(path: str, comps, o: SimulationOptions) -> list[np.ndarray]:
+    """Each component's initial elastic coordinates (``options.initial_coordinates``, zeros elsewhere)."""
+    parts = []
+    for ec in comps:
+        r0 = np.asarray(o.initial_coordinates.get(ec.name, np.zeros(ec.size)), dtype=float).reshape(-1)
+        if r0.shape != (ec.size,) or not np.isfinite(r0).all():
+            what = "nodal coordinates (N - 1, 6)" if ec.route is None else f"route {ec.route.name} coordinates"
+            raise SimulationError(
+                f"{path}: initial coordinates of {ec.name!r} must be {ec.size} finite {what}, got shape {r0.shape}"
+            )
+        parts.append(r0)
+    return parts
 
 
-def _digest(beam: bm.BeamModel) -> str:
-    import hashlib
+def _initial_tree(model, roles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tree's ``(q, v, a)`` at ``t = 0``: neutral, each joint with a law at its start angle, the
+    driven joints' motion at ``t = 0``."""
+    import pinocchio as pin
 
-    h = hashlib.sha256()
-    for a in (beam.reference_poses, beam.d0, beam.lengths, beam.stiffness, beam.mass):
-        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
-    return h.hexdigest()
+    q = pin.neutral(model)
+    for r_ in roles:
+        if model.joints[r_.joint].nv == 1 and r_.law is not None:
+            asm.set_joint_angle(model, q, r_.joint, r_.law.start_angle)
+    v, a = np.zeros(model.nv), np.zeros(model.nv)
+    _apply_driven(model, driven_motion(roles, model, 0.0), q, v, a)
+    return q, v, a
+
+
+def driven_motion(roles, model, t: float) -> list[tuple[int, int, float, float, float]]:
+    """The driven joints' ``(joint, velocity index, angle, rate, acceleration)`` at time ``t`` (rad, rad/s,
+    rad/s^2); a driven joint without a law is locked at zero."""
+    return [
+        (r_.joint, model.joints[r_.joint].idx_v, *(r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0)))
+        for r_ in roles
+        if r_.driven
+    ]
+
+
+def _apply_driven(model, motion, q, v, a) -> None:
+    """Write a :func:`driven_motion` into ``(q, v, a)`` (in place)."""
+    for j, i, th, dth, ddth in motion:
+        asm.set_joint_angle(model, q, j, th)
+        v[i], a[i] = dth, ddth
 
 
 # ---------------------------------------------------------------------------------------------
-# joints
-# ---------------------------------------------------------------------------------------------
-
-
-# ---------------------------------------------------------------------------------------------
-# elastic forces
+# states, residuals, records
 # ---------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, eq=False)
-class _ElasticBatch:
-    """Every component's elements as one batch for the strain-energy gradient (built once per run)."""
+class ExtendedState:
+    """The extended tree's state and every component's nodal state at one ``(q, v, r, r_dot)``.
 
-    d0: np.ndarray  # (E, 6)
-    stiffness: np.ndarray  # (E, 6, 6)
-    lengths: np.ndarray  # (E,)
-    node_a: np.ndarray  # (E,) stacked start node of each element (end node: + 1)
-    element: np.ndarray  # (E,) the element's index on its beam
-    comp: np.ndarray  # (E,)
-    names: tuple  # component names
-    n_nodes: int
-    free: np.ndarray  # stacked free nodes (every node but each component's root)
+    ``z_ext_dot = T [v; r_dot]`` and ``z_ext_ddot = T [a; r_ddot] + offset`` with ``z_ext = (q_ext, x)``.
+
+    Attributes
+    ----------
+    x, x_dot : list of ndarray (N_k - 1, 6)
+        Each component's nodal coordinates and rates (free nodes).
+    tangents : list of ndarray (6 (N_k - 1), size_k)
+        ``dx/dr`` per component (identity at full order, ``J_h`` on a route).
+    q_ext, v_ext : ndarray
+        The extended tree's configuration and velocity (``system.model``).
+    T : ndarray (nv_ext + nx, nv + nr) or None
+    offset : ndarray (nv_ext + nx,) or None
+        ``None`` for a state-only evaluation.
+    """
+
+    x: list
+    x_dot: list
+    tangents: list
+    q_ext: np.ndarray
+    v_ext: np.ndarray
+    T: np.ndarray | None = None
+    offset: np.ndarray | None = None
 
 
-def _elastic_batch(comps) -> _ElasticBatch:
-    beams = [ec.beam for ec in comps]
-    offs = np.cumsum([0] + [b.n_nodes for b in beams])
-    cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape)  # noqa: E731
-    return _ElasticBatch(
-        d0=cat([b.d0 for b in beams], (0, 6)),
-        stiffness=cat([b.stiffness for b in beams], (0, 6, 6)),
-        lengths=cat([b.lengths for b in beams], (0,)),
-        node_a=cat([offs[k] + np.arange(b.n_elements) for k, b in enumerate(beams)], (0,)).astype(int),
-        element=cat([np.arange(b.n_elements) for b in beams], (0,)).astype(int),
-        comp=cat([np.full(b.n_elements, k) for k, b in enumerate(beams)], (0,)).astype(int),
-        names=tuple(ec.name for ec in comps),
-        n_nodes=int(offs[-1]),
-        free=np.setdiff1d(np.arange(offs[-1]), offs[:-1]).astype(int),
+@dataclass(frozen=True, eq=False)
+class Residual:
+    """The reduced equations ``T^T (M z_ddot + b + [0; grad U] - Q_aero - Q_gravity) - Q_joints - Q_ext``
+    at one iterate, with their parts (all on the rows of ``[v; r_dot]``, ``(nv + nr,)``; N, N m).
+
+    Attributes
+    ----------
+    rows : ndarray (nv + nr,)
+        The residual. On the unknown rows it vanishes at the solution; on the driven joints' rows it
+        is the actuator torque.
+    inertia, elastic, aero, gravity : ndarray (nv + nr,)
+        ``T^T (M z_ddot + b)``, ``T^T [0; grad U]``, ``T^T Q_aero``, ``T^T Q_gravity``.
+    joints : ndarray (nv,)
+        The spring-damper joints' torques ``-k (theta - rest) - c theta_dot``.
+    external : ndarray (nv + nr,) or None
+        The caller's joint torques and generalized loads (:func:`step`); ``None`` without them.
+    mass : ndarray (nv_ext + nx, nv_ext + nx)
+        The extended mass matrix ``M(z)`` of the iterate (of the first iterate for an estimated one).
+    strain_energy : float
+        ``U`` (J).
+    kinematics : pinflex.assembly.RootKinematics or None
+        The components' root kinematics of the iterate where they were computed.
+    """
+
+    rows: np.ndarray
+    inertia: np.ndarray
+    elastic: np.ndarray
+    aero: np.ndarray
+    gravity: np.ndarray
+    joints: np.ndarray
+    external: np.ndarray | None
+    mass: np.ndarray
+    strain_energy: float
+    kinematics: asm.RootKinematics | None = None
+
+    def scale(self, unknown: np.ndarray) -> float:
+        """The largest force term on the ``unknown`` rows (the tolerance's reference, N or N m)."""
+        s = max(np.abs(p_[unknown]).max() for p_ in (self.inertia, self.elastic, self.aero, self.gravity))
+        if self.external is not None:
+            s = max(s, np.abs(self.external[unknown]).max())
+        return max(s, np.abs(self.joints).max(initial=0.0), 1e-12)
+
+    def torques(self, model: SimulationModel) -> np.ndarray:
+        """``(nv,)``: the actuator torque of the driven joints and the spring-damper torque
+        ``k (theta - rest) + c theta_dot`` of spring joints (zero on free ones), N m."""
+        tau = np.zeros(model.nv)
+        tau[model.driven_v] = self.rows[model.driven_v]
+        springs = model.stiffness_v + model.damping_v > 0
+        tau[springs] = -self.joints[springs]
+        return tau
+
+
+@dataclass(frozen=True, eq=False)
+class Iterate:
+    """One evaluation of a step at the accelerations ``accelerations`` (the unknowns at ``t_{n+1}``).
+
+    ``q, v, a, r, r_dot, r_ddot`` are the state at ``t_{n+1}`` that Newmark's rule gives for them,
+    ``extended`` its extended state, ``residual`` the equations there, ``uvlm`` the UVLM step to
+    ``t_{n+1}`` on it (``None`` without aerodynamics).
+    """
+
+    accelerations: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    r_ddot: np.ndarray
+    extended: ExtendedState
+    residual: Residual
+    uvlm: uv.UVLMResult | None = None
+
+
+@dataclass(frozen=True)
+class WorkLedger:
+    """The work done on the system since ``t = 0`` (J), trapezoidal in time (eq:mechanical_energy_rate)."""
+
+    aero: float = 0.0
+    actuators: float = 0.0
+    gravity: float = 0.0
+    joints: float = 0.0
+    external: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """What one instant of a run records (the state after a step, or at ``t = 0``).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    q, v : ndarray (nv,)
+        The file tree's configuration and velocity.
+    r, r_dot : ndarray (nr,)
+        Elastic coordinates and rates (reduced where a route is used).
+    kinetic, strain : float
+        Kinetic and strain energy (J).
+    works : WorkLedger
+    torques : ndarray (nv,)
+        As :meth:`Residual.torques`.
+    tip_deflection : float
+        The largest displacement of a component's tip from its undeformed position on its root (m).
+    aero_force : ndarray (3,)
+        World resultant of the panel forces (N).
+    generalized_aero : ndarray (nv + nr,)
+        Aerodynamic generalized forces on ``(v, r_dot)``.
+    evaluations : int
+        Residual evaluations of the step (0 at ``t = 0``).
+    estimated : bool
+        The step was accepted on the estimate (see the module notes).
+    extended : ExtendedState
+    root_poses : ndarray (n_components, 4, 4)
+    loads : pinflex.aero.uvlm.AeroLoads or None
+    wake : pinflex.aero.uvlm.Wake or None
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    kinetic: float
+    strain: float
+    works: WorkLedger
+    torques: np.ndarray
+    tip_deflection: float
+    aero_force: np.ndarray
+    generalized_aero: np.ndarray
+    evaluations: int
+    estimated: bool
+    extended: ExtendedState
+    root_poses: np.ndarray
+    loads: object = None
+    wake: object = None
+
+    def snapshot(self) -> StepSnapshot:
+        """The :class:`StepSnapshot` an observer of :func:`simulate` sees (nodal states with their root node)."""
+        full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in self.extended.x]
+        return StepSnapshot(t=self.t, q_ext=self.extended.q_ext.copy(), nodal=full, loads=self.loads, wake=self.wake,
+                            root_poses=self.root_poses)  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationState:
+    """The state of a run at one instant (what :func:`step` advances).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    n : int
+        Steps taken.
+    q, v, a : ndarray
+        The file tree's configuration, velocity and acceleration.
+    r, r_dot, r_ddot : ndarray (nr,)
+        Elastic coordinates, rates and accelerations.
+    extended : ExtendedState
+    kinematics : pinflex.assembly.RootKinematics or None
+        Root kinematics of the state where a step computed them (the UVLM's surfaces at ``t_n``).
+    wake_restart : tuple or None
+        ``(Wake, Gamma_n[, Gamma_n-1])``: where the next UVLM step restarts; ``None`` before the first.
+    uvlm_steps : int
+        UVLM steps taken (its ``dGamma/dt`` is second order from the third on).
+    history : tuple of ndarray
+        The unknown accelerations of the last (up to three) instants, for the step's predictor.
+    residual : Residual
+        The equations at this state (its loads enter the next step's work).
+    record : StepRecord
+    solver : StepSolver
+        The quasi-Newton solver's carried state (its Jacobian and contraction history); a work
+        object shared by the states of one run.
+    """
+
+    t: float
+    n: int
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    r_ddot: np.ndarray
+    extended: ExtendedState
+    kinematics: asm.RootKinematics | None
+    wake_restart: tuple | None
+    uvlm_steps: int
+    history: tuple
+    residual: Residual
+    record: StepRecord
+    solver: StepSolver
+
+    @property
+    def works(self) -> WorkLedger:
+        return self.record.works
+
+
+def extended_state(model: SimulationModel, q, v, r, r_dot, *, state_only: bool = False) -> ExtendedState:
+    """The :class:`ExtendedState` at the file tree's ``(q, v)`` and elastic ``(r, r_dot)``; ``state_only``
+    skips ``T`` and its offset (and the routes' curvature)."""
+    comps, nv, nr, nx = model.comps, model.nv, model.nr, model.nx
+    noffs, roffs = model.n_offsets, model.r_offsets
+    parts = expand_all(comps, model.split(r), model.split(r_dot), curvature=not state_only)
+    xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
+    if state_only:
+        q_e, v_e = asm.extended_state(model.system, q, v, xs, xds, maps=False)[:2]
+        return ExtendedState(xs, xds, Ys, q_e, v_e)
+    q_e, v_e, Tp, tdot = asm.extended_state(model.system, q, v, xs, xds)
+    Y = np.zeros((nx, nr))
+    for k, Yk in enumerate(Ys):
+        Y[noffs[k] : noffs[k + 1], roffs[k] : roffs[k + 1]] = Yk
+    c = np.concatenate(cs) if comps else np.zeros(0)
+    nv_e = model.nv_ext
+    T = np.zeros((nv_e + nx, nv + nr))
+    T[:nv_e, :nv] = Tp[:, :nv]
+    T[:nv_e, nv:] = Tp[:, nv:] @ Y
+    T[nv_e:, nv:] = Y
+    offset = np.concatenate([Tp[:, nv:] @ c + tdot, c])
+    return ExtendedState(xs, xds, Ys, q_e, v_e, T, offset)
+
+
+def _joint_loads(model: SimulationModel, q, v) -> np.ndarray:
+    """The spring-damper joints' torques ``-k (theta - rest) - c theta_dot`` (nv,), N m."""
+    S = np.zeros(model.nv)
+    for r_ in model.springs:
+        i = model.tree.joints[r_.joint].idx_v
+        S[i] = -r_.stiffness * (asm.joint_angle(model.tree, q, r_.joint) - r_.rest) - r_.damping * v[i]
+    return S
+
+
+def _forces(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None) -> Residual:
+    """The :class:`Residual` at a state with its accelerations, given the extended aerodynamic loads ``Qz``."""
+    system, nv, nv_e, nx = model.system, model.nv, model.nv_ext, model.nx
+    M, b = asm.system_inertial_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, kinematics=kin)
+    g, U = bm.strain_gradient(model.strain, ext.x)
+    if model.gravity is not None:
+        G = asm.gravity_forces(system, model.data, ext.q_ext, ext.x, model.gravity)
+    else:
+        G = np.zeros(nv_e + nx)
+    S = _joint_loads(model, q, v)
+    T = ext.T
+    zdd = T @ np.concatenate([a, r_ddot]) + ext.offset
+    inertia = T.T @ (M @ zdd + b)
+    elastic = T[nv_e:].T @ g
+    Qr, Gr = T.T @ Qz, T.T @ G
+    F = inertia + elastic - Qr - Gr
+    F[:nv] -= S
+    if external is not None:
+        F -= external
+    return Residual(F, inertia, elastic, Qr, Gr, S, external, M, U, kin)
+
+
+def _surface_states(model: SimulationModel, ext: ExtendedState, kin=None) -> list:
+    """The surfaces' beam states at an extended state (root poses and twists from ``kin`` where given)."""
+    kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext) if kin is None else kin
+    B, V = kin.poses, kin.twists
+    states = []
+    for k in model.surface_components:
+        xf = np.concatenate([np.zeros((1, 6)), ext.x[k]])
+        xdf = np.concatenate([np.zeros((1, 6)), ext.x_dot[k]])
+        states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
+    return states
+
+
+def _aero_forces(model: SimulationModel, kin, loads) -> np.ndarray:
+    """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
+    nv_e, noffs = model.nv_ext, model.n_offsets
+    Qz = np.zeros(nv_e + model.nx)
+    J = kin.jacobians
+    for k, gen in zip(model.surface_components, loads.generalized()):
+        Qz[:nv_e] += J[k].T @ gen.root
+        Qz[nv_e + noffs[k] : nv_e + noffs[k + 1]] += gen.nodal[1:].reshape(-1)
+    return Qz
+
+
+def external_rows(model: SimulationModel, joint_torques=None, external_loads=None) -> np.ndarray | None:
+    """The caller's loads of a step as generalized forces on ``(v, r_dot)`` ``(nv + nr,)``, or ``None``.
+
+    Parameters
+    ----------
+    joint_torques : ndarray (nv,), optional
+        Torques (N m) or forces (N) on the file tree's velocity coordinates (e.g. a control law on a
+        free joint).
+    external_loads : ndarray (nv + nr,), optional
+        Generalized forces on the tree's velocity coordinates and the elastic coordinates.
+
+    Raises
+    ------
+    SimulationError
+        A load of the wrong shape or with non-finite entries.
+    """
+    if joint_torques is None and external_loads is None:
+        return None
+    out = np.zeros(model.nv + model.nr)
+    for name, value, n in (("joint_torques", joint_torques, model.nv), ("external_loads", external_loads, len(out))):
+        if value is None:
+            continue
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (n,) or not np.isfinite(arr).all():
+            raise SimulationError(f"{name} must be {n} finite numbers, got shape {arr.shape}")
+        out[:n] += arr
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# one step: Newmark's rule on the group, the coupled residual, the quasi-Newton solver
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class StepContext:
+    """What is fixed for every iterate of one step: its end time ``t1`` (s), the driven joints' motion
+    there (:func:`driven_motion`) and the caller's loads (:func:`external_rows`)."""
+
+    t1: float
+    motion: list
+    external: np.ndarray | None = None
+    law: object = None
+
+    def loads(self, model: SimulationModel, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """The caller's generalized loads ``(nv + nr,)`` at an iterate's ``(q, v)`` (``None`` without any)."""
+        if self.law is None:
+            return self.external
+        tau = external_rows(model, self.law(self.t1, q, v), None)
+        return tau if self.external is None else tau + self.external
+
+
+def step_context(model: SimulationModel, state: SimulationState, joint_torques=None, external_loads=None):
+    """The :class:`StepContext` of the step from ``state`` to ``t_{n+1} = (n + 1) dt``."""
+    t1 = (state.n + 1) * model.options.dt
+    motion = driven_motion(model.roles, model.tree, t1)
+    if callable(joint_torques):
+        return StepContext(t1, motion, external_rows(model, None, external_loads), joint_torques)
+    return StepContext(t1, motion, external_rows(model, joint_torques, external_loads))
+
+
+def _advance(model: SimulationModel, state: SimulationState, A: np.ndarray, motion) -> tuple:
+    """Newmark's average-acceleration rule from ``state`` with the unknown accelerations ``A`` at
+    ``t_{n+1}``: ``(q, v, a, r, r_dot, r_ddot)`` there; the tree's configuration advances on its group."""
+    import pinocchio as pin
+
+    dt, nF = model.options.dt, model.n_free
+    q, v, a, r, rd_, ra = state.q, state.v, state.a, state.r, state.r_dot, state.r_ddot
+    a1 = a.copy()
+    a1[model.free_v] = A[:nF]
+    for _, i, _, _, ddth in motion:  # the driven accelerations at t1
+        a1[i] = ddth
+    q1 = pin.integrate(model.tree, q, dt * v + 0.25 * dt**2 * (a + a1))
+    v1 = v + 0.5 * dt * (a + a1)
+    _apply_driven(model.tree, motion, q1, v1, a1)
+    ra1 = A[nF:]
+    r1 = r + dt * rd_ + 0.25 * dt**2 * (ra + ra1)
+    rd1 = rd_ + 0.5 * dt * (ra + ra1)
+    return q1, v1, a1, r1, rd1, ra1
+
+
+def evaluate(model: SimulationModel, state: SimulationState, accelerations: np.ndarray, context: StepContext) -> Iterate:
+    """The step's :class:`Iterate` at the unknown accelerations ``accelerations`` ``(len(model.unknown),)``:
+    the state at ``t_{n+1}``, its extended state, one UVLM step to ``t_{n+1}`` on it (restarted from
+    the wake at ``t_n``) and the residual with those loads."""
+    q1, v1, a1, r1, rd1, ra1 = _advance(model, state, accelerations, context.motion)
+    ext1 = extended_state(model, q1, v1, r1, rd1)
+    kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by the loads and the inertia
+    ur = None
+    if model.lattice is None:
+        Qz = np.zeros(model.nv_ext + model.nx)
+    else:
+        s1 = _surface_states(model, ext1, kin)
+        half = 0.5 * model.options.dt
+
+        def surfaces(t, state=state, s1=s1):
+            return _surface_states(model, state.extended, state.kinematics) if t <= half else s1
+
+        ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options, restart=state.wake_restart)
+        Qz = _aero_forces(model, kin, ur.loads[-1])
+    res = _forces(model, q1, v1, a1, ra1, ext1, Qz, context.loads(model, q1, v1), kin)
+    return Iterate(accelerations, q1, v1, a1, r1, rd1, ra1, ext1, res, ur)
+
+
+def residual(
+    model: SimulationModel, state: SimulationState, accelerations: np.ndarray, *, joint_torques=None, external_loads=None
+) -> Residual:
+    """The coupled equations of the step from ``state`` at the unknown accelerations ``accelerations``
+    (see the module notes): zero on ``model.unknown`` at the step's solution."""
+    ctx = step_context(model, state, joint_torques, external_loads)
+    return evaluate(model, state, np.asarray(accelerations, dtype=float), ctx).residual
+
+
+def structural_jacobian(model: SimulationModel, it: Iterate) -> np.ndarray:
+    """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent of the step)."""
+    nv, roffs, dt = model.nv, model.r_offsets, model.options.dt
+    T = it.extended.T
+    K = np.diag(np.concatenate([model.stiffness_v, np.zeros(model.nr)]))
+    for k, ec in enumerate(model.comps):
+        Yk = it.extended.tangents[k]
+        K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
+            Yk.T @ bm.coordinate_stiffness(ec.beam, it.extended.x[k]) @ Yk
+        )
+    C = np.diag(np.concatenate([model.damping_v, np.zeros(model.nr)]))
+    Jm = T.T @ it.residual.mass @ T + 0.5 * dt * C + 0.25 * dt**2 * K
+    return Jm[np.ix_(model.unknown, model.unknown)]
+
+
+def reduced_mass(model: SimulationModel, it: Iterate) -> np.ndarray:
+    """``T^T M T`` on the unknowns: the leading term of the step Jacobian, exact at every iterate."""
+    T = it.extended.T[:, model.unknown]
+    return T.T @ it.residual.mass @ T
+
+
+def exact_jacobian(model, state, context: StepContext, it: Iterate, resid: np.ndarray, floor: float) -> np.ndarray:
+    """The step residual's Jacobian at ``it`` by forward differences (one evaluation per unknown).
+
+    Each unknown's step lifts its own column above the residual's round-off floor: stiff elastic
+    forces carry an absolute noise of about ``floor`` (N), so a light coordinate's step is
+    ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, within ``[1e-7, 1e-2] max(1, |A|)``.
+    """
+    Av, unknown = it.accelerations, model.unknown
+    diag = np.abs(np.diag(structural_jacobian(model, it)))
+    size = max(1.0, float(np.abs(Av).max()))
+    h = np.clip(1e3 * floor / np.maximum(diag, 1e-300), 1e-7 * size, 1e-2 * size)
+    Jx = np.empty((len(unknown), len(unknown)))
+    for i in range(len(unknown)):
+        e = Av.copy()
+        e[i] += h[i]
+        Jx[:, i] = (evaluate(model, state, e, context).residual.rows[unknown] - resid) / h[i]
+    return Jx
+
+
+def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, dA: np.ndarray) -> Iterate:
+    """The iterate of the corrected accelerations ``A = A_0 + dA`` without a new evaluation of the residual.
+
+    The correction moves the structure's velocities by ``dt/2 dA`` and its positions by ``dt^2/4 dA``:
+    the UVLM step is solved again on the iterate's positions with the new surface rates
+    (:func:`pinflex.aero.uvlm.resolve_rates`), the strain energy and the joint springs are evaluated
+    at the new state, and the prescribed joints' rows (the actuator torques) take the inertial and
+    aerodynamic parts of the change, ``T^T M T dA`` and ``T^T (Q_new - Q_0)``.
+    """
+    q1, v1, a1, r1, rd1, ra1 = _advance(model, state, A, context.motion)
+    ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
+    res0, T0 = it0.residual, it0.extended.T
+    F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
+    S1 = _joint_loads(model, q1, v1)
+    U1 = bm.strain_gradient(model.strain, ext2.x)[1]
+    ur1, kin1, Qr1 = it0.uvlm, None, res0.aero
+    if it0.uvlm is not None:
+        kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
+        states = _surface_states(model, ext2, kin1)
+        ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
+        Qr1 = T0.T @ _aero_forces(model, res0.kinematics, ur1.loads[-1])
+        F1 -= Qr1 - res0.aero
+    F1[: model.nv] += res0.joints - S1
+    external = res0.external
+    if context.law is not None:  # the control law at the corrected state
+        external = context.loads(model, q1, v1)
+        F1 -= external - res0.external
+    F1[model.unknown] = 0.0  # the correction solves the linearized equations
+    res1 = Residual(F1, res0.inertia, res0.elastic, Qr1, res0.gravity, S1, external, res0.mass, U1, kin1)
+    return Iterate(A, q1, v1, a1, r1, rd1, ra1, ext2, res1, ur1)
+
+
+class SingularStepError(NumericalFailure):
+    """A step Jacobian (or the initial mass matrix on the unknowns) that cannot be solved."""
+
+
+def _solve(J: np.ndarray, rhs: np.ndarray, what: str) -> np.ndarray:
+    try:
+        return np.linalg.solve(J, rhs)
+    except np.linalg.LinAlgError as exc:
+        raise SingularStepError(f"{what} is singular ({exc})") from None
+
+
+class StepSolver:
+    """The step's quasi-Newton solver (see the module notes): it owns the carried Jacobian, the
+    contraction history and the acceptance rule, and carries them from one step to the next (the
+    Data of the run's Model/Data split: one solver per run).
+
+    Attributes
+    ----------
+    jacobian : ndarray (n_unknown, n_unknown) or None
+        The carried step Jacobian (exact by forward differences for up to ``_EXACT_UNKNOWNS``
+        unknowns, the structure's tangent above).
+    jacobian_exact : bool
+    jacobian_mass : ndarray or None
+        The reduced mass ``T^T M T`` of the state where the carried Jacobian was formed.
+    refresh : bool
+        Renew the Jacobian at the next step.
+    slow : bool
+        The last step needed three evaluations or more.
+    contractions : list of float
+        Residual after / before the first correction on the last steps that measured it.
+    estimated_since, estimated_total : int
+        Steps accepted on the estimate since the last measured one, and in all.
+    """
+
+    def __init__(self):
+        self.jacobian = None
+        self.jacobian_exact = False
+        self.jacobian_mass = None
+        self.refresh = False
+        self.slow = False
+        self.contractions: list[float] = []
+        self.estimated_since = 0
+        self.estimated_total = 0
+
+    def _form(self, model, state, context, it, resid, floor) -> tuple[np.ndarray, bool, bool, int]:
+        """A new carried Jacobian at ``it``: ``(J, exact, structural, evaluations spent)``."""
+        n = len(model.unknown)
+        if n <= _EXACT_UNKNOWNS:
+            self.jacobian, exact, structural, spent = exact_jacobian(model, state, context, it, resid, floor), True, False, n
+        else:
+            self.jacobian, exact, structural, spent = structural_jacobian(model, it), False, True, 0
+        self.jacobian_exact, self.jacobian_mass = exact, reduced_mass(model, it)
+        self.contractions.clear()  # measured on the Jacobian just replaced
+        self.refresh = False
+        return self.jacobian.copy(), exact, structural, spent
+
+    def _estimate_allowed(self, model, it: Iterate, size: float, limit: float) -> bool:
+        """Whether the first correction may be accepted unevaluated (the module notes, "Acceptance")."""
+        return bool(
+            model.options.accept_estimated
+            and self.contractions
+            and (it.uvlm is None or it.uvlm.last_step is not None)  # a step the UVLM can solve again
+            and self.estimated_since < _VERIFY_EVERY
+            and max(max(self.contractions), _MIN_CONTRACTION) * size <= limit
+        )
+
+    def solve(self, model: SimulationModel, state: SimulationState, context: StepContext, A: np.ndarray):
+        """Quasi-Newton on the step's accelerations from the predictor ``A``, monolithic in the coupling.
+
+        Starts from the carried Jacobian, refreshed at the first step and after a step that needed
+        more than three evaluations or the second step in a row that needed three (above
+        ``_EXACT_UNKNOWNS``, an exact Jacobian once computed is kept until it stalls), its reduced
+        mass ``T^T M T`` replaced by the first iterate's; Broyden's rank-one updates correct it within
+        the step. Where an iterate does not halve the residual, the step returns to its best iterate
+        with the structure's own tangent, then with the exact Jacobian (a heavy chain on a light port
+        makes the inertia's configuration dependence dominant). After the first evaluation, the
+        first correction is accepted unevaluated where the largest recently measured contraction (at
+        least ``1e-4``) times the residual is within the tolerance (:func:`corrected`).
+
+        Returns
+        -------
+        iterate : Iterate or None
+            The accepted iterate; ``None`` where the step did not converge.
+        evaluations : int
+        failure : str or None
+            The residual left, where the step did not converge.
+        estimated : bool
+            Accepted on the estimate.
+        """
+        o, unknown = model.options, model.unknown
+        best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
+        J, first, fresh = None, None, False
+        for _ in range(o.max_iterations):
+            it = evaluate(model, state, A, context)
+            count, its = count + 1, its + 1
+            resid = it.residual.rows[unknown]
+            if not len(unknown):
+                return it, count, None, False
+            scale = it.residual.scale(unknown)
+            floor = model.round_off * max(1.0, float(np.abs(it.extended.T).max()))
+            size = np.abs(resid).max()
+            limit = max(o.tolerance * scale, floor)
+            if its == 2 and first is not None and not fresh:  # the carried Jacobian's contraction
+                self.contractions.append(size / first)
+                del self.contractions[:-_CONTRACTION_MEMORY]
+                self.estimated_since = 0
+            if size <= limit:
+                self.refresh = its > 3 or (its == 3 and self.slow)  # the Jacobian lags: renew it
+                self.slow = its >= 3
+                return it, count, None, False
+            if J is None:
+                # a large system keeps a carried exact Jacobian: the stall path below renews it
+                n = len(unknown)
+                if self.jacobian is None or (self.refresh and (n <= _EXACT_UNKNOWNS or not self.jacobian_exact)):
+                    J, exact, refreshed, spent = self._form(model, state, context, it, resid, floor)
+                    count, fresh = count + spent, True  # formed here: no measure of the carried one
+                else:  # the carried Jacobian with the reduced mass of this iterate in place of its own
+                    J = self.jacobian + (reduced_mass(model, it) - self.jacobian_mass)
+            elif best is not None and size > 0.5 * best[0]:
+                size, it, resid = best
+                A = it.accelerations
+                if not refreshed:
+                    J, refreshed = structural_jacobian(model, it), True
+                elif not exact:
+                    J, exact = exact_jacobian(model, state, context, it, resid, floor), True
+                    count += len(unknown)
+                else:
+                    break
+                self.jacobian, self.jacobian_exact, self.jacobian_mass = J.copy(), exact, reduced_mass(model, it)
+                self.contractions.clear()
+            else:  # Broyden's rank-one correction from the last step taken
+                dA, dr = A - prev[0], resid - prev[1]
+                J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)
+            if best is None or size < best[0]:
+                best = (size, it, resid)
+            prev = (A, resid)
+            dA = -_solve(J, resid, f"the step Jacobian at t = {context.t1:.6g} s")
+            A = A + dA
+            if not np.isfinite(A).all():
+                break
+            if its == 1:
+                first = size
+                if self._estimate_allowed(model, it, size, limit):
+                    self.estimated_since += 1
+                    self.estimated_total += 1
+                    self.refresh, self.slow = False, False
+                    return corrected(model, state, context, it, A, dA), count, None, True
+        self.refresh = True
+        return None, count, f"residual {np.abs(resid).max():.3e} of {scale:.3e}", False
+
+
+def _record(model: SimulationModel, it: Iterate, t: float, works: WorkLedger, tau, evaluations: int, estimated: bool):
+    """The :class:`StepRecord` of an accepted iterate (or of the initial state) at time ``t``."""
+    ext, res = it.extended, it.residual
+    B = res.kinematics.poses if res.kinematics is not None else asm.root_poses(model.system, model.data, ext.q_ext)
+    loads = None if it.uvlm is None else it.uvlm.loads[-1]
+    zd = np.concatenate([ext.v_ext] + [x_.reshape(-1) for x_ in ext.x_dot])
+    kinetic = float(0.5 * zd @ res.mass @ zd)  # asm.kinetic_energy with the step's mass matrix
+    defl = 0.0
+    for k, tip0 in enumerate(model.tips):
+        tip = tip0 @ lie.exp(ext.x[k][-1])  # the tip node's pose G_N = G_N^0 Exp(x_N)
+        defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tip0)[:3, 3])))
+    return StepRecord(
+        t=t, q=it.q.copy(), v=it.v.copy(), r=it.r.copy(), r_dot=it.r_dot.copy(), kinetic=kinetic,
+        strain=res.strain_energy, works=works, torques=tau.copy(), tip_deflection=defl,
+        aero_force=np.zeros(3) if loads is None else np.array(loads.total_force), generalized_aero=np.array(res.aero),
+        evaluations=evaluations, estimated=estimated, extended=ext, root_poses=B, loads=loads,
+        wake=None if it.uvlm is None else it.uvlm.wake,
+    )  # fmt: skip
+
+
+def initial_state(model: SimulationModel) -> SimulationState:
+    """The state at ``t = 0``: the tree at its start angles, the components at
+    ``options.initial_coordinates`` at rest, the unknown accelerations from the equations at rest
+    (no aerodynamic loads at ``t = 0``)."""
+    q, v, a = _initial_tree(model.tree, model.roles)
+    parts = _initial_coordinates(model.system.spec.path, model.comps, model.options)
+    r = np.concatenate(parts) if parts else np.zeros(0)
+    rd_, ra = np.zeros(model.nr), np.zeros(model.nr)
+    ext = extended_state(model, q, v, r, rd_)
+    res = _forces(model, q, v, a, ra, ext, np.zeros(model.nv_ext + model.nx), None)
+    unknown, F = model.unknown, res.rows
+    if len(unknown):
+        Mr = ext.T.T @ res.mass @ ext.T
+        A0 = -_solve(Mr[np.ix_(unknown, unknown)], F[unknown], "the mass matrix on the unknowns at t = 0")
+        a[model.free_v] = A0[: model.n_free]
+        ra = A0[model.n_free :].copy()
+        F = F + Mr[:, unknown] @ A0
+        res = Residual(F, res.inertia, res.elastic, res.aero, res.gravity, res.joints, None, res.mass,
+                       res.strain_energy, res.kinematics)  # fmt: skip
+    it = Iterate(np.concatenate([a[model.free_v], ra]), q, v, a, r, rd_, ra, ext, res)
+    record = _record(model, it, 0.0, WorkLedger(), res.torques(model), 0, False)
+    return SimulationState(
+        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, kinematics=None, wake_restart=None,
+        uvlm_steps=0, history=(it.accelerations,), residual=res, record=record, solver=StepSolver(),
+    )  # fmt: skip
+
+
+def _predictor(history: tuple) -> np.ndarray:
+    """The accelerations extrapolated from the last instants (exact for a quadratic history)."""
+    if len(history) == 1:
+        return history[-1]
+    if len(history) == 2:
+        return 2 * history[-1] - history[-2]
+    return 3 * history[-1] - 3 * history[-2] + history[-3]
+
+
+def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.ndarray) -> WorkLedger:
+    """The work ledger after the step from ``state`` to ``it`` (trapezoidal in time)."""
+    import pinocchio as pin
+
+    prev, res, W, dv = state.residual, it.residual, state.record.works, model.driven_v
+    tau_prev = state.record.torques
+    dz = np.concatenate([pin.difference(model.tree, state.q, it.q), it.r - state.r])
+    external = W.external
+    if prev.external is not None or res.external is not None:
+        zero = np.zeros(model.nv + model.nr)
+        e0 = zero if prev.external is None else prev.external
+        e1 = zero if res.external is None else res.external
+        external = W.external + 0.5 * (e0 + e1) @ dz
+    return WorkLedger(
+        aero=W.aero + 0.5 * (prev.aero + res.aero) @ dz,
+        actuators=W.actuators + 0.5 * (tau_prev[dv] + tau[dv]) @ dz[dv],
+        gravity=W.gravity + 0.5 * (prev.gravity + res.gravity) @ dz,
+        joints=W.joints + 0.5 * (prev.joints + res.joints) @ dz[: model.nv],
+        external=external,
     )
 
 
-@numba.njit(cache=True)
-def _elastic_kernel(X, d0, K, L, node_a, f, energy, status, info):
-    """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
-    right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g`` added into ``f`` and the strain
-    energy ``1/2 (d - d0) . g`` into ``energy[0]``; then ``f_k <- dexp_{-x_k}^T f_k`` on every node."""
-    S = np.empty((11, 3, 3))
-    E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    D = np.empty((6, 6))
-    t, di, dd, g = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
-    for e in range(L.shape[0]):
-        a = node_a[e]
-        code, val = el._relative_log_into(d0[e], X[a], X[a + 1], di, E0, E1, E2, E3, t)
-        if code != 0:
-            status[e], info[e] = code, val
-            continue
-        for k in range(6):
-            dd[k] = di[k] - d0[e, k]
-        for i in range(6):
-            acc = 0.0
-            for j in range(6):
-                acc += K[e, i, j] * dd[j]
-            g[i] = acc / L[e]
-            energy[0] += 0.5 * dd[i] * g[i]
-        lie._dexp_into(di, D, True, S)
-        for j in range(6):
-            acc = 0.0
-            for i in range(6):
-                acc += D[i, j] * g[i]
-            f[a, j] -= acc
-        for k in range(6):
-            t[k] = -di[k]
-        lie._dexp_into(t, D, True, S)
-        for j in range(6):
-            acc = 0.0
-            for i in range(6):
-                acc += D[i, j] * g[i]
-            f[a + 1, j] += acc
-    fn = np.empty(6)
-    for n in range(X.shape[0]):
-        for k in range(6):
-            t[k] = -X[n, k]
-        lie._dexp_into(t, D, False, S)
-        for j in range(6):
-            acc = 0.0
-            for i in range(6):
-                acc += D[i, j] * f[n, i]
-            fn[j] = acc
-        for j in range(6):
-            f[n, j] = fn[j]
+def step(
+    model: SimulationModel, state: SimulationState, *, joint_torques=None, external_loads=None
+) -> tuple[SimulationState, StepRecord]:
+    """Advance ``state`` by one step of ``model.options.dt`` (the coupled step of the module notes).
 
+    Parameters
+    ----------
+    model : SimulationModel
+    state : SimulationState
+    joint_torques : ndarray (nv,) or callable ``(t, q, v) -> ndarray (nv,)``, optional
+        Torques (N m) on the file tree's velocity coordinates. An array is held over the step (a
+        torque computed from ``state``, sampled); a callable is a control law evaluated at every
+        iterate on the step's end state ``(t_{n+1}, q_{n+1}, v_{n+1})``, so it is integrated
+        implicitly with the structure, as the joint springs are (a stiff feedback law on a light
+        hinge needs no smaller step). Their work is the ledger's ``external``.
+    external_loads : ndarray (nv + nr,), optional
+        Generalized forces on ``(v, r_dot)``, held over the step.
 
-def _elastic_gradient(batch: _ElasticBatch, xs):
-    """``grad_x U`` on the free nodes of every component (nodal, concatenated) and the strain energy.
+    Returns
+    -------
+    state : SimulationState
+        The state at ``t_{n+1}``.
+    record : StepRecord
+        Its record (``state.record``).
 
-    Per element ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))`` (eq:d_exact), ``g = K (d - d0) / L``, the
-    nodal right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g``
-    (:func:`pinflex.beam.internal_force`), then ``dexp_{-x}^T f`` on the coordinates; all
-    components' elements in one compiled pass.
+    Raises
+    ------
+    StepConvergenceError
+        The step's equations did not converge (the state before the step is on the error).
+    pinflex.errors.NumericalFailure
+        Any other numerical failure of the step (a singular Jacobian, a chart leaving its domain,
+        a non-finite UVLM state).
     """
-    if not len(batch.d0):
-        return np.zeros(0), 0.0
-    X = np.concatenate([np.concatenate([np.zeros((1, 6)), x]) for x in xs])
-    f, energy = np.zeros((batch.n_nodes, 6)), np.zeros(1)
-    status, info = np.zeros(len(batch.lengths), dtype=np.int8), np.zeros(len(batch.lengths))
-    _elastic_kernel(X, batch.d0, batch.stiffness, batch.lengths, batch.node_a, f, energy, status, info)
-    if np.any(status):
-        i = int(np.argmax(status != 0))
-        where = f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}"
-        if status[i] == el._CHART_JUMP:
-            raise bm.BeamInputError(
-                f"{where}: relative rotation left the log chart around its reference ({info[i]:.3f} rad from d0); "
-                "refine the mesh"
-            )
-        raise bm.BeamInputError(
-            f"{where}: the relative pose has no principal logarithm (rotation angle {info[i]:.6f} rad)"
+    context = step_context(model, state, joint_torques, external_loads)
+    solver = state.solver
+    if model.lattice is not None and state.uvlm_steps == 2:
+        # the UVLM's dGamma/dt turns second order (eq:discrete_bernoulli): the apparent-mass part of
+        # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
+        solver.refresh = True
+        solver.contractions.clear()
+    it, count, failure, estimated = solver.solve(model, state, context, _predictor(state.history).copy())
+    if failure:
+        raise StepConvergenceError(
+            f"structure did not converge at step {state.n + 1} (t = {context.t1:.6g} s): {failure}", state, count, failure
         )
-    return f[batch.free].reshape(-1), float(energy[0])
+    wake, uvlm_steps = state.wake_restart, state.uvlm_steps
+    if it.uvlm is not None:
+        gamma = it.uvlm.gamma[-1]
+        wake = (it.uvlm.wake, gamma) + ((state.wake_restart[1],) if uvlm_steps >= 1 else ())
+        uvlm_steps += 1
+    tau = it.residual.torques(model)
+    record = _record(model, it, context.t1, _works(model, state, it, tau), tau, count, estimated)
+    new = SimulationState(
+        t=context.t1, n=state.n + 1, q=it.q, v=it.v, a=it.a, r=it.r, r_dot=it.r_dot, r_ddot=it.r_ddot,
+        extended=it.extended, kinematics=it.residual.kinematics, wake_restart=wake, uvlm_steps=uvlm_steps,
+        history=(state.history + (it.accelerations,))[-3:], residual=it.residual, record=record, solver=solver,
+    )  # fmt: skip
+    return new, record
 
 
-def _elastic_stiffness(ec, x):
-    """``Jr^T K Jr`` of a component on its free nodes (nodal; the Newton matrix's stiffness part)."""
-    xf = np.concatenate([np.zeros((1, 6)), x])
-    K = bm.tangent_stiffness(ec.beam, bm.poses_from_coordinates(ec.beam, xf)).toarray()
-    Jr = block_diag(*lie.dexp(-xf))
-    return (Jr.T @ K @ Jr)[6:, 6:]
+# ---------------------------------------------------------------------------------------------
+# a run: the loop over step() with its observers, and the summary
+# ---------------------------------------------------------------------------------------------
+
+SUMMARY_KEYS: dict[str, str] = {
+    "model": "the model's name",
+    "t_end": "the last recorded time (s)",
+    "steps": "steps taken",
+    "dt": "time step (s)",
+    "wall_s": "wall time of the whole simulate() call, set-up included (s)",
+    "realtime_factor": "simulated time over wall time",
+    "max_tip_deflection_m": "largest displacement of a component's tip from its undeformed position on its root (m)",
+    "energy_residual_rel": "largest |E - E_0 - W| over the run, relative to the largest energy or work",
+    "joint_torque_peak_Nm": "per 1-DoF joint, the largest |actuator or spring-damper torque| (N m)",
+    "stopped_because": "'t_end reached', or why the run stopped early",
+    "aero": "whether the UVLM was coupled",
+    "gravity": "the gravity vector applied (m/s^2), or null",
+    "wake_rows": "wake truncation (rows), or null without aerodynamics",
+    "components": "per component, 'full' or its route's name",
+    "elastic_coordinates": "number of elastic coordinates (reduced where a route is used)",
+    "joints": "per joint, 'driven', 'spring_damper' or 'free'",
+    "coupling_iterations_mean": "residual evaluations per step, on average",
+    "coupling_steps_estimated": "steps accepted on the estimate (see the module notes)",
+    "coupling": "the coupling scheme, in words",
+}
+"""The keys of ``summary.json`` (and :attr:`SimulationResult.summary`) with their units: a contract
+for scripts (keys are added, never renamed or dropped)."""
+
+
+class HistoryWriter:
+    """Observer that appends one row per recorded instant to ``history.csv`` (flushed as the run goes)."""
+
+    def __init__(self, model: SimulationModel, path: Path):
+        tree = model.tree
+        self.model = model
+        self._file = open(path, "w")  # noqa: SIM115 - kept open for the run, closed by close()
+        qcols = []
+        for j in range(1, tree.njoints):
+            nq_j = tree.joints[j].nq
+            qcols += [f"q_{tree.names[j]}"] if nq_j == 1 else [f"q_{tree.names[j]}_{i}" for i in range(nq_j)]
+        self._file.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
+                                   "work_actuators_J", "work_gravity_J", "work_joints_J",
+                                   *[f"torque_{r_.name}_Nm" for r_ in model.one_dof]]) + "\n")  # fmt: skip
+
+    def __call__(self, rec: StepRecord) -> None:
+        W, tree = rec.works, self.model.tree
+        torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
+        row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
+               *torques]  # fmt: skip
+        self._file.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _new_result() -> SimulationResult:
+    return SimulationResult([], [], [], [], [], [], [], [], [], [], [], [], [], {})
+
+
+def collect(result: SimulationResult, rec: StepRecord) -> None:
+    """Append a :class:`StepRecord` to the histories of ``result``."""
+    W = rec.works
+    result.aero_force.append(rec.aero_force)
+    result.generalized_aero.append(rec.generalized_aero)
+    result.t.append(rec.t)
+    result.q_pin.append(rec.q)
+    result.v_pin.append(rec.v)
+    result.x.append(rec.r)
+    result.x_dot.append(rec.r_dot)
+    result.kinetic.append(rec.kinetic)
+    result.strain.append(rec.strain)
+    result.work_aero.append(W.aero)
+    result.work_actuators.append(W.actuators)
+    result.work_gravity.append(W.gravity)
+    result.work_joints.append(W.joints)
+    result.work_external.append(W.external)
+    result.joint_torques.append(rec.torques)
+    result.tip_deflection.append(rec.tip_deflection)
+
+
+def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, evaluations, estimated: int,
+            wall: float) -> dict:  # fmt: skip
+    """The run's summary (:data:`SUMMARY_KEYS`) from its histories."""
+    E = np.array(result.kinetic) + np.array(result.strain)
+    works = [np.array(w_) for w_ in (result.work_aero, result.work_actuators, result.work_gravity, result.work_joints,
+                                     result.work_external)]  # fmt: skip
+    Wsum = sum(works)
+    level = max([np.abs(E).max(initial=0.0)] + [np.abs(w_).max(initial=0.0) for w_ in works] + [1e-300])
+    residual_ = float(np.abs(E - E[0] - Wsum).max() / level) if len(E) else float("nan")
+    torques = np.array(result.joint_torques)
+    tree, t = model.tree, result.t
+    return {
+        "model": model.system.spec.name,
+        "t_end": float(t[-1]) if t else 0.0,
+        "steps": len(t) - 1,
+        "dt": model.options.dt,
+        "wall_s": wall,
+        "realtime_factor": (float(t[-1]) / wall) if t and wall > 0 else 0.0,
+        "max_tip_deflection_m": float(np.max(result.tip_deflection)) if result.tip_deflection else 0.0,
+        "energy_residual_rel": residual_,
+        "joint_torque_peak_Nm": {
+            r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof
+        }
+        if len(torques)
+        else {},
+        "stopped_because": stopped,
+        "aero": model.lattice is not None,
+        "gravity": model.gravity.tolist() if model.gravity is not None else None,
+        "wake_rows": model.wake_rows,
+        "components": {ec.name: ("full" if ec.route is None else ec.route.name) for ec in model.comps},
+        "elastic_coordinates": model.nr,
+        "joints": {
+            r_.name: ("driven" if r_.driven else ("spring_damper" if r_.spring else "free")) for r_ in model.roles
+        },
+        "coupling_iterations_mean": float(np.mean(evaluations)) if evaluations else 0.0,
+        "coupling_steps_estimated": estimated,
+        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
+    }
 
 
 def simulate(
@@ -619,7 +1396,14 @@ def simulate(
     progress=None,
     observer=None,
 ) -> SimulationResult:
-    """Run the coupled simulation (see the module notes); never raises on divergence: the summary says why it stopped.
+    """Run the coupled simulation (see the module notes): :func:`build_model`, :func:`initial_state`, then
+    :func:`step` to ``t_end`` with its observers (the result's histories, ``history.csv``, ``observer``,
+    ``progress``).
+
+    A numerical failure of the run (:class:`pinflex.errors.NumericalFailure`: no convergence, a
+    singular step, a chart leaving its domain, a non-finite state) stops it: the summary says why
+    and everything computed so far is kept. Any other exception propagates, those raised by
+    ``observer`` and ``progress`` included.
 
     Parameters
     ----------
@@ -638,7 +1422,7 @@ def simulate(
     """
     # the step's dense matrices are small: BLAS threads only contend with the compiled kernels' own
     with _blas_controller().limit(limits=1, user_api="blas"):
-        return _simulate(system, options, out=out, progress=progress, observer=observer)
+        return _run(system, options, out=out, progress=progress, observer=observer)
 
 
 @lru_cache(maxsize=1)
@@ -647,520 +1431,45 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
-def _simulate(system, options, *, out, progress, observer) -> SimulationResult:
-    import pinocchio as pin
-
+def _run(system, options, *, out, progress, observer) -> SimulationResult:
     wall0 = time.perf_counter()
-    o = options
-    if not (o.dt > 0 and o.t_end > 0):
-        raise SimulationError(f"dt and t_end must be positive, got {o.dt}, {o.t_end}")
-    model, spec = system.tree, system.spec  # the file's tree: the user's coordinates
-    data = system.data()
-    nv, nv_e = model.nv, system.model.nv
-    roles = asm.joint_roles(system)
-    comps = elastic_coordinates(system, full_order=o.full_order)
-    sizes = [ec.size for ec in comps]
-    elastic_batch = _elastic_batch(comps)
-    roffs = np.cumsum([0] + sizes)
-    nr = int(roffs[-1])
-    noffs = np.cumsum([0] + [ec.n_nodal for ec in comps])
-    nx = int(noffs[-1])
-    driven_v = np.array([model.joints[r_.joint].idx_v for r_ in roles if r_.driven], dtype=int)
-    free_v = np.array(
-        [model.joints[r_.joint].idx_v + i for r_ in roles if not r_.driven for i in range(model.joints[r_.joint].nv)],
-        dtype=int,
-    )
-    nF = len(free_v)
-    unknown = np.concatenate([free_v, nv + np.arange(nr)]).astype(int)
-    springs = [r_ for r_ in roles if r_.stiffness > 0 or r_.damping > 0]
-    k_v, c_v = np.zeros(nv), np.zeros(nv)
-    for r_ in springs:
-        k_v[model.joints[r_.joint].idx_v] = r_.stiffness
-        c_v[model.joints[r_.joint].idx_v] = r_.damping
-
-    names = [ec.name for ec in comps]
-    for k in o.initial_coordinates:
-        if k not in names:
-            raise SimulationError(f"{spec.path}: initial coordinates for unknown component {k!r}")
-    r_parts = []
-    for ec in comps:
-        r0 = np.asarray(o.initial_coordinates.get(ec.name, np.zeros(ec.size)), dtype=float).reshape(-1)
-        if r0.shape != (ec.size,) or not np.isfinite(r0).all():
-            what = "nodal coordinates (N - 1, 6)" if ec.route is None else f"route {ec.route.name} coordinates"
-            raise SimulationError(
-                f"{spec.path}: initial coordinates of {ec.name!r} must be {ec.size} finite {what}, got shape {r0.shape}"
-            )
-        r_parts.append(r0)
-    r = np.concatenate(r_parts) if r_parts else np.zeros(0)
-    rd_, ra = np.zeros(nr), np.zeros(nr)
-
-    driven_roles = [(r_, model.joints[r_.joint].idx_v) for r_ in roles if r_.driven]
-
-    def driven_motion(t):
-        """The driven joints' ``(joint, velocity index, angle, rate, acceleration)`` at time ``t``."""
-        return [(r_.joint, i, *(r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0))) for r_, i in driven_roles]
-
-    def apply_driven(motion, q, v, a):
-        """Write a :func:`driven_motion` into ``(q, v, a)`` (in place)."""
-        for j, i, th, dth, ddth in motion:
-            asm.set_joint_angle(model, q, j, th)
-            v[i], a[i] = dth, ddth
-
-    def driven(t, q, v, a):
-        """Write the driven joints' motion at time ``t`` into ``(q, v, a)`` (in place)."""
-        apply_driven(driven_motion(t), q, v, a)
-
-    q = pin.neutral(model)
-    for r_ in roles:
-        if model.joints[r_.joint].nv == 1 and r_.law is not None:
-            asm.set_joint_angle(model, q, r_.joint, r_.law.start_angle)
-    v, a = np.zeros(nv), np.zeros(nv)
-    driven(0.0, q, v, a)
-
-    def nodal(qv, vv, rv, rdv, state_only=False):
-        """The extended state: ``(xs, xds, Ys, q_ext, v_ext, T, offset)`` with ``z_ext_dot = T [v; r_dot]``
-        and ``z_ext_ddot = T [a; r_ddot] + offset`` (``T, offset`` are ``None`` with ``state_only``)."""
-        parts = expand_all(
-            comps, [rv[roffs[k] : roffs[k + 1]] for k in range(len(comps))],
-            [rdv[roffs[k] : roffs[k + 1]] for k in range(len(comps))], curvature=not state_only,
-        )  # fmt: skip
-        xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
-        if state_only:
-            return (xs, xds, Ys, *asm.extended_state(system, qv, vv, xs, xds, maps=False)[:2], None, None)
-        q_e, v_e, Tp, tdot = asm.extended_state(system, qv, vv, xs, xds)
-        Y = np.zeros((nx, nr))
-        for k, Yk in enumerate(Ys):
-            Y[noffs[k] : noffs[k + 1], roffs[k] : roffs[k + 1]] = Yk
-        c = np.concatenate(cs) if comps else np.zeros(0)
-        T = np.zeros((nv_e + nx, nv + nr))
-        T[:nv_e, :nv] = Tp[:, :nv]
-        T[:nv_e, nv:] = Tp[:, nv:] @ Y
-        T[nv_e:, nv:] = Y
-        offset = np.concatenate([Tp[:, nv:] @ c + tdot, c])
-        return xs, xds, Ys, q_e, v_e, T, offset
-
-    def joint_loads(qv, vv):
-        S = np.zeros(nv)
-        for r_ in springs:
-            i = model.joints[r_.joint].idx_v
-            S[i] = -r_.stiffness * (asm.joint_angle(model, qv, r_.joint) - r_.rest) - r_.damping * vv[i]
-        return S
-
-    g_vec = spec.flight.gravity
-    use_gravity = bool(o.gravity and np.any(g_vec))
-
-    def forces(qv, vv, av, rav, nod, Qz, kin=None):
-        """Reduced residual ``T^T (M z_ddot + b + grad U - Q - G) - S`` (nv + nr) and its parts."""
-        xs, xds, Ys, q_e, v_e, T, offset = nod
-        M, b = asm.system_inertial_terms(system, data, q_e, v_e, xs, xds, kinematics=kin)
-        g, U = _elastic_gradient(elastic_batch, xs)
-        G = asm.gravity_forces(system, data, q_e, xs, g_vec) if use_gravity else np.zeros(nv_e + nx)
-        S = joint_loads(qv, vv)
-        zdd = T @ np.concatenate([av, rav]) + offset
-        inertia = T.T @ (M @ zdd + b)
-        elastic = T[nv_e:].T @ g
-        Qr, Gr = T.T @ Qz, T.T @ G
-        F = inertia + elastic - Qr - Gr
-        F[:nv] -= S
-        parts = dict(
-            M=M, U=U, Qr=Qr, Gr=Gr, S=S, inertia=inertia, elastic=elastic, B=None if kin is None else kin.poses, kin=kin,
-        )  # fmt: skip
-        return F, parts
-
-    # aerodynamics: one lattice over all surfaces, each surface on its beam's component
-    surf = list(spec.surfaces.values())
-    comp_of = {ec.name: k for k, ec in enumerate(comps)}
-    lat = None
-    if o.aero and surf:
-        B0 = asm.root_poses(system, data, nodal(q, v, r, rd_)[3])
-        lat = la.build_lattice([att for att, _ in surf], root_poses=[B0[comp_of[b_]] for _, b_ in surf])
-    flight = uv.FlightCondition(velocity=tuple(spec.flight.velocity), density=spec.flight.density)
-    if lat is not None and not np.any(flight.velocity):
-        raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
-    rows = o.wake_rows
-    if lat is not None and rows is None:
-        chord = max(float(np.max(att.planform.chord)) for att, _ in surf)
-        rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
-    wake = None
-    uv_options = uv.UVLMOptions(dt=o.dt, max_wake_rows=rows)
-
-    def surface_states(nod, kin=None):
-        xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
-        kin = asm.root_kinematics(system, data, q_e, v_e) if kin is None else kin
-        B, V = kin.poses, kin.twists
-        states = []
-        for _, beam_name in surf:
-            k = comp_of[beam_name]
-            xf = np.concatenate([np.zeros((1, 6)), xs[k]])
-            xdf = np.concatenate([np.zeros((1, 6)), xds[k]])
-            states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
-        return states
-
-    def aero_forces(kin, loads):
-        """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
-        Qz = np.zeros(nv_e + nx)
-        J = kin.jacobians
-        for (_att, beam_name), gen in zip(surf, loads.generalized()):
-            k = comp_of[beam_name]
-            Qz[:nv_e] += J[k].T @ gen.root
-            Qz[nv_e + noffs[k] : nv_e + noffs[k + 1]] += gen.nodal[1:].reshape(-1)
-        return Qz
-
-    res = SimulationResult([], [], [], [], [], [], [], [], [], [], [], [], [], {})
-    last_loads = [None, None]  # the accepted step's AeroLoads and Wake
-    n_steps = int(round(o.t_end / o.dt))
+    model = build_model(system, options)
+    result = _new_result()
     outdir = Path(out) if out else None
-    csv = None
-    one_dof = [r_ for r_ in roles if model.joints[r_.joint].nv == 1]
+    writer = None
     if outdir:
         outdir.mkdir(parents=True, exist_ok=True)
-        csv = open(outdir / "history.csv", "w")  # noqa: SIM115 - kept open for the run, closed in finally
-        qcols = []
-        for j in range(1, model.njoints):
-            nq_j = model.joints[j].nq
-            qcols += [f"q_{model.names[j]}"] if nq_j == 1 else [f"q_{model.names[j]}_{i}" for i in range(nq_j)]
-        csv.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
-                            "work_actuators_J", "work_gravity_J", "work_joints_J",
-                            *[f"torque_{r_.name}_Nm" for r_ in one_dof]]) + "\n")  # fmt: skip
-    stopped = "t_end reached"
-    W = dict(aero=0.0, act=0.0, grav=0.0, joints=0.0)
-    tips = [ec.beam.reference_poses[-1] for ec in comps]
-    # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
-    round_off = 100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0])
-    coupling_counts = []
-    jac, jac_exact, refresh, gam_hist = None, False, False, []  # the carried step Jacobian; circulation history
-    slow = [False]  # the last step needed three evaluations or more
-    jac_mass = None  # the reduced mass T^T M T (unknown rows) of the state where jac was formed
-    contractions = []  # residual after / before the first correction, on the steps that measured it
-    estimated = [0, 0]  # steps accepted on the estimate since the last measured one, and in all
-
-    def record(t, qv, vv, nod, tau, U, Qr, M, B=None):
-        xs, xds, q_e, v_e = nod[0], nod[1], nod[3], nod[4]
-        loads = last_loads[0]
-        B = asm.root_poses(system, data, q_e) if B is None else B
-        res.aero_force.append(np.zeros(3) if loads is None else np.array(loads.total_force))
-        res.generalized_aero.append(np.array(Qr))
-        if observer is not None:
-            full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in xs]
-            observer(StepSnapshot(t=t, q_ext=q_e.copy(), nodal=full, loads=loads, wake=last_loads[1], root_poses=B))
-        zd = np.concatenate([v_e] + [x_.reshape(-1) for x_ in xds])
-        T_ = float(0.5 * zd @ M @ zd)  # asm.kinetic_energy with the step's mass matrix
-        defl = 0.0
-        for k in range(len(comps)):
-            tip = tips[k] @ lie.exp(xs[k][-1])  # the tip node's pose G_N = G_N^0 Exp(x_N)
-            defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tips[k])[:3, 3])))
-        res.t.append(t)
-        res.q_pin.append(qv.copy())
-        res.v_pin.append(vv.copy())
-        res.x.append(r.copy())
-        res.x_dot.append(rd_.copy())
-        res.kinetic.append(T_)
-        res.strain.append(U)
-        res.work_aero.append(W["aero"])
-        res.work_actuators.append(W["act"])
-        res.work_gravity.append(W["grav"])
-        res.work_joints.append(W["joints"])
-        res.joint_torques.append(tau.copy())
-        res.tip_deflection.append(defl)
-        if csv:
-            torques = [tau[model.joints[r_.joint].idx_v] for r_ in one_dof]
-            row = [t, *qv, defl, T_, U, W["aero"], W["act"], W["grav"], W["joints"], *torques]
-            csv.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
-            csv.flush()
-
-    def torques_of(F, S):
-        tau = np.zeros(nv)
-        tau[driven_v] = F[driven_v]
-        tau[k_v + c_v > 0] = -S[k_v + c_v > 0]
-        return tau
-
+        writer = HistoryWriter(model, outdir / "history.csv")
+    observers = [lambda rec: collect(result, rec)]
+    if observer is not None:
+        observers.append(lambda rec: observer(rec.snapshot()))
+    if writer is not None:
+        observers.append(writer)
+    stopped, evaluations, state = "t_end reached", [], None
     try:
-        nod = nodal(q, v, r, rd_)
-        # initial accelerations from the equations at rest (no aerodynamic loads at t = 0)
-        F0, parts = forces(q, v, a, ra, nod, np.zeros(nv_e + nx))
-        Mr = nod[5].T @ parts["M"] @ nod[5]
-        if len(unknown):
-            A0 = -np.linalg.solve(Mr[np.ix_(unknown, unknown)], F0[unknown])
-            a[free_v] = A0[:nF]
-            ra = A0[nF:].copy()
-            F0 = F0 + Mr[:, unknown] @ A0
-        tau_prev = torques_of(F0, parts["S"])
-        loads_prev = (parts["Qr"], parts["Gr"], parts["S"])
-        record(0.0, q, v, nod, tau_prev, parts["U"], parts["Qr"], parts["M"])
-        s_prev = (nod, None)  # the state at t_n (its surfaces are needed only before the wake has a row)
-        A = np.concatenate([a[free_v], ra])
-        A_hist = [A]
-        for n in range(n_steps):
-            t1 = (n + 1) * o.dt
-
-            motion1 = driven_motion(t1)  # the same for every iterate of the step
-
-            def advance(Av, q=q, v=v, a=a, r=r, rd_=rd_, ra=ra, motion1=motion1):
-                a1 = a.copy()
-                a1[free_v] = Av[:nF]
-                for _, i, _, _, ddth in motion1:  # the driven accelerations at t1
-                    a1[i] = ddth
-                q1 = pin.integrate(model, q, o.dt * v + 0.25 * o.dt**2 * (a + a1))
-                v1 = v + 0.5 * o.dt * (a + a1)
-                apply_driven(motion1, q1, v1, a1)
-                ra1 = Av[nF:]
-                r1 = r + o.dt * rd_ + 0.25 * o.dt**2 * (ra + ra1)
-                rd1 = rd_ + 0.5 * o.dt * (ra + ra1)
-                return q1, v1, a1, r1, rd1, ra1
-
-            def evaluate(Av):
-                """State, extended state, reduced residual and its parts at the step's accelerations ``Av``;
-                with aerodynamics, the UVLM advanced to ``t1`` on that state supplies the loads."""
-                st = advance(Av)
-                nod1 = nodal(st[0], st[1], st[3], st[4])
-                kin = asm.root_kinematics(system, data, nod1[3], nod1[4])  # shared by the loads and the inertia
-                ur = None
-                if lat is None:
-                    Qz = np.zeros(nv_e + nx)
-                else:
-                    s1 = surface_states(nod1, kin)
-                    ur = uv.simulate_uvlm(lat, flight, lambda t, s0=s_prev, s1=s1: surface_states(*s0) if t <= 0.5 * o.dt else s1, 1,
-                                          uv_options, restart=wake)  # fmt: skip
-                    Qz = aero_forces(kin, ur.loads[-1])
-                F, parts = forces(st[0], st[1], st[2], st[5], nod1, Qz, kin)
-                return st, nod1, F, parts, ur
-
-            def structural_jacobian(nod1, parts):
-                """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent)."""
-                T = nod1[5]
-                K = np.diag(np.concatenate([k_v, np.zeros(nr)]))
-                for k, ec in enumerate(comps):
-                    Yk = nod1[2][k]
-                    K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
-                        Yk.T @ _elastic_stiffness(ec, nod1[0][k]) @ Yk
-                    )
-                C = np.diag(np.concatenate([c_v, np.zeros(nr)]))
-                Jm = T.T @ parts["M"] @ T + 0.5 * o.dt * C + 0.25 * o.dt**2 * K
-                return Jm[np.ix_(unknown, unknown)]
-
-            def reduced_mass(nod1, parts):
-                """``T^T M T`` on the unknowns: the leading term of the step Jacobian, exact at every iterate."""
-                T = nod1[5][:, unknown]
-                return T.T @ parts["M"] @ T
-
-            def exact_jacobian(Av, resid, nod1, parts, floor):
-                """The step residual's Jacobian by forward differences (one evaluation per unknown).
-
-                Each unknown's step lifts its own column above the residual's round-off floor: stiff
-                elastic forces carry an absolute noise of about ``floor`` (N), so a light coordinate's
-                step is ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, within
-                ``[1e-7, 1e-2] max(1, |A|)``.
-                """
-                diag = np.abs(np.diag(structural_jacobian(nod1, parts)))
-                size = max(1.0, float(np.abs(Av).max()))
-                h = np.clip(1e3 * floor / np.maximum(diag, 1e-300), 1e-7 * size, 1e-2 * size)
-                Jx = np.empty((len(unknown), len(unknown)))
-                for i in range(len(unknown)):
-                    e = Av.copy()
-                    e[i] += h[i]
-                    Jx[:, i] = (evaluate(e)[2][unknown] - resid) / h[i]
-                return Jx
-
-            def corrected(Av, dA, st0, nod0, F0, parts0, ur0):
-                """The state of the corrected accelerations ``Av = A_0 + dA`` without a new evaluation of the
-                residual: ``(state, extended state, F, parts, UVLM result)``.
-
-                The correction moves the structure's velocities by ``dt/2 dA`` and its positions by
-                ``dt^2/4 dA``: the UVLM step is solved again on the iterate's positions with the new
-                surface rates (:func:`pinflex.aero.uvlm.resolve_rates`), the strain energy and the joint
-                springs are evaluated at the new state, and the prescribed joints' rows (the actuator
-                torques) take the inertial and aerodynamic parts of the change, ``T^T M T dA`` and
-                ``T^T (Q_new - Q_0)``.
-                """
-                st1 = advance(Av)
-                nod2 = nodal(st1[0], st1[1], st1[3], st1[4], state_only=True)
-                T0 = nod0[5]
-                F1 = F0 + T0.T @ (parts0["M"] @ (T0[:, unknown] @ dA))
-                parts1 = dict(parts0, S=joint_loads(st1[0], st1[1]), B=None, kin=None)
-                parts1["U"] = _elastic_gradient(elastic_batch, nod2[0])[1]
-                ur1 = ur0
-                if ur0 is not None:
-                    kin2 = asm.root_kinematics(system, data, nod2[3], nod2[4])
-                    parts1["kin"], parts1["B"] = kin2, kin2.poses
-                    ur1 = uv.resolve_rates(lat, flight, ur0, surface_states(nod2, kin2), uv_options)
-                    Qr1 = T0.T @ aero_forces(parts0["kin"], ur1.loads[-1])
-                    F1 -= Qr1 - parts0["Qr"]
-                    parts1["Qr"] = Qr1
-                F1[:nv] += parts0["S"] - parts1["S"]
-                F1[unknown] = 0.0  # the correction solves the linearized equations
-                return st1, nod2, F1, parts1, ur1
-
-            def solve_step(Av):
-                """Quasi-Newton on the step's accelerations, monolithic in the coupling (see the module notes).
-
-                Starts from the carried Jacobian (exact by forward differences for up to
-                ``_EXACT_UNKNOWNS`` unknowns, the structure's tangent above), refreshed at the first
-                step and after a step that needed more than three evaluations or the second step in a
-                row that needed three (above ``_EXACT_UNKNOWNS``,
-                an exact Jacobian once computed is kept until it stalls), its reduced mass
-                ``T^T M T`` replaced by the first iterate's; Broyden's rank-one updates correct it
-                within the step. Where an iterate does not halve the residual,
-                the step returns to its best iterate with the structure's own tangent, then with the
-                exact Jacobian (a heavy chain on a light port makes the inertia's configuration
-                dependence dominant). After the first evaluation, the first correction is accepted
-                unevaluated where the largest recently measured contraction (at least ``1e-4``) times
-                the residual is within the tolerance (:func:`corrected`, the module notes). Returns
-                ``(A, state, extended state, F, parts, UVLM result, evaluations, failure)``.
-                """
-                nonlocal jac, jac_exact, jac_mass, refresh
-                best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
-                J, first, fresh = None, None, False
-                for _ in range(o.max_iterations):
-                    st, nod1, F, parts, ur = evaluate(Av)
-                    count, its = count + 1, its + 1
-                    resid = F[unknown]
-                    if not len(unknown):
-                        return Av, st, nod1, F, parts, ur, count, None
-                    scale = max(np.abs(p_[unknown]).max() for p_ in (parts["inertia"], parts["elastic"],
-                                                                      parts["Qr"], parts["Gr"]))  # fmt: skip
-                    scale = max(scale, np.abs(parts["S"]).max(initial=0.0), 1e-12)
-                    floor = round_off * max(1.0, float(np.abs(nod1[5]).max()))
-                    size = np.abs(resid).max()
-                    if its == 2 and first is not None and not fresh:  # the carried Jacobian's contraction
-                        contractions.append(size / first)
-                        del contractions[:-_CONTRACTION_MEMORY]
-                        estimated[0] = 0
-                    if size <= max(o.tolerance * scale, floor):
-                        refresh = its > 3 or (its == 3 and slow[0])  # the Jacobian lags: renew it
-                        slow[0] = its >= 3
-                        return Av, st, nod1, F, parts, ur, count, None
-                    if J is None:
-                        # a large system keeps a carried exact Jacobian: the stall path below renews it
-                        if jac is None or (refresh and (len(unknown) <= _EXACT_UNKNOWNS or not jac_exact)):
-                            if len(unknown) <= _EXACT_UNKNOWNS:
-                                jac, exact = exact_jacobian(Av, resid, nod1, parts, floor), True
-                                count += len(unknown)
-                            else:
-                                jac, refreshed = structural_jacobian(nod1, parts), True
-                            jac_exact, jac_mass = exact, reduced_mass(nod1, parts)
-                            contractions.clear()  # measured on the Jacobian just replaced
-                            refresh, fresh = False, True  # formed here: no measure of the carried one
-                            J = jac.copy()
-                        else:  # the carried Jacobian with the reduced mass of this iterate in place of its own
-                            J = jac + (reduced_mass(nod1, parts) - jac_mass)
-                    elif best is not None and size > 0.5 * best[0]:
-                        size, Av, resid, nod1, parts = best
-                        if not refreshed:
-                            J, refreshed = structural_jacobian(nod1, parts), True
-                        elif not exact:
-                            J, exact = exact_jacobian(Av, resid, nod1, parts, floor), True
-                            count += len(unknown)
-                        else:
-                            break
-                        jac, jac_exact, jac_mass = J.copy(), exact, reduced_mass(nod1, parts)
-                        contractions.clear()
-                    else:  # Broyden's rank-one correction from the last step taken
-                        dA, dr = Av - prev[0], resid - prev[1]
-                        J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)
-                    if best is None or size < best[0]:
-                        best = (size, Av, resid, nod1, parts)
-                    prev = (Av, resid)
-                    dA = -np.linalg.solve(J, resid)
-                    Av = Av + dA
-                    if not np.isfinite(Av).all():
-                        break
-                    if its == 1:
-                        first = size
-                        if (
-                            o.accept_estimated
-                            and contractions
-                            and (ur is None or ur.last_step is not None)  # a step the UVLM can solve again
-                            and estimated[0] < _VERIFY_EVERY
-                            and max(max(contractions), _MIN_CONTRACTION) * size <= max(o.tolerance * scale, floor)
-                        ):
-                            estimated[0] += 1
-                            estimated[1] += 1
-                            refresh, slow[0] = False, False
-                            return (Av, *corrected(Av, dA, st, nod1, F, parts, ur), count, None)
-                refresh = True
-                return Av, None, None, None, None, None, count, (f"residual {np.abs(resid).max():.3e} of {scale:.3e}")
-
-            # predictor: the accelerations extrapolated from the last steps (exact for a quadratic history)
-            k_ = len(A_hist)
-            A_pred = (
-                A_hist[-1]
-                if k_ == 1
-                else (2 * A_hist[-1] - A_hist[-2] if k_ == 2 else 3 * A_hist[-1] - 3 * A_hist[-2] + A_hist[-3])
-            )
-            if lat is not None and len(gam_hist) == 2:
-                # the UVLM's dGamma/dt turns second order (eq:discrete_bernoulli): the apparent-mass part of
-                # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
-                refresh = True
-                contractions.clear()
-            A1, st, nod1, F, parts, ur, its, failure = solve_step(A_pred.copy())
-            coupling_counts.append(its)
-            if ur is not None:
-                last_loads[:] = [ur.loads[-1], ur.wake]
-                gam_hist.append(ur.gamma[-1])
-                wake = (ur.wake, gam_hist[-1]) + ((gam_hist[-2],) if len(gam_hist) >= 2 else ())
-                s_prev = (nod1, parts["kin"])
-            if failure:
-                stopped = f"structure did not converge at step {n + 1} (t = {t1:.6g} s): {failure}"
+        state = initial_state(model)
+        for obs in observers:
+            obs(state.record)
+        for n in range(model.n_steps):
+            try:
+                state, rec = step(model, state)
+            except StepConvergenceError as exc:
+                evaluations.append(exc.evaluations)
+                stopped = str(exc)
                 break
-            q1, v1, a1, r1, rd1, ra1 = st
-            tau = torques_of(F, parts["S"])
-            dz = np.concatenate([pin.difference(model, q, q1), r1 - r])
-            Qr, Gr, S = parts["Qr"], parts["Gr"], parts["S"]
-            W["aero"] += 0.5 * (loads_prev[0] + Qr) @ dz
-            W["grav"] += 0.5 * (loads_prev[1] + Gr) @ dz
-            W["joints"] += 0.5 * (loads_prev[2] + S) @ dz[:nv]
-            W["act"] += 0.5 * (tau_prev[driven_v] + tau[driven_v]) @ dz[driven_v]
-            q, v, a, r, rd_, ra = q1, v1, a1, r1, rd1, ra1
-            A = A1
-            A_hist = (A_hist + [A1])[-3:]
-            loads_prev, tau_prev = (Qr, Gr, S), tau
-            record(t1, q, v, nod1, tau, parts["U"], parts["Qr"], parts["M"], parts["B"])
+            evaluations.append(rec.evaluations)
+            for obs in observers:
+                obs(rec)
             if progress:
-                progress(n + 1, n_steps)
-    except (ValueError, uv.AeroDivergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:
-        stopped = f"stopped at t = {res.t[-1] if res.t else 0.0:.6g} s: {type(exc).__name__}: {exc}"
+                progress(n + 1, model.n_steps)
+    except (NumericalFailure, FloatingPointError) as exc:
+        stopped = f"stopped at t = {result.t[-1] if result.t else 0.0:.6g} s: {type(exc).__name__}: {exc}"
     finally:
-        if csv:
-            csv.close()
-    E = np.array(res.kinetic) + np.array(res.strain)
-    works = [np.array(w_) for w_ in (res.work_aero, res.work_actuators, res.work_gravity, res.work_joints)]
-    Wsum = sum(works)
-    level = max([np.abs(E).max(initial=0.0)] + [np.abs(w_).max(initial=0.0) for w_ in works] + [1e-300])
-    residual = float(np.abs(E - E[0] - Wsum).max() / level) if len(E) else float("nan")
-    torques = np.array(res.joint_torques)
-    wall = time.perf_counter() - wall0
-    res.summary = {
-        "model": spec.name,
-        "t_end": float(res.t[-1]) if res.t else 0.0,
-        "steps": len(res.t) - 1,
-        "dt": o.dt,
-        "wall_s": wall,
-        "realtime_factor": (float(res.t[-1]) / wall) if res.t and wall > 0 else 0.0,
-        "max_tip_deflection_m": float(np.max(res.tip_deflection)) if res.tip_deflection else 0.0,
-        "energy_residual_rel": residual,
-        "joint_torque_peak_Nm": {
-            r_.name: float(np.abs(torques[:, model.joints[r_.joint].idx_v]).max()) for r_ in one_dof
-        }
-        if len(torques)
-        else {},
-        "stopped_because": stopped,
-        "aero": lat is not None,
-        "gravity": g_vec.tolist() if use_gravity else None,
-        "wake_rows": rows,
-        "components": {ec.name: ("full" if ec.route is None else ec.route.name) for ec in comps},
-        "elastic_coordinates": nr,
-        "joints": {
-            r_.name: ("driven" if r_.driven else ("spring_damper" if r_ in springs else "free")) for r_ in roles
-        },
-        "coupling_iterations_mean": float(np.mean(coupling_counts)) if coupling_counts else 0.0,
-        "coupling_steps_estimated": estimated[1],
-        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
-    }
+        if writer is not None:
+            writer.close()
+    estimated = state.solver.estimated_total if state is not None else 0
+    result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
+                             wall=time.perf_counter() - wall0)  # fmt: skip
     if outdir:
-        (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2))
-    return res
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_elastic_kernel, "f2 f2 f3 f1 i1 f2 f1 b1 f1")
-lie.load_kernel(_route_kernel, "i1 i1 f2 f2 f2 f2 f2 f2 f3 f2")
+        (outdir / "summary.json").write_text(json.dumps(result.summary, indent=2))
+    return result

@@ -65,7 +65,7 @@ def _png(driver) -> np.ndarray:
 
 
 def test_default_run_animation_in_chromium(default_run_html):
-    path, res = default_run_html
+    path, _ = default_run_html
     assert path.stat().st_size < 20e6  # the bound for the default run
     driver = _driver()
     try:

@@ -14,6 +14,8 @@ ORDER = [
     "element",
     "beam",
     "reduction",
+    "route_cache",
+    "routes",
     "planform",
     "attachment",
     "aero",

@@ -209,11 +209,13 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
     from pinflex import poly
     from pinflex import reduction as rd
 
+    from pinflex import route_cache, routes
+
     monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(sim, "_ROUTES", {})
+    monkeypatch.setattr(routes, "_BUILT", {})
     system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
     built = sim.elastic_coordinates(system)
-    files = sorted((tmp_path / "routes").glob("*.pkl"))
+    files = sorted((tmp_path / "routes").glob("*.npz"))
     assert len(files) == 1  # three identical segments share one route
     q = np.array([0.03, -0.02, 0.01])
 
@@ -221,7 +223,7 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
         raise AssertionError("the stored route was not used")
 
     build = rd.reduction_bases
-    monkeypatch.setattr(sim, "_ROUTES", {})
+    monkeypatch.setattr(routes, "_BUILT", {})
     monkeypatch.setattr(rd, "reduction_bases", unbuildable)
     loaded = sim.elastic_coordinates(system)  # a later run: read back, not rebuilt
     for a, b in zip(built, loaded):
@@ -233,22 +235,22 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
         np.testing.assert_array_equal(b.route.chart(q), a.route.chart(q))
     # a damaged entry is rebuilt and rewritten; an edited beam gets its own entry
     files[0].write_bytes(b"not a route")
-    monkeypatch.setattr(sim, "_ROUTES", {})
+    monkeypatch.setattr(routes, "_BUILT", {})
     monkeypatch.setattr(rd, "reduction_bases", build)
     rebuilt = sim.elastic_coordinates(system)
     np.testing.assert_array_equal(rebuilt[0].route.chart.coeffs, built[0].route.chart.coeffs)
-    assert sim._stored_route(next(iter(sim._ROUTES)), system.spec.beams["spar1"].model) is not None
+    assert route_cache.load_route(next(iter(routes._BUILT)), system.spec.beams["spar1"].model) is not None
     stiffer = io.loads_model(
         (MODELS / "folding_wing.urdf").read_text().replace('E="70e9"', 'E="71e9"'), str(MODELS / "stiffer.urdf")
     )
     sim.elastic_coordinates(asm.build_system(stiffer))
-    assert len(list((tmp_path / "routes").glob("*.pkl"))) == 2
+    assert len(list((tmp_path / "routes").glob("*.npz"))) == 2
     # PINFLEX_CACHE_DIR="" keeps nothing
     monkeypatch.setenv("PINFLEX_CACHE_DIR", "")
-    monkeypatch.setattr(sim, "_ROUTES", {})
-    assert sim.route_cache_dir() is None
+    monkeypatch.setattr(routes, "_BUILT", {})
+    assert route_cache.cache_dir() is None
     sim.elastic_coordinates(system)
-    assert len(list((tmp_path / "routes").glob("*.pkl"))) == 2
+    assert len(list((tmp_path / "routes").glob("*.npz"))) == 2
 
 
 def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
@@ -256,10 +258,10 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
 
     system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
     comps = sim.elastic_coordinates(system, full_order=True)
-    batch = sim._elastic_batch(comps)
+    batch = bm.strain_batch([ec.beam for ec in comps], [ec.name for ec in comps])
     rng = np.random.default_rng(8)
     xs = [0.05 * rng.standard_normal((ec.beam.n_nodes - 1, 6)) for ec in comps]
-    g, U = sim._elastic_gradient(batch, xs)
+    g, U = bm.strain_gradient(batch, xs)
     off, U_ref = 0, 0.0
     for ec, x in zip(comps, xs):
         xf = np.concatenate([np.zeros((1, 6)), x])
@@ -275,8 +277,8 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
     for i in rng.choice(comps[1].n_nodal, 6, replace=False):
         e = np.zeros(comps[1].n_nodal)
         e[i] = h
-        Up = sim._elastic_gradient(batch, [xs[0], xs[1] + e.reshape(-1, 6), xs[2]])[1]
-        Um = sim._elastic_gradient(batch, [xs[0], xs[1] - e.reshape(-1, 6), xs[2]])[1]
+        Up = bm.strain_gradient(batch, [xs[0], xs[1] + e.reshape(-1, 6), xs[2]])[1]
+        Um = bm.strain_gradient(batch, [xs[0], xs[1] - e.reshape(-1, 6), xs[2]])[1]
         assert (Up - Um) / (2 * h) == pytest.approx(g[comps[0].n_nodal + i], rel=1e-6, abs=1e-6 * np.abs(g).max())
     # an element whose relative rotation leaves the log chart around its (curved) reference is named
     import dataclasses
@@ -285,12 +287,12 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
     d0[comps[0].beam.n_elements + 2, 3:] = [0.0, 0.0, 2.5]  # element 2 of the middle segment, 2.5 rad
     bent = [np.zeros_like(x) for x in xs]
     bent[1][2, 3:] = [0.0, 0.0, 1.0]  # its end node turned by 1 rad more: 3.5 rad wraps to -2.78
-    with pytest.raises(bm.BeamInputError, match=r"beam 'spar2', element 2: relative rotation left the log chart"):
-        sim._elastic_gradient(dataclasses.replace(batch, d0=d0), bent)
+    with pytest.raises(bm.ElementChartError, match=r"beam 'spar2', element 2: relative rotation left the log chart"):
+        bm.strain_gradient(dataclasses.replace(batch, d0=d0), bent)
     half_turn = [np.zeros_like(x) for x in xs]
     half_turn[2][0, 3:] = [0.0, 0.0, np.pi]  # node 1 of the last segment turned by pi about its neighbour
-    with pytest.raises(bm.BeamInputError, match=r"beam 'spar3', element 0: the relative pose has no principal log"):
-        sim._elastic_gradient(batch, half_turn)
+    with pytest.raises(bm.ElementChartError, match=r"beam 'spar3', element 0: the relative pose has no principal log"):
+        bm.strain_gradient(batch, half_turn)
 
 
 def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_solution():
@@ -363,7 +365,7 @@ def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types(
         "_velocity",
         "_rows_velocity",
         "_pressure_kernel",
-        "_elastic_kernel",
+        "strain_kernel",
     } <= names
     for kernel, signature in lie.LOADED_KERNELS:
         assert kernel.signatures == [signature], kernel.py_func.__name__

@@ -6,7 +6,9 @@ import json
 import re
 import subprocess
 import sys
+from importlib import resources
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pinocchio as pin
@@ -124,7 +126,7 @@ def test_pressure_colours_are_a_diverging_map():
 
 
 def _payload(html: str) -> dict:
-    m = re.search(r'<script id="pf-data" type="application/json">(.*?)</script>', html, re.S)
+    m = re.search(r'<script id="pf-data" type="application/json">(.*?)</script>', html, re.DOTALL)
     assert m, "the frames are embedded as JSON"
     return json.loads(m.group(1).replace("<\\/", "</"))
 
@@ -150,6 +152,58 @@ def test_html_is_self_contained_and_carries_the_frames(short_run, tmp_path):
     # long runs are subsampled to max_frames, first and last kept
     D2 = _payload(vz.html_document(fr, max_frames=5))
     assert len(D2["t"]) == 5 and D2["t"][0] == fr.t[0] and D2["t"][-1] == fr.t[-1]
+
+
+def test_player_is_read_from_the_package_data(short_run):
+    """The page and its script are the package's data files, inlined into every export; no Python source
+    carries them."""
+    root = resources.files("pinflex.viz")
+    page = root.joinpath("player.html").read_text(encoding="utf-8")
+    script = root.joinpath("player.js").read_text(encoding="utf-8")
+    assert page.count("__PLAYER__") == 1 and all(p in page for p in ("__TITLE__", "__BUNDLE__", "__DATA__"))
+    assert "window.pinflex" in script and not any(p in script for p in ("__PLAYER__", "__TITLE__", "__DATA__"))
+    assert vz.html.player_template() == page.replace("__PLAYER__", script)
+    _, _, fr = short_run
+    html = vz.html_document(fr, title="wing")
+    head, tail = page.split("__PLAYER__")
+    assert html.startswith(head[: head.index("__TITLE__")] + "wing</title>")
+    assert html.endswith(script + tail)  # the player's script, whole, at the end of the page
+    for src in Path(vz.__file__).parent.glob("*.py"):
+        assert "requestAnimationFrame" not in src.read_text(), f"{src.name} carries player code"
+
+
+def test_player_template_follows_the_files(tmp_path, monkeypatch):
+    """The template is read from the data files at run time: other files give another page; a missing one a VizError."""
+    (tmp_path / "player.html").write_text(
+        "<title>__TITLE__</title><script>__PLAYER__</script>__DATA__", encoding="utf-8"
+    )
+    (tmp_path / "player.js").write_text("var player = 1;\n", encoding="utf-8")
+    monkeypatch.setattr(vz.html, "resources", SimpleNamespace(files=lambda package: tmp_path))
+    vz.html.player_template.cache_clear()
+    try:
+        assert vz.html.player_template() == "<title>__TITLE__</title><script>var player = 1;\n</script>__DATA__"
+        (tmp_path / "player.js").unlink()
+        vz.html.player_template.cache_clear()
+        with pytest.raises(vz.VizError, match="player.js"):
+            vz.html.player_template()
+    finally:
+        vz.html.player_template.cache_clear()
+
+
+def test_packaging_ships_the_player():
+    """The data files are in the package and the package data of pyproject.toml names them (a wheel ships them)."""
+    tomllib = pytest.importorskip("tomllib")
+    from fnmatch import fnmatch
+
+    root = resources.files("pinflex.viz")
+    for name in vz.html.PLAYER_FILES:
+        assert root.joinpath(name).is_file(), name
+    pyproject = ROOT / "pyproject.toml"
+    if not pyproject.is_file():
+        pytest.skip("not a source checkout")
+    patterns = tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["package-data"]["pinflex.viz"]
+    for name in vz.html.PLAYER_FILES:
+        assert any(fnmatch(name, pat) for pat in patterns), (name, patterns)
 
 
 class _Recorder:
@@ -183,19 +237,19 @@ def test_meshcat_scene_sends_the_aircraft(short_run):
     assert "/pinflex/surfaces" in paths and "/pinflex/wake" in paths
     assert {f"/pinflex/beams/{b}/line" for b in fr.layout.beams} <= paths
     assert {"/pinflex/joints/fold1", "/pinflex/joints/fold2"} <= paths
-    legend = [c for kind, p, c in log if kind == "object" and p == "/pinflex/legend"][0]
+    legend = next(c for kind, p, c in log if kind == "object" and p == "/pinflex/legend")
     assert legend["object"]["images"][0]["url"].startswith("data:image/png;base64,")  # the colour bar
     # the camera of the HTML player: pivot at the target, position in meshcat's y-up camera frame
     target, offset = vz.camera_view(fr)
-    pivot = [c for kind, p, c in log if kind == "transform" and p == "/Cameras/default"][0]
+    pivot = next(c for kind, p, c in log if kind == "transform" and p == "/Cameras/default")
     np.testing.assert_allclose(pivot[:3, 3], target)
-    prop = [c for kind, p, c in log if kind == "property" and p == "/Cameras/default/rotated/<object>"][0]
+    prop = next(c for kind, p, c in log if kind == "property" and p == "/Cameras/default/rotated/<object>")
     assert prop[0] == "position"
     np.testing.assert_allclose(prop[1], [offset[0], offset[2], -offset[1]])
     # the legend panel faces the camera
-    H = [c for kind, p, c in log if kind == "transform" and p == "/pinflex/legend"][0]
+    H = next(c for kind, p, c in log if kind == "transform" and p == "/pinflex/legend")
     np.testing.assert_allclose(H[:3, 1], -offset / np.linalg.norm(offset), atol=1e-12)
-    surf = [c for kind, p, c in log if kind == "object" and p == "/pinflex/surfaces"][0]
+    surf = next(c for kind, p, c in log if kind == "object" and p == "/pinflex/surfaces")
     geom = surf["object"]["geometries"][0]["data"]["attributes"]
     n_floats = len(geom["position"]["array"].data) // 4  # msgpack float32 extension
     assert n_floats == 6 * fr.layout.n_rings * 3 and "color" in geom
@@ -242,7 +296,7 @@ def test_view_serves_on_localhost(tmp_path):
                  "--out", str(out), "--no-plots"]) == 0  # fmt: skip
     proc = subprocess.run(
         [sys.executable, "-m", "pinflex.cli", "view", str(out), "--loops", "1", "--speed", "100"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "http://127.0.0.1:" in proc.stderr + proc.stdout

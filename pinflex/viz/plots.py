@@ -1,0 +1,69 @@
+"""The matplotlib figures of a run: PNG plots of tip deflection, joint angles and torques, lift and
+the aerodynamic generalized forces against time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import assembly as asm
+from .scene import VizError
+
+__all__ = ["write_plots"]
+
+
+def write_plots(result, system: asm.System, outdir) -> list[Path]:
+    """PNG figures of a :class:`pinflex.sim.SimulationResult` in ``outdir``; returns their paths.
+
+    ``tip_deflection.png``, ``fold_angles.png`` (every one-degree-of-freedom joint),
+    ``joint_torques.png``, ``lift.png`` (the aerodynamic resultant's components) and
+    ``generalized_forces.png`` (the aerodynamic generalized forces on the joints and elastic coordinates).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    t = np.asarray(result.t)
+    if len(t) == 0:
+        raise VizError("the result has no recorded steps to plot")
+    tree = system.tree
+    one_dof = [j for j in range(1, tree.njoints) if tree.joints[j].nv == 1]
+    q = np.asarray(result.q_pin)
+    tau = np.asarray(result.joint_torques)
+    paths = []
+
+    def figure(name, ylabel, series, title):
+        fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+        for label, y in series:
+            ax.plot(t, y, label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        if len(series) > 1 or (series and series[0][0]):
+            ax.legend(fontsize=8, ncol=2)
+        fig.tight_layout()
+        p = outdir / name
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+
+    figure("tip_deflection.png", "largest tip deflection (m)", [("", np.asarray(result.tip_deflection))],
+           f"{system.spec.name}: tip deflection")  # fmt: skip
+    figure("fold_angles.png", "joint angle (deg)",
+           [(tree.names[j], np.rad2deg(q[:, tree.joints[j].idx_q])) for j in one_dof], "joint angles")  # fmt: skip
+    figure("joint_torques.png", "torque (N m)",
+           [(tree.names[j], tau[:, tree.joints[j].idx_v]) for j in one_dof], "joint torques")  # fmt: skip
+    F = np.asarray(result.aero_force) if len(result.aero_force) else np.zeros((len(t), 3))
+    figure("lift.png", "aerodynamic force (N)", [(f"F_{c}", F[:, i]) for i, c in enumerate("xyz")],
+           "aerodynamic resultant (world axes; F_z is the lift)")  # fmt: skip
+    Q = np.asarray(result.generalized_aero) if len(result.generalized_aero) else np.zeros((len(t), 0))
+    names = [f"v_{tree.names[j]}" for j in one_dof] + [f"r_{i}" for i in range(Q.shape[1] - tree.nv)]
+    cols = [tree.joints[j].idx_v for j in one_dof] + list(range(tree.nv, Q.shape[1]))
+    figure("generalized_forces.png", "generalized force (N, N m)", [(n, Q[:, c]) for n, c in zip(names, cols)],
+           "aerodynamic generalized forces")  # fmt: skip
+    return paths
