@@ -40,26 +40,26 @@ def commanded(t):
     return command * (10 * s_**3 - 15 * s_**4 + 6 * s_**5)
 
 
-angles, torques = [], []
+def pd(t, q, v):
+    """Hinge torque from the measured angle and rate of fold1 (N m on the tree's velocity coordinates)."""
+    tau = np.zeros(model.nv)
+    tau[iv] = kp * (commanded(t) - assembly.joint_angle(model.tree, q, joint)) - kd * v[iv]
+    return tau
+
+
+angles, torques, errors = [], [], []
 for _ in range(model.n_steps):
-
-    def pd(t, q, v):
-        """Hinge torque from the measured angle and rate of fold1 (N m on the tree's velocity coordinates)."""
-        tau = np.zeros(model.nv)
-        tau[iv] = kp * (commanded(t) - assembly.joint_angle(model.tree, q, joint)) - kd * v[iv]
-        return tau
-
     state, record = sim.step(model, state, joint_torques=pd)
     angles.append(assembly.joint_angle(model.tree, state.q, joint))
     torques.append(pd(state.t, state.q, state.v)[iv])
+    errors.append(angles[-1] - commanded(state.t))
 
 first = sim.initial_state(model).record
 W = record.works
 energy = record.kinetic + record.strain - first.kinetic - first.strain
 work = W.aero + W.actuators + W.gravity + W.joints + W.external
-settled = np.abs(np.degrees(np.array(angles[len(angles) // 2 :]) - command))
 print(f"{model.n_steps} steps to t = {state.t:.3f} s")
 print(f"fold1: command {np.degrees(command):.1f} deg, final {np.degrees(angles[-1]):.2f} deg, "
-      f"largest error over the second half {settled.max():.2f} deg")  # fmt: skip
+      f"largest tracking error {np.degrees(np.abs(errors)).max():.2f} deg")  # fmt: skip
 print(f"hinge torque: final {torques[-1]:.3f} N m, peak {np.abs(torques).max():.3f} N m")
 print(f"energy balance: E - E0 = {energy:.6f} J, work = {work:.6f} J (controller {W.external:.6f} J)")

@@ -855,17 +855,7 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                     + G_ref[s, i, 2] * E[2, j]
                     + G_ref[s, i, 3] * E[3, j]
                 )
-        # A = Ad(G^-1) = [[R^T, -R^T p^], [0, R^T]]
-        for i in range(3):
-            for j in range(3):
-                A[i, j] = G[j, i]
-                A[i + 3, j + 3] = G[j, i]
-        p0, p1, p2 = G[0, 3], G[1, 3], G[2, 3]
-        for i in range(3):  # -R^T p^: row i is (p x R[:, i])^T
-            r0, r1, r2 = G[0, i], G[1, i], G[2, i]
-            A[i, 3] = p1 * r2 - p2 * r1
-            A[i, 4] = p2 * r0 - p0 * r2
-            A[i, 5] = p0 * r1 - p1 * r0
+        lie.adjoint_inverse_into(G, A)
         if with_mass:  # the mass sums (the force below needs none of them)
             for i in range(6):
                 for j in range(6):

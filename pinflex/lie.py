@@ -47,6 +47,7 @@ __all__ = [
     "bracket",
     "dexp",
     "dexp_inv",
+    "adjoint_inverse_into",
     "bch",
     "bch_series",
     "act_point",
@@ -218,6 +219,22 @@ def _abc_scalar(t2):
     st = np.sin(t)
     sh = np.sin(0.5 * t)
     return st / t, 2.0 * sh * sh / t2, (t - st) / (t2 * t)
+
+
+@numba.njit(cache=True, inline="always")
+def adjoint_inverse_into(G, A):
+    """``A = Ad(G^-1) = [[R^T, -R^T p^], [0, R^T]]`` of a pose ``G (4, 4)`` into ``A (6, 6)`` (compiled;
+    the lower-left block of ``A`` is left as it is, zero in every caller's buffer)."""
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = G[j, i]
+            A[i + 3, j + 3] = G[j, i]
+    p0, p1, p2 = G[0, 3], G[1, 3], G[2, 3]
+    for i in range(3):  # -R^T p^: row i is (p x R[:, i])^T
+        r0, r1, r2 = G[0, i], G[1, i], G[2, i]
+        A[i, 3] = p1 * r2 - p2 * r1
+        A[i, 4] = p2 * r0 - p0 * r2
+        A[i, 5] = p0 * r1 - p1 * r0
 
 
 @numba.njit(cache=True)

@@ -57,7 +57,7 @@ FORMAT = 1
 ROUTE_NAMES = ("linear", "H2", "H2+H3")
 """The route names a stored file may carry (those :func:`pinflex.reduction.reduced_route` gives)."""
 
-ROUTE_SOURCES = ("lie.py", "poly.py", "element.py", "beam.py", "reduction.py", "route_cache.py")
+ROUTE_SOURCES = ("lie.py", "poly.py", "element.py", "beam.py", "reduction.py", "route_cache.py", "routes.py")
 """The modules whose code builds (or stores) a route: a change to any of them retires the stored routes."""
 
 _MEMBERS = ("header", "chart", "tangent", "potential")
@@ -247,7 +247,7 @@ def load_route(key: str, beam: bm.BeamModel) -> rd.ReducedRoute | None:
         if path is None:
             return None
         # O_NONBLOCK: a FIFO planted under the name cannot hang the open; only a regular file is read
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
         with os.fdopen(fd, "rb") as fh:
             if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
                 return None

@@ -281,3 +281,13 @@ def test_bch_is_batched(rng):
     z = lie.bch(x, y, 4)
     for i in range(5):
         np.testing.assert_allclose(z[i], lie.bch(x[i], y[i], 4), atol=1e-15)
+
+
+def test_adjoint_inverse_kernel_equals_the_adjoint_of_the_inverse():
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        G = lie.exp(rng.standard_normal(6) * 2.0)
+        A = np.zeros((6, 6))
+        lie.adjoint_inverse_into(G, A)
+        np.testing.assert_allclose(A, lie.Ad(np.linalg.inv(G)), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(A, pin.SE3(G).inverse().action, rtol=0, atol=1e-14)

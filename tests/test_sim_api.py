@@ -1,0 +1,174 @@
+"""pinflex.sim as a steppable model: build_model, initial_state, residual, step, and simulate() as a loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pinflex import assembly as asm
+from pinflex import beam as bm
+from pinflex import errors, io, sim
+from pinflex.spec import JointLaw, JointLawKind
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+
+
+@pytest.fixture(scope="module")
+def wing():
+    return asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+
+
+def _free_fold1():
+    spec = io.load_model(MODELS / "folding_wing.urdf")
+    laws = {"fold1": JointLaw("fold1", JointLawKind.FREE), "fold2": JointLaw("fold2", JointLawKind.LOCKED)}
+    return asm.build_system(dataclasses.replace(spec, joint_laws=laws))
+
+
+def test_a_loop_over_step_reproduces_simulate(wing):
+    opts = sim.SimulationOptions(t_end=0.06)
+    res = sim.simulate(wing, opts)
+    model = sim.build_model(wing, opts)
+    state = sim.initial_state(model)
+    records = [state.record]
+    for _ in range(model.n_steps):
+        state, rec = sim.step(model, state)
+        records.append(rec)
+    assert rec is state.record and state.n == model.n_steps == 12
+    assert state.t == pytest.approx(0.06, rel=1e-12)
+    np.testing.assert_array_equal(np.array([r.q for r in records]), np.array(res.q_pin))
+    np.testing.assert_array_equal(np.array([r.r for r in records]), np.array(res.x))
+    np.testing.assert_array_equal(np.array([r.torques for r in records]), np.array(res.joint_torques))
+    np.testing.assert_array_equal([r.works.aero for r in records], res.work_aero)
+    assert sum(r.estimated for r in records) == res.summary["coupling_steps_estimated"] > 0
+    assert np.mean([r.evaluations for r in records[1:]]) == res.summary["coupling_iterations_mean"]
+
+
+def test_the_residual_vanishes_at_an_accepted_step_and_not_elsewhere(wing):
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.03, accept_estimated=False))
+    state = sim.initial_state(model)
+    for _ in range(3):
+        prev, (state, rec) = state, sim.step(model, state)
+    assert not rec.estimated
+    A = state.history[-1]
+    res = sim.residual(model, prev, A)
+    unknown = model.unknown
+    assert np.abs(res.rows[unknown]).max() <= model.options.tolerance * res.scale(unknown)
+    # the driven rows are the actuator torques the step recorded
+    np.testing.assert_allclose(res.torques(model), rec.torques, rtol=1e-12, atol=1e-12)
+    # the parts add up to the residual: inertia + elastic - aero - gravity - joints
+    rebuilt = res.inertia + res.elastic - res.aero - res.gravity
+    rebuilt[: model.nv] -= res.joints
+    np.testing.assert_allclose(rebuilt, res.rows, rtol=0, atol=1e-12 * np.abs(res.inertia).max())
+    # one unknown acceleration off by 1%: the residual is far from zero
+    off = A.copy()
+    off[-1] *= 1.01
+    assert np.abs(sim.residual(model, prev, off).rows[unknown]).max() > 1e3 * np.abs(res.rows[unknown]).max()
+
+
+def test_an_observers_exception_propagates(wing):
+    def observer(snapshot):
+        if snapshot.t > 0.012:
+            raise ValueError("the user's observer failed")
+
+    with pytest.raises(ValueError, match="the user's observer failed"):
+        sim.simulate(wing, sim.SimulationOptions(t_end=0.05), observer=observer)
+
+
+def test_a_programming_error_inside_a_step_propagates(wing, monkeypatch):
+    def broken(batch, xs):
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(bm, "strain_gradient", broken)
+    with pytest.raises(TypeError, match="a bug"):
+        sim.simulate(wing, sim.SimulationOptions(t_end=0.02))
+
+
+def test_a_numerical_failure_stops_the_run_and_keeps_its_results(wing, monkeypatch, tmp_path):
+    real = sim.step
+
+    def failing(model, state, **kw):
+        if state.n == 3:
+            raise bm.ElementChartError("beam 'spar2', element 4: relative rotation left the log chart")
+        return real(model, state, **kw)
+
+    monkeypatch.setattr(sim, "step", failing)
+    res = sim.simulate(wing, sim.SimulationOptions(t_end=0.05), out=str(tmp_path))
+    assert res.summary["steps"] == 3 and len(res.t) == 4
+    assert res.summary["stopped_because"].startswith("stopped at t = 0.015 s: ElementChartError: beam 'spar2'")
+    assert (tmp_path / "summary.json").is_file() and len((tmp_path / "history.csv").read_text().splitlines()) == 5
+    assert issubclass(bm.ElementChartError, errors.NumericalFailure)
+    assert issubclass(sim.StepConvergenceError, errors.NumericalFailure)
+    assert issubclass(sim.SimulationError, errors.InputError)
+
+
+def test_every_error_class_derives_from_the_package_base():
+    import inspect
+
+    import pinflex.aero.lattice
+    import pinflex.aero.uvlm
+    import pinflex.attachment
+    import pinflex.lie
+    import pinflex.planform
+    import pinflex.reduction
+    import pinflex.viz
+
+    found = []
+    for mod in (pinflex.lie, bm, pinflex.reduction, pinflex.planform, pinflex.attachment, pinflex.aero.lattice,
+                pinflex.aero.uvlm, asm, sim, io, pinflex.viz):  # fmt: skip
+        for name, obj in vars(mod).items():
+            if inspect.isclass(obj) and issubclass(obj, Exception) and obj.__module__.startswith("pinflex"):
+                found.append(name)
+                assert issubclass(obj, errors.PinflexError), name
+                assert issubclass(obj, (errors.InputError, errors.NumericalFailure)), name
+    assert len(set(found)) >= 15
+
+
+def test_summary_keys_are_the_documented_ones(wing):
+    res = sim.simulate(wing, sim.SimulationOptions(t_end=0.01))
+    assert list(res.summary) == list(sim.SUMMARY_KEYS)
+
+
+def test_a_control_law_on_a_free_joint_closes_the_energy_balance_with_its_work():
+    system = _free_fold1()
+    model = sim.build_model(system, sim.SimulationOptions(t_end=0.3, aero=False))
+    state = sim.initial_state(model)
+    joint = model.tree.getJointId("fold1")
+    iv = model.tree.joints[joint].idx_v
+
+    def pd(t, q, v):
+        tau = np.zeros(model.nv)
+        tau[iv] = 400.0 * (0.2 * min(t / 0.2, 1.0) - asm.joint_angle(model.tree, q, joint)) - 12.0 * v[iv]
+        return tau
+
+    first = state.record
+    for _ in range(model.n_steps):
+        state, rec = sim.step(model, state, joint_torques=pd)
+    W = rec.works
+    energy = rec.kinetic + rec.strain - first.kinetic - first.strain
+    assert W.external > 1e-3 and W.aero == 0.0 and W.actuators == 0.0  # the locked fold2 does no work
+    assert energy == pytest.approx(W.aero + W.actuators + W.gravity + W.joints + W.external, rel=1e-4, abs=1e-9)
+    assert asm.joint_angle(model.tree, state.q, joint) == pytest.approx(0.2, abs=0.01)
+    # loads of the wrong shape are named
+    with pytest.raises(sim.SimulationError, match="joint_torques must be 2 finite numbers"):
+        sim.step(model, state, joint_torques=np.zeros(3))
+    with pytest.raises(sim.SimulationError, match="external_loads must be"):
+        sim.step(model, state, external_loads=np.full(model.nv + model.nr, np.nan))
+
+
+def test_the_feedback_example_holds_the_commanded_fold_angle():
+    env = dict(os.environ, PINFLEX_T_END="0.6")
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "fold_feedback.py")], capture_output=True,
+                         text=True, env=env, timeout=600, check=True).stdout  # fmt: skip
+    m = re.search(r"command 20\.0 deg, final ([-\d.]+) deg, largest tracking error ([\d.]+) deg", out)
+    assert m, out
+    assert abs(float(m.group(1)) - 20.0) < 1.0 and float(m.group(2)) < 5.0
+    e = re.search(r"E - E0 = ([-\d.]+) J, work = ([-\d.]+) J \(controller ([-\d.]+) J\)", out)
+    assert e and float(e.group(3)) > 0 and abs(float(e.group(1)) - float(e.group(2))) < 1e-4 * float(e.group(3))
