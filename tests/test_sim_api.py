@@ -99,7 +99,7 @@ def test_a_numerical_failure_stops_the_run_and_keeps_its_results(wing, monkeypat
             raise bm.ElementChartError("beam 'spar2', element 4: relative rotation left the log chart")
         return real(model, state, **kw)
 
-    monkeypatch.setattr(sim, "step", failing)
+    monkeypatch.setattr(sim.run, "step", failing)
     res = sim.simulate(wing, sim.SimulationOptions(t_end=0.05), out=str(tmp_path))
     assert res.summary["steps"] == 3 and len(res.t) == 4
     assert res.summary["stopped_because"].startswith("stopped at t = 0.015 s: ElementChartError: beam 'spar2'")

@@ -1,0 +1,153 @@
+"""Coupled time simulation of a system: the Pinocchio tree, flexible components (full order or reduced), UVLM.
+
+Unknowns: the accelerations of the tree's free degrees of freedom (a free-flying root, joints with
+a ``free`` or ``spring_damper`` law) and of every component's elastic coordinates; joints with a
+``prescribed`` law follow it, joints with a ``locked`` law or none stay at their angle, and the
+actuator torques that impose them are recorded. A component's elastic coordinates are the nodal
+coordinates ``x`` of its free nodes (route ``full``) or the retained coordinates ``q`` of its
+reduction route, ``x = X(q)`` (``linear``, ``H2``, ``H2+H3``; eq:H2, eq:H23): the equations are
+then projected on the route's tangent ``J_h = DX`` (eq:manifold_tangent) with
+``x_dot = J_h q_dot``, ``x_ddot = J_h q_ddot + (dJ_h/dt) q_dot``, so the reduced mass is the
+manifold-corrected ``J_h^T M_x J_h`` (eq:reduced_lagrangian_manifold) and the potential is the
+strain energy on the route, ``U(X(q))``.
+
+Equations (Euler-Lagrange-d'Alembert, on the unknown rows, with ``T = diag(I, J_h1, ...)``)
+
+    ``T^T ( M(z) z_ddot + b(z, z_dot) + [0; grad_x U] - Q_aero - Q_gravity - Q_joints ) = 0``
+
+with :func:`pinflex.assembly.system_mass_matrix` and :func:`pinflex.assembly.system_bias_forces` (one
+batch: :func:`pinflex.assembly.system_inertial_terms`),
+the strain-energy gradient ``dexp_{-x_k}^T f_k``, the aerodynamic loads pulled back through the
+attachment, gravity (:func:`pinflex.assembly.gravity_forces`) and the spring-damper joints'
+``-k (theta - rest) - c theta_dot``; the same rows at the prescribed joints are the actuator
+torques. Time: Newmark's average-acceleration rule (second order, no numerical damping); the tree's
+configuration advances on its group, ``q_{n+1} = q_n (+) (dt v_n + dt^2/4 (a_n + a_{n+1}))``
+(``pin.integrate``), so a free-flying root keeps a unit quaternion. Coupling: monolithic in the
+step (strong, implicit): the unknown accelerations solve the structure's equations with the loads
+of the UVLM advanced to ``t_{n+1}`` on the same iterate, so every evaluation of the residual is one
+UVLM step (restarted from the wake at ``t_n``, with the circulation history that keeps its
+``dGamma/dt`` second order) and one evaluation of the structure. The iteration is quasi-Newton
+on a carried step Jacobian: the exact one by forward differences (the structure's tangent
+``T^T M T + dt c/2 + dt^2/4 K`` for large systems), formed at the first step and renewed after a
+step that needed more than three evaluations or after the second step in a row that needed three. Each step starts from it with its leading term, the
+reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
+folding wing's inertia moves with the fold angles), and Broyden's rank-one updates correct it
+within the step. Where an iterate does not halve the residual, the step returns to its best iterate with the
+structure's own tangent, then with the exact Jacobian by forward differences. The step is second
+order and implicit in the coupling, which keeps it stable where the air's apparent mass is a
+sizeable part of a light structure's (a loosely coupled step diverges there).
+
+Acceptance. A step ends where an evaluated iterate meets the tolerance, or, after its first
+evaluation, on the estimate of simplified Newton methods (Hairer and Wanner's stopping rule with the
+contraction carried between steps): the first correction ``dA = -J^-1 F`` is accepted without a new
+evaluation where ``theta |F| <= tol``, with ``theta`` the largest residual ratio after / before the
+first correction measured on the last five steps that evaluated it from the carried Jacobian (at
+least ``1e-4``, so a first residual above 1e4 tolerances is always evaluated; a measuring step at
+least every ninth; the measurements are dropped when the Jacobian is renewed, and it is renewed
+when the UVLM's ``dGamma/dt`` turns second order at the third step). The correction moves the
+velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the UVLM step is solved
+again with the new surface rates on the iterate's positions and wake
+(:func:`pinflex.aero.uvlm.resolve_rates`: its circulation and wake carry on to the next step);
+the strain energy and the joint springs are evaluated at the new state, and the actuator torques
+take the inertial and aerodynamic parts of the change. A step of the default run takes 1.3
+evaluations on average (2.17 when every accepted iterate is evaluated; 169 of its 200 steps are
+accepted on the estimate), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6
+in the torques; the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs.
+
+Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
+the joints' springs and dampers and the actuators (trapezoidal in time);
+``energy_residual_rel`` is the largest imbalance over the run relative to the largest energy or
+work (eq:mechanical_energy_rate). Results are appended to ``history.csv`` as the run goes and
+``summary.json`` is written at the end or when the run stops early, with the reason.
+"""
+
+from ..routes import ElasticCoordinates, expand_all
+from .model import (
+    SimulationError,
+    SimulationModel,
+    SimulationOptions,
+    apply_driven,
+    build_model,
+    driven_motion,
+    elastic_coordinates,
+    initial_coordinates,
+    initial_tree,
+)
+from .run import SUMMARY_KEYS, HistoryWriter, SimulationResult, collect, empty_result, simulate, summary
+from .state import (
+    ExtendedState,
+    Iterate,
+    Residual,
+    SimulationState,
+    StepRecord,
+    StepSnapshot,
+    WorkLedger,
+    aero_loads,
+    assemble_residual,
+    extended_state,
+    external_rows,
+    joint_loads,
+    surface_states,
+)
+from .step import (
+    SingularStepError,
+    StepContext,
+    StepConvergenceError,
+    StepSolver,
+    corrected,
+    evaluate,
+    exact_jacobian,
+    initial_state,
+    reduced_mass,
+    residual,
+    step,
+    step_context,
+    structural_jacobian,
+)
+
+__all__ = [
+    "SimulationOptions",
+    "SimulationResult",
+    "SimulationError",
+    "StepConvergenceError",
+    "SingularStepError",
+    "ElasticCoordinates",
+    "elastic_coordinates",
+    "expand_all",
+    "StepSnapshot",
+    "SimulationModel",
+    "build_model",
+    "ExtendedState",
+    "Residual",
+    "Iterate",
+    "WorkLedger",
+    "StepRecord",
+    "SimulationState",
+    "StepContext",
+    "StepSolver",
+    "initial_state",
+    "step_context",
+    "extended_state",
+    "evaluate",
+    "residual",
+    "structural_jacobian",
+    "reduced_mass",
+    "exact_jacobian",
+    "corrected",
+    "step",
+    "SUMMARY_KEYS",
+    "HistoryWriter",
+    "collect",
+    "empty_result",
+    "summary",
+    "simulate",
+    "driven_motion",
+    "apply_driven",
+    "initial_tree",
+    "initial_coordinates",
+    "external_rows",
+    "joint_loads",
+    "assemble_residual",
+    "surface_states",
+    "aero_loads",
+]

@@ -1,0 +1,322 @@
+"""The simulation model: everything fixed for a run, built once from a System and options (the Model).
+
+See :mod:`pinflex.sim` for the coupled step it describes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import assembly as asm
+from .. import beam as bm
+from .. import reduction as rd
+from .. import routes
+from ..aero import lattice as la
+from ..aero import uvlm as uv
+from ..errors import InputError
+from ..routes import ElasticCoordinates, expand_all
+
+__all__ = [
+    "SimulationError",
+    "SimulationOptions",
+    "SimulationModel",
+    "build_model",
+    "elastic_coordinates",
+    "driven_motion",
+    "apply_driven",
+    "initial_tree",
+    "initial_coordinates",
+]
+
+
+class SimulationError(InputError):
+    """A system or options the simulator cannot run as declared (names the joint or component)."""
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Time stepping and physics switches.
+
+    Attributes
+    ----------
+    dt, t_end : float
+        Time step and end time (s).
+    aero : bool
+        Couple the UVLM (prescribed wake).
+    gravity : bool
+        Apply the model file's gravity (``<pinflex:flight gravity=...>``) to the tree and the components.
+    full_order : bool
+        Ignore the model file's reduction routes and integrate every component in its nodal coordinates.
+    wake_rows : int or None
+        Wake truncation (rows); default 20 chords of wake.
+    tolerance : float
+        The step's equations hold to this fraction of their largest force term (inertial, elastic,
+        aerodynamic, gravity, joint); with aerodynamics the loads are those of the same iterate, so the
+        coupling converges to the same tolerance.
+    max_iterations : int
+        Residual evaluations per step (each one UVLM step with aerodynamics on).
+    initial_coordinates : dict of component name -> ndarray
+        Initial elastic coordinates (e.g. a deflected state to release): nodal ``(N - 1, 6)`` for a
+        full-order component, the route's ``(m,)`` retained coordinates otherwise.
+    accept_estimated : bool
+        Accept a step's first quasi-Newton correction without evaluating the residual there where
+        the contraction measured on recent steps puts that residual within the tolerance (see the
+        module notes); ``False`` evaluates every accepted iterate.
+    """
+
+    dt: float = 0.005
+    t_end: float = 1.0
+    aero: bool = True
+    gravity: bool = True
+    full_order: bool = False
+    wake_rows: int | None = None
+    tolerance: float = 1e-6
+    max_iterations: int = 30
+    initial_coordinates: dict = field(default_factory=dict)
+    accept_estimated: bool = True
+
+
+# ---------------------------------------------------------------------------------------------
+# the simulation model: everything fixed for a run, built once (Model)
+# ---------------------------------------------------------------------------------------------
+
+
+def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tuple[ElasticCoordinates, ...]:
+    """The elastic coordinates of every component as its model file's ``<pinflex:reduction>`` declares
+    (:func:`pinflex.routes.component_coordinates`); nodal for every component with ``full_order``.
+
+    Raises
+    ------
+    SimulationError
+        A route that cannot be built (names the file, the beam and the route).
+    """
+    out = []
+    for c in system.components:
+        spec = system.spec.beams[c.name]
+        kind = rd.RouteKind.FULL if full_order else spec.route
+        try:
+            out.append(routes.component_coordinates(c.name, spec.model, kind, spec.retained, spec.condensed))
+        except rd.ReductionError as exc:
+            raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {exc}") from exc
+    return tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationModel:
+    """A run's fixed description (the Model of Pinocchio's Model/Data split): built once by
+    :func:`build_model`, read by every step, never changed.
+
+    Attributes
+    ----------
+    system : pinflex.assembly.System
+    options : SimulationOptions
+    data : pinocchio.Data
+        Scratch buffers of the extended tree for Pinocchio's algorithms (no state is carried in them
+        from one call to the next).
+    roles : tuple of pinflex.assembly.JointRole
+        One per joint of the file's tree.
+    comps : tuple of ElasticCoordinates
+        One per component, in the system's order.
+    strain : pinflex.beam.StrainBatch
+        Every component's elements, for the strain-energy gradient.
+    r_offsets, n_offsets : ndarray (n_components + 1,)
+        Offsets of each component's elastic coordinates in ``r`` and of its nodal coordinates in ``x``.
+    nv, nv_ext, nr, nx : int
+        Velocity sizes of the file's tree and the extended tree, elastic coordinates, nodal coordinates.
+    driven_v, free_v : ndarray of int
+        Velocity indices of the driven joints and of the free (unknown) tree coordinates.
+    unknown : ndarray of int
+        Rows of ``[v; r_dot]`` whose accelerations the step solves for (``free_v``, then every ``r``).
+    stiffness_v, damping_v : ndarray (nv,)
+        Spring-damper joints' stiffness (N m/rad) and damping (N m s/rad) by velocity index.
+    one_dof : tuple of JointRole
+        The 1-DoF joints (the history's and summary's torque columns).
+    gravity : ndarray (3,) or None
+        Gravity (m/s^2) where the run applies it.
+    lattice : pinflex.aero.lattice.Lattice or None
+        One lattice over every surface, each on its beam's component; ``None`` without aerodynamics.
+    surface_components : tuple of int
+        The component of each surface (the lattice's order).
+    flight : pinflex.aero.uvlm.FlightCondition
+    wake_rows : int or None
+    uvlm_options : pinflex.aero.uvlm.UVLMOptions
+    tips : tuple of ndarray (4, 4)
+        Each component's tip reference pose (beam frame).
+    round_off : float
+        The elastic forces' round-off floor (N): a strain of 100 ulp times the largest stiffness.
+    n_steps : int
+    """
+
+    system: asm.System
+    options: SimulationOptions
+    data: object
+    roles: tuple
+    comps: tuple
+    strain: bm.StrainBatch
+    r_offsets: np.ndarray
+    n_offsets: np.ndarray
+    nv: int
+    nv_ext: int
+    nr: int
+    nx: int
+    driven_v: np.ndarray
+    free_v: np.ndarray
+    unknown: np.ndarray
+    stiffness_v: np.ndarray
+    damping_v: np.ndarray
+    one_dof: tuple
+    gravity: np.ndarray | None
+    lattice: object
+    surface_components: tuple
+    flight: uv.FlightCondition
+    wake_rows: int | None
+    uvlm_options: uv.UVLMOptions | None
+    tips: tuple
+    round_off: float
+    n_steps: int
+
+    @property
+    def tree(self):
+        """The file's joint tree (``pinocchio.Model``): the user's coordinates ``q, v``."""
+        return self.system.tree
+
+    @property
+    def n_free(self) -> int:
+        """The number of free tree coordinates among the unknowns."""
+        return len(self.free_v)
+
+    @property
+    def springs(self) -> tuple:
+        """The joints with a spring or a damper."""
+        return tuple(r_ for r_ in self.roles if r_.spring)
+
+    def split(self, r: np.ndarray) -> list[np.ndarray]:
+        """``r`` (nr,) as each component's coordinates."""
+        o = self.r_offsets
+        return [r[o[k] : o[k + 1]] for k in range(len(self.comps))]
+
+
+def build_model(system: asm.System, options: SimulationOptions = SimulationOptions()) -> SimulationModel:
+    """The :class:`SimulationModel` of ``system`` under ``options`` (routes built or read from the cache,
+    the lattice on the surfaces at the initial configuration, index maps).
+
+    Raises
+    ------
+    SimulationError
+        Options or a system the simulator cannot run (names the file, joint or component).
+    """
+    o = options
+    if not (o.dt > 0 and o.t_end > 0):
+        raise SimulationError(f"dt and t_end must be positive, got {o.dt}, {o.t_end}")
+    model, spec = system.tree, system.spec
+    try:
+        roles = asm.joint_roles(system)
+    except asm.AssemblyError as exc:
+        raise SimulationError(str(exc)) from exc
+    comps = elastic_coordinates(system, full_order=o.full_order)
+    names = [ec.name for ec in comps]
+    for k in o.initial_coordinates:
+        if k not in names:
+            raise SimulationError(f"{spec.path}: initial coordinates for unknown component {k!r}")
+    nv = model.nv
+    roffs = np.cumsum([0] + [ec.size for ec in comps])
+    noffs = np.cumsum([0] + [ec.n_nodal for ec in comps])
+    nr = int(roffs[-1])
+    driven_v = np.array([model.joints[r_.joint].idx_v for r_ in roles if r_.driven], dtype=int)
+    free_v = np.array(
+        [model.joints[r_.joint].idx_v + i for r_ in roles if not r_.driven for i in range(model.joints[r_.joint].nv)],
+        dtype=int,
+    )
+    k_v, c_v = np.zeros(nv), np.zeros(nv)
+    for r_ in roles:
+        if r_.spring:
+            k_v[model.joints[r_.joint].idx_v] = r_.stiffness
+            c_v[model.joints[r_.joint].idx_v] = r_.damping
+    g_vec = spec.flight.gravity
+    partial = dict(
+        system=system, options=o, data=system.data(), roles=roles, comps=comps,
+        strain=bm.strain_batch([ec.beam for ec in comps], names), r_offsets=roffs, n_offsets=noffs,
+        nv=nv, nv_ext=system.model.nv, nr=nr, nx=int(noffs[-1]), driven_v=driven_v, free_v=free_v,
+        unknown=np.concatenate([free_v, nv + np.arange(nr)]).astype(int), stiffness_v=k_v, damping_v=c_v,
+        one_dof=tuple(r_ for r_ in roles if model.joints[r_.joint].nv == 1),
+        gravity=g_vec if (o.gravity and np.any(g_vec)) else None,
+        tips=tuple(ec.beam.reference_poses[-1] for ec in comps),
+        # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
+        round_off=100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0]),
+        n_steps=int(round(o.t_end / o.dt)),
+    )  # fmt: skip
+    return SimulationModel(**partial, **_aerodynamics(system, o, comps, roles, roffs))
+
+
+def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
+    """The lattice (at the initial configuration), flight condition, wake rows and UVLM options of a run."""
+    spec = system.spec
+    surf = list(spec.surfaces.values())
+    comp_of = {ec.name: k for k, ec in enumerate(comps)}
+    flight = uv.FlightCondition(velocity=tuple(spec.flight.velocity), density=spec.flight.density)
+    out = dict(lattice=None, surface_components=tuple(comp_of[s.beam] for s in surf), flight=flight,
+               wake_rows=o.wake_rows, uvlm_options=None)  # fmt: skip
+    if not (o.aero and surf):
+        return out
+    q, v, _ = initial_tree(system.tree, roles)
+    r = np.concatenate(initial_coordinates(spec.path, comps, o)) if comps else np.zeros(0)
+    xs = [r[roffs[k] : roffs[k + 1]] for k in range(len(comps))]
+    parts = expand_all(comps, xs, [np.zeros_like(x) for x in xs], curvature=False)
+    q_e = asm.extended_state(system, q, v, [p_[0] for p_ in parts], [p_[1] for p_ in parts], maps=False)[0]
+    B0 = asm.root_poses(system, system.data(), q_e)
+    lat = la.build_lattice([s.attachment for s in surf], root_poses=[B0[comp_of[s.beam]] for s in surf])
+    if not np.any(flight.velocity):
+        raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
+    rows = o.wake_rows
+    if rows is None:
+        chord = max(float(np.max(s.attachment.planform.chord)) for s in surf)
+        rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
+    out.update(lattice=lat, wake_rows=rows, uvlm_options=uv.UVLMOptions(dt=o.dt, max_wake_rows=rows))
+    return out
+
+
+def initial_coordinates(path: str, comps, o: SimulationOptions) -> list[np.ndarray]:
+    """Each component's initial elastic coordinates (``options.initial_coordinates``, zeros elsewhere)."""
+    parts = []
+    for ec in comps:
+        r0 = np.asarray(o.initial_coordinates.get(ec.name, np.zeros(ec.size)), dtype=float).reshape(-1)
+        if r0.shape != (ec.size,) or not np.isfinite(r0).all():
+            what = "nodal coordinates (N - 1, 6)" if ec.route is None else f"route {ec.route.name} coordinates"
+            raise SimulationError(
+                f"{path}: initial coordinates of {ec.name!r} must be {ec.size} finite {what}, got shape {r0.shape}"
+            )
+        parts.append(r0)
+    return parts
+
+
+def initial_tree(model, roles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tree's ``(q, v, a)`` at ``t = 0``: neutral, each joint with a law at its start angle, the
+    driven joints' motion at ``t = 0``."""
+    import pinocchio as pin
+
+    q = pin.neutral(model)
+    for r_ in roles:
+        if model.joints[r_.joint].nv == 1 and r_.law is not None:
+            asm.set_joint_angle(model, q, r_.joint, r_.law.start_angle)
+    v, a = np.zeros(model.nv), np.zeros(model.nv)
+    apply_driven(model, driven_motion(roles, model, 0.0), q, v, a)
+    return q, v, a
+
+
+def driven_motion(roles, model, t: float) -> list[tuple[int, int, float, float, float]]:
+    """The driven joints' ``(joint, velocity index, angle, rate, acceleration)`` at time ``t`` (rad, rad/s,
+    rad/s^2); a driven joint without a law is locked at zero."""
+    return [
+        (r_.joint, model.joints[r_.joint].idx_v, *(r_.law.angle(t) if r_.law is not None else (0.0, 0.0, 0.0)))
+        for r_ in roles
+        if r_.driven
+    ]
+
+
+def apply_driven(model, motion, q, v, a) -> None:
+    """Write a :func:`driven_motion` into ``(q, v, a)`` (in place)."""
+    for j, i, th, dth, ddth in motion:
+        asm.set_joint_angle(model, q, j, th)
+        v[i], a[i] = dth, ddth

@@ -1,0 +1,269 @@
+"""A run: simulate() as a loop over step() with its observers (histories, history.csv, frames, progress), and the summary."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from .. import assembly as asm
+from ..errors import NumericalFailure
+from .model import SimulationModel, SimulationOptions, build_model
+from .state import StepRecord
+from .step import StepConvergenceError, initial_state, step
+
+__all__ = [
+    "SimulationResult",
+    "SUMMARY_KEYS",
+    "HistoryWriter",
+    "empty_result",
+    "collect",
+    "summary",
+    "simulate",
+]
+
+
+@dataclass
+class SimulationResult:
+    """Time histories (one row per step) and the summary.
+
+    ``q_pin, v_pin`` are the file tree's Pinocchio configuration and velocity, ``x, x_dot`` the
+    elastic coordinates of all components and their rates (concatenated; reduced where a route is
+    used), ``joint_torques (nv,)`` the actuator torque of
+    prescribed and locked joints and the spring-damper torque ``k (theta - rest) + c theta_dot`` of
+    spring joints (zero on free ones).
+    """
+
+    t: list
+    q_pin: list
+    v_pin: list
+    x: list
+    x_dot: list
+    kinetic: list
+    strain: list
+    work_aero: list
+    work_actuators: list
+    work_gravity: list
+    work_joints: list
+    joint_torques: list
+    tip_deflection: list
+    summary: dict
+    aero_force: list = field(default_factory=list)
+    """World resultant of the aerodynamic panel forces ``(3,)`` per step (N); zeros without aerodynamics."""
+    generalized_aero: list = field(default_factory=list)
+    """Aerodynamic generalized forces ``(nv + nr,)`` per step on ``(v, r_dot)`` (N, N m)."""
+    work_external: list = field(default_factory=list)
+    """Work of the caller's joint torques and generalized loads (:func:`step`) since ``t = 0`` (J)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# a run: the loop over step() with its observers, and the summary
+# ---------------------------------------------------------------------------------------------
+
+SUMMARY_KEYS: dict[str, str] = {
+    "model": "the model's name",
+    "t_end": "the last recorded time (s)",
+    "steps": "steps taken",
+    "dt": "time step (s)",
+    "wall_s": "wall time of the whole simulate() call, set-up included (s)",
+    "realtime_factor": "simulated time over wall time",
+    "max_tip_deflection_m": "largest displacement of a component's tip from its undeformed position on its root (m)",
+    "energy_residual_rel": "largest |E - E_0 - W| over the run, relative to the largest energy or work",
+    "joint_torque_peak_Nm": "per 1-DoF joint, the largest |actuator or spring-damper torque| (N m)",
+    "stopped_because": "'t_end reached', or why the run stopped early",
+    "aero": "whether the UVLM was coupled",
+    "gravity": "the gravity vector applied (m/s^2), or null",
+    "wake_rows": "wake truncation (rows), or null without aerodynamics",
+    "components": "per component, 'full' or its route's name",
+    "elastic_coordinates": "number of elastic coordinates (reduced where a route is used)",
+    "joints": "per joint, 'driven', 'spring_damper' or 'free'",
+    "coupling_iterations_mean": "residual evaluations per step, on average",
+    "coupling_steps_estimated": "steps accepted on the estimate (see the module notes)",
+    "coupling": "the coupling scheme, in words",
+}
+"""The keys of ``summary.json`` (and :attr:`SimulationResult.summary`) with their units: a contract
+for scripts (keys are added, never renamed or dropped)."""
+
+
+class HistoryWriter:
+    """Observer that appends one row per recorded instant to ``history.csv`` (flushed as the run goes)."""
+
+    def __init__(self, model: SimulationModel, path: Path):
+        tree = model.tree
+        self.model = model
+        self._file = open(path, "w")  # noqa: SIM115 - kept open for the run, closed by close()
+        qcols = []
+        for j in range(1, tree.njoints):
+            nq_j = tree.joints[j].nq
+            qcols += [f"q_{tree.names[j]}"] if nq_j == 1 else [f"q_{tree.names[j]}_{i}" for i in range(nq_j)]
+        self._file.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
+                                   "work_actuators_J", "work_gravity_J", "work_joints_J",
+                                   *[f"torque_{r_.name}_Nm" for r_ in model.one_dof]]) + "\n")  # fmt: skip
+
+    def __call__(self, rec: StepRecord) -> None:
+        W, tree = rec.works, self.model.tree
+        torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
+        row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
+               *torques]  # fmt: skip
+        self._file.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def empty_result() -> SimulationResult:
+    return SimulationResult([], [], [], [], [], [], [], [], [], [], [], [], [], {})
+
+
+def collect(result: SimulationResult, rec: StepRecord) -> None:
+    """Append a :class:`StepRecord` to the histories of ``result``."""
+    W = rec.works
+    result.aero_force.append(rec.aero_force)
+    result.generalized_aero.append(rec.generalized_aero)
+    result.t.append(rec.t)
+    result.q_pin.append(rec.q)
+    result.v_pin.append(rec.v)
+    result.x.append(rec.r)
+    result.x_dot.append(rec.r_dot)
+    result.kinetic.append(rec.kinetic)
+    result.strain.append(rec.strain)
+    result.work_aero.append(W.aero)
+    result.work_actuators.append(W.actuators)
+    result.work_gravity.append(W.gravity)
+    result.work_joints.append(W.joints)
+    result.work_external.append(W.external)
+    result.joint_torques.append(rec.torques)
+    result.tip_deflection.append(rec.tip_deflection)
+
+
+def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, evaluations, estimated: int,
+            wall: float) -> dict:  # fmt: skip
+    """The run's summary (:data:`SUMMARY_KEYS`) from its histories."""
+    E = np.array(result.kinetic) + np.array(result.strain)
+    works = [np.array(w_) for w_ in (result.work_aero, result.work_actuators, result.work_gravity, result.work_joints,
+                                     result.work_external)]  # fmt: skip
+    Wsum = sum(works)
+    level = max([np.abs(E).max(initial=0.0)] + [np.abs(w_).max(initial=0.0) for w_ in works] + [1e-300])
+    residual_ = float(np.abs(E - E[0] - Wsum).max() / level) if len(E) else float("nan")
+    torques = np.array(result.joint_torques)
+    tree, t = model.tree, result.t
+    return {
+        "model": model.system.spec.name,
+        "t_end": float(t[-1]) if t else 0.0,
+        "steps": len(t) - 1,
+        "dt": model.options.dt,
+        "wall_s": wall,
+        "realtime_factor": (float(t[-1]) / wall) if t and wall > 0 else 0.0,
+        "max_tip_deflection_m": float(np.max(result.tip_deflection)) if result.tip_deflection else 0.0,
+        "energy_residual_rel": residual_,
+        "joint_torque_peak_Nm": {
+            r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof
+        }
+        if len(torques)
+        else {},
+        "stopped_because": stopped,
+        "aero": model.lattice is not None,
+        "gravity": model.gravity.tolist() if model.gravity is not None else None,
+        "wake_rows": model.wake_rows,
+        "components": {ec.name: ("full" if ec.route is None else ec.route.name) for ec in model.comps},
+        "elastic_coordinates": model.nr,
+        "joints": {
+            r_.name: ("driven" if r_.driven else ("spring_damper" if r_.spring else "free")) for r_ in model.roles
+        },
+        "coupling_iterations_mean": float(np.mean(evaluations)) if evaluations else 0.0,
+        "coupling_steps_estimated": estimated,
+        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
+    }
+
+
+def simulate(
+    system: asm.System,
+    options: SimulationOptions = SimulationOptions(),
+    *,
+    out: str | None = None,
+    progress=None,
+    observer=None,
+) -> SimulationResult:
+    """Run the coupled simulation (see the module notes): :func:`build_model`, :func:`initial_state`, then
+    :func:`step` to ``t_end`` with its observers (the result's histories, ``history.csv``, ``observer``,
+    ``progress``).
+
+    A numerical failure of the run (:class:`pinflex.errors.NumericalFailure`: no convergence, a
+    singular step, a chart leaving its domain, a non-finite state) stops it: the summary says why
+    and everything computed so far is kept. Any other exception propagates, those raised by
+    ``observer`` and ``progress`` included.
+
+    Parameters
+    ----------
+    system : pinflex.assembly.System
+    options : SimulationOptions
+    out : str, optional
+        Directory for ``history.csv`` (written as the run goes) and ``summary.json``.
+    progress : callable ``(step, n_steps) -> None``, optional
+    observer : callable ``(StepSnapshot) -> None``, optional
+        Called at ``t = 0`` and after every accepted step (e.g. :class:`pinflex.viz.FrameRecorder`).
+
+    Raises
+    ------
+    SimulationError
+        A system or options the simulator cannot run (before the first step).
+    """
+    # the step's dense matrices are small: BLAS threads only contend with the compiled kernels' own
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _run(system, options, out=out, progress=progress, observer=observer)
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The process's BLAS thread pools (found once: the search reads every loaded library's path)."""
+    return ThreadpoolController()
+
+
+def _run(system, options, *, out, progress, observer) -> SimulationResult:
+    wall0 = time.perf_counter()
+    model = build_model(system, options)
+    result = empty_result()
+    outdir = Path(out) if out else None
+    writer = None
+    if outdir:
+        outdir.mkdir(parents=True, exist_ok=True)
+        writer = HistoryWriter(model, outdir / "history.csv")
+    observers = [lambda rec: collect(result, rec)]
+    if observer is not None:
+        observers.append(lambda rec: observer(rec.snapshot()))
+    if writer is not None:
+        observers.append(writer)
+    stopped, evaluations, state = "t_end reached", [], None
+    try:
+        state = initial_state(model)
+        for obs in observers:
+            obs(state.record)
+        for n in range(model.n_steps):
+            try:
+                state, rec = step(model, state)
+            except StepConvergenceError as exc:
+                evaluations.append(exc.evaluations)
+                stopped = str(exc)
+                break
+            evaluations.append(rec.evaluations)
+            for obs in observers:
+                obs(rec)
+            if progress:
+                progress(n + 1, model.n_steps)
+    except (NumericalFailure, FloatingPointError) as exc:
+        stopped = f"stopped at t = {result.t[-1] if result.t else 0.0:.6g} s: {type(exc).__name__}: {exc}"
+    finally:
+        if writer is not None:
+            writer.close()
+    estimated = state.solver.estimated_total if state is not None else 0
+    result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
+                             wall=time.perf_counter() - wall0)  # fmt: skip
+    if outdir:
+        (outdir / "summary.json").write_text(json.dumps(result.summary, indent=2))
+    return result

@@ -1,0 +1,396 @@
+"""States, residuals and records of a run: what one instant holds and what one evaluation of the step gives (the Data)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .. import assembly as asm
+from .. import beam as bm
+from ..aero import uvlm as uv
+from ..routes import expand_all
+from .model import SimulationError, SimulationModel
+
+if TYPE_CHECKING:
+    from .step import StepSolver
+
+__all__ = [
+    "StepSnapshot",
+    "ExtendedState",
+    "Residual",
+    "Iterate",
+    "WorkLedger",
+    "StepRecord",
+    "SimulationState",
+    "extended_state",
+    "joint_loads",
+    "assemble_residual",
+    "surface_states",
+    "aero_loads",
+    "external_rows",
+]
+
+
+@dataclass(frozen=True)
+class StepSnapshot:
+    """What an observer of :func:`simulate` sees after each accepted step (and at ``t = 0``).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    q_ext : ndarray
+        Configuration of the extended Pinocchio tree (``system.model``).
+    nodal : list of ndarray, each (N, 6)
+        Every component's nodal coordinates, root node included (zeros).
+    loads : pinflex.aero.uvlm.AeroLoads or None
+        The step's aerodynamic loads (its lattice geometry included); None without aerodynamics and at ``t = 0``.
+    wake : pinflex.aero.uvlm.Wake or None
+    root_poses : ndarray, shape (n_components, 4, 4), or None
+        The components' root poses at ``q_ext`` where the simulator has them (observers reuse them).
+    """
+
+    t: float
+    q_ext: np.ndarray
+    nodal: list
+    loads: object = None
+    wake: object = None
+    root_poses: np.ndarray | None = None
+
+
+# ---------------------------------------------------------------------------------------------
+# states, residuals, records
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ExtendedState:
+    """The extended tree's state and every component's nodal state at one ``(q, v, r, r_dot)``.
+
+    ``z_ext_dot = T [v; r_dot]`` and ``z_ext_ddot = T [a; r_ddot] + offset`` with ``z_ext = (q_ext, x)``.
+
+    Attributes
+    ----------
+    x, x_dot : list of ndarray (N_k - 1, 6)
+        Each component's nodal coordinates and rates (free nodes).
+    tangents : list of ndarray (6 (N_k - 1), size_k)
+        ``dx/dr`` per component (identity at full order, ``J_h`` on a route).
+    q_ext, v_ext : ndarray
+        The extended tree's configuration and velocity (``system.model``).
+    T : ndarray (nv_ext + nx, nv + nr) or None
+    offset : ndarray (nv_ext + nx,) or None
+        ``None`` for a state-only evaluation.
+    """
+
+    x: list
+    x_dot: list
+    tangents: list
+    q_ext: np.ndarray
+    v_ext: np.ndarray
+    T: np.ndarray | None = None
+    offset: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Residual:
+    """The reduced equations ``T^T (M z_ddot + b + [0; grad U] - Q_aero - Q_gravity) - Q_joints - Q_ext``
+    at one iterate, with their parts (all on the rows of ``[v; r_dot]``, ``(nv + nr,)``; N, N m).
+
+    Attributes
+    ----------
+    rows : ndarray (nv + nr,)
+        The residual. On the unknown rows it vanishes at the solution; on the driven joints' rows it
+        is the actuator torque.
+    inertia, elastic, aero, gravity : ndarray (nv + nr,)
+        ``T^T (M z_ddot + b)``, ``T^T [0; grad U]``, ``T^T Q_aero``, ``T^T Q_gravity``.
+    joints : ndarray (nv,)
+        The spring-damper joints' torques ``-k (theta - rest) - c theta_dot``.
+    external : ndarray (nv + nr,) or None
+        The caller's joint torques and generalized loads (:func:`step`); ``None`` without them.
+    mass : ndarray (nv_ext + nx, nv_ext + nx)
+        The extended mass matrix ``M(z)`` of the iterate (of the first iterate for an estimated one).
+    strain_energy : float
+        ``U`` (J).
+    kinematics : pinflex.assembly.RootKinematics or None
+        The components' root kinematics of the iterate where they were computed.
+    """
+
+    rows: np.ndarray
+    inertia: np.ndarray
+    elastic: np.ndarray
+    aero: np.ndarray
+    gravity: np.ndarray
+    joints: np.ndarray
+    external: np.ndarray | None
+    mass: np.ndarray
+    strain_energy: float
+    kinematics: asm.RootKinematics | None = None
+
+    def scale(self, unknown: np.ndarray) -> float:
+        """The largest force term on the ``unknown`` rows (the tolerance's reference, N or N m)."""
+        s = max(np.abs(p_[unknown]).max() for p_ in (self.inertia, self.elastic, self.aero, self.gravity))
+        if self.external is not None:
+            s = max(s, np.abs(self.external[unknown]).max())
+        return max(s, np.abs(self.joints).max(initial=0.0), 1e-12)
+
+    def torques(self, model: SimulationModel) -> np.ndarray:
+        """``(nv,)``: the actuator torque of the driven joints and the spring-damper torque
+        ``k (theta - rest) + c theta_dot`` of spring joints (zero on free ones), N m."""
+        tau = np.zeros(model.nv)
+        tau[model.driven_v] = self.rows[model.driven_v]
+        springs = model.stiffness_v + model.damping_v > 0
+        tau[springs] = -self.joints[springs]
+        return tau
+
+
+@dataclass(frozen=True, eq=False)
+class Iterate:
+    """One evaluation of a step at the accelerations ``accelerations`` (the unknowns at ``t_{n+1}``).
+
+    ``q, v, a, r, r_dot, r_ddot`` are the state at ``t_{n+1}`` that Newmark's rule gives for them,
+    ``extended`` its extended state, ``residual`` the equations there, ``uvlm`` the UVLM step to
+    ``t_{n+1}`` on it (``None`` without aerodynamics).
+    """
+
+    accelerations: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    r_ddot: np.ndarray
+    extended: ExtendedState
+    residual: Residual
+    uvlm: uv.UVLMResult | None = None
+
+
+@dataclass(frozen=True)
+class WorkLedger:
+    """The work done on the system since ``t = 0`` (J), trapezoidal in time (eq:mechanical_energy_rate)."""
+
+    aero: float = 0.0
+    actuators: float = 0.0
+    gravity: float = 0.0
+    joints: float = 0.0
+    external: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """What one instant of a run records (the state after a step, or at ``t = 0``).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    q, v : ndarray (nv,)
+        The file tree's configuration and velocity.
+    r, r_dot : ndarray (nr,)
+        Elastic coordinates and rates (reduced where a route is used).
+    kinetic, strain : float
+        Kinetic and strain energy (J).
+    works : WorkLedger
+    torques : ndarray (nv,)
+        As :meth:`Residual.torques`.
+    tip_deflection : float
+        The largest displacement of a component's tip from its undeformed position on its root (m).
+    aero_force : ndarray (3,)
+        World resultant of the panel forces (N).
+    generalized_aero : ndarray (nv + nr,)
+        Aerodynamic generalized forces on ``(v, r_dot)``.
+    evaluations : int
+        Residual evaluations of the step (0 at ``t = 0``).
+    estimated : bool
+        The step was accepted on the estimate (see the module notes).
+    extended : ExtendedState
+    root_poses : ndarray (n_components, 4, 4)
+    loads : pinflex.aero.uvlm.AeroLoads or None
+    wake : pinflex.aero.uvlm.Wake or None
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    kinetic: float
+    strain: float
+    works: WorkLedger
+    torques: np.ndarray
+    tip_deflection: float
+    aero_force: np.ndarray
+    generalized_aero: np.ndarray
+    evaluations: int
+    estimated: bool
+    extended: ExtendedState
+    root_poses: np.ndarray
+    loads: object = None
+    wake: object = None
+
+    def snapshot(self) -> StepSnapshot:
+        """The :class:`StepSnapshot` an observer of :func:`simulate` sees (nodal states with their root node)."""
+        full = [np.concatenate([np.zeros((1, 6)), x_]) for x_ in self.extended.x]
+        return StepSnapshot(t=self.t, q_ext=self.extended.q_ext.copy(), nodal=full, loads=self.loads, wake=self.wake,
+                            root_poses=self.root_poses)  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationState:
+    """The state of a run at one instant (what :func:`step` advances).
+
+    Attributes
+    ----------
+    t : float
+        Time (s).
+    n : int
+        Steps taken.
+    q, v, a : ndarray
+        The file tree's configuration, velocity and acceleration.
+    r, r_dot, r_ddot : ndarray (nr,)
+        Elastic coordinates, rates and accelerations.
+    extended : ExtendedState
+    kinematics : pinflex.assembly.RootKinematics or None
+        Root kinematics of the state where a step computed them (the UVLM's surfaces at ``t_n``).
+    wake_restart : tuple or None
+        ``(Wake, Gamma_n[, Gamma_n-1])``: where the next UVLM step restarts; ``None`` before the first.
+    uvlm_steps : int
+        UVLM steps taken (its ``dGamma/dt`` is second order from the third on).
+    history : tuple of ndarray
+        The unknown accelerations of the last (up to three) instants, for the step's predictor.
+    residual : Residual
+        The equations at this state (its loads enter the next step's work).
+    record : StepRecord
+    solver : StepSolver
+        The quasi-Newton solver's carried state (its Jacobian and contraction history); a work
+        object shared by the states of one run.
+    """
+
+    t: float
+    n: int
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    r_ddot: np.ndarray
+    extended: ExtendedState
+    kinematics: asm.RootKinematics | None
+    wake_restart: tuple | None
+    uvlm_steps: int
+    history: tuple
+    residual: Residual
+    record: StepRecord
+    solver: StepSolver
+
+    @property
+    def works(self) -> WorkLedger:
+        return self.record.works
+
+
+def extended_state(model: SimulationModel, q, v, r, r_dot, *, state_only: bool = False) -> ExtendedState:
+    """The :class:`ExtendedState` at the file tree's ``(q, v)`` and elastic ``(r, r_dot)``; ``state_only``
+    skips ``T`` and its offset (and the routes' curvature)."""
+    comps, nv, nr, nx = model.comps, model.nv, model.nr, model.nx
+    noffs, roffs = model.n_offsets, model.r_offsets
+    parts = expand_all(comps, model.split(r), model.split(r_dot), curvature=not state_only)
+    xs, xds, Ys, cs = (list(p_) for p_ in zip(*parts)) if parts else ([], [], [], [])
+    if state_only:
+        q_e, v_e = asm.extended_state(model.system, q, v, xs, xds, maps=False)[:2]
+        return ExtendedState(xs, xds, Ys, q_e, v_e)
+    q_e, v_e, Tp, tdot = asm.extended_state(model.system, q, v, xs, xds)
+    Y = np.zeros((nx, nr))
+    for k, Yk in enumerate(Ys):
+        Y[noffs[k] : noffs[k + 1], roffs[k] : roffs[k + 1]] = Yk
+    c = np.concatenate(cs) if comps else np.zeros(0)
+    nv_e = model.nv_ext
+    T = np.zeros((nv_e + nx, nv + nr))
+    T[:nv_e, :nv] = Tp[:, :nv]
+    T[:nv_e, nv:] = Tp[:, nv:] @ Y
+    T[nv_e:, nv:] = Y
+    offset = np.concatenate([Tp[:, nv:] @ c + tdot, c])
+    return ExtendedState(xs, xds, Ys, q_e, v_e, T, offset)
+
+
+def joint_loads(model: SimulationModel, q, v) -> np.ndarray:
+    """The spring-damper joints' torques ``-k (theta - rest) - c theta_dot`` (nv,), N m."""
+    S = np.zeros(model.nv)
+    for r_ in model.springs:
+        i = model.tree.joints[r_.joint].idx_v
+        S[i] = -r_.stiffness * (asm.joint_angle(model.tree, q, r_.joint) - r_.rest) - r_.damping * v[i]
+    return S
+
+
+def assemble_residual(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None) -> Residual:
+    """The :class:`Residual` at a state with its accelerations, given the extended aerodynamic loads ``Qz``."""
+    system, nv, nv_e, nx = model.system, model.nv, model.nv_ext, model.nx
+    M, b = asm.system_inertial_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, kinematics=kin)
+    g, U = bm.strain_gradient(model.strain, ext.x)
+    if model.gravity is not None:
+        G = asm.gravity_forces(system, model.data, ext.q_ext, ext.x, model.gravity)
+    else:
+        G = np.zeros(nv_e + nx)
+    S = joint_loads(model, q, v)
+    T = ext.T
+    zdd = T @ np.concatenate([a, r_ddot]) + ext.offset
+    inertia = T.T @ (M @ zdd + b)
+    elastic = T[nv_e:].T @ g
+    Qr, Gr = T.T @ Qz, T.T @ G
+    F = inertia + elastic - Qr - Gr
+    F[:nv] -= S
+    if external is not None:
+        F -= external
+    return Residual(F, inertia, elastic, Qr, Gr, S, external, M, U, kin)
+
+
+def surface_states(model: SimulationModel, ext: ExtendedState, kin=None) -> list:
+    """The surfaces' beam states at an extended state (root poses and twists from ``kin`` where given)."""
+    kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext) if kin is None else kin
+    B, V = kin.poses, kin.twists
+    states = []
+    for k in model.surface_components:
+        xf = np.concatenate([np.zeros((1, 6)), ext.x[k]])
+        xdf = np.concatenate([np.zeros((1, 6)), ext.x_dot[k]])
+        states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
+    return states
+
+
+def aero_loads(model: SimulationModel, kin, loads) -> np.ndarray:
+    """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
+    nv_e, noffs = model.nv_ext, model.n_offsets
+    Qz = np.zeros(nv_e + model.nx)
+    J = kin.jacobians
+    for k, gen in zip(model.surface_components, loads.generalized()):
+        Qz[:nv_e] += J[k].T @ gen.root
+        Qz[nv_e + noffs[k] : nv_e + noffs[k + 1]] += gen.nodal[1:].reshape(-1)
+    return Qz
+
+
+def external_rows(model: SimulationModel, joint_torques=None, external_loads=None) -> np.ndarray | None:
+    """The caller's loads of a step as generalized forces on ``(v, r_dot)`` ``(nv + nr,)``, or ``None``.
+
+    Parameters
+    ----------
+    joint_torques : ndarray (nv,), optional
+        Torques (N m) or forces (N) on the file tree's velocity coordinates (e.g. a control law on a
+        free joint).
+    external_loads : ndarray (nv + nr,), optional
+        Generalized forces on the tree's velocity coordinates and the elastic coordinates.
+
+    Raises
+    ------
+    SimulationError
+        A load of the wrong shape or with non-finite entries.
+    """
+    if joint_torques is None and external_loads is None:
+        return None
+    out = np.zeros(model.nv + model.nr)
+    for name, value, n in (("joint_torques", joint_torques, model.nv), ("external_loads", external_loads, len(out))):
+        if value is None:
+            continue
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (n,) or not np.isfinite(arr).all():
+            raise SimulationError(f"{name} must be {n} finite numbers, got shape {arr.shape}")
+        out[:n] += arr
+    return out

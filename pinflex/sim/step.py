@@ -1,0 +1,528 @@
+"""One coupled step: Newmark's rule on the group, the residual, the quasi-Newton solver, step().
+
+See :mod:`pinflex.sim` (the module notes) for the scheme.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import assembly as asm
+from .. import beam as bm
+from .. import lie
+from ..aero import uvlm as uv
+from ..errors import NumericalFailure
+from .model import SimulationModel, apply_driven, driven_motion, initial_coordinates, initial_tree
+from .state import (
+    Iterate,
+    Residual,
+    SimulationState,
+    StepRecord,
+    WorkLedger,
+    aero_loads,
+    assemble_residual,
+    extended_state,
+    external_rows,
+    joint_loads,
+    surface_states,
+)
+
+_EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
+_VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
+_MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
+_CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
+__all__ = [
+    "StepConvergenceError",
+    "SingularStepError",
+    "StepContext",
+    "step_context",
+    "evaluate",
+    "residual",
+    "structural_jacobian",
+    "reduced_mass",
+    "exact_jacobian",
+    "corrected",
+    "StepSolver",
+    "initial_state",
+    "step",
+]
+
+
+class StepConvergenceError(NumericalFailure):
+    """A step whose coupled equations did not converge; the state before the step is ``.state``.
+
+    Attributes
+    ----------
+    state : SimulationState
+        The last accepted state (nothing of the failed step is in it).
+    evaluations : int
+        Residual evaluations the failed step spent.
+    reason : str
+        The residual left, against the step's force scale.
+    """
+
+    def __init__(self, message: str, state: SimulationState, evaluations: int, reason: str):
+        super().__init__(message)
+        self.state, self.evaluations, self.reason = state, evaluations, reason
+
+
+# ---------------------------------------------------------------------------------------------
+# one step: Newmark's rule on the group, the coupled residual, the quasi-Newton solver
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class StepContext:
+    """What is fixed for every iterate of one step: its end time ``t1`` (s), the driven joints' motion
+    there (:func:`driven_motion`) and the caller's loads (:func:`external_rows`)."""
+
+    t1: float
+    motion: list
+    external: np.ndarray | None = None
+    law: object = None
+
+    def loads(self, model: SimulationModel, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """The caller's generalized loads ``(nv + nr,)`` at an iterate's ``(q, v)`` (``None`` without any)."""
+        if self.law is None:
+            return self.external
+        tau = external_rows(model, self.law(self.t1, q, v), None)
+        return tau if self.external is None else tau + self.external
+
+
+def step_context(model: SimulationModel, state: SimulationState, joint_torques=None, external_loads=None):
+    """The :class:`StepContext` of the step from ``state`` to ``t_{n+1} = (n + 1) dt``."""
+    t1 = (state.n + 1) * model.options.dt
+    motion = driven_motion(model.roles, model.tree, t1)
+    if callable(joint_torques):
+        return StepContext(t1, motion, external_rows(model, None, external_loads), joint_torques)
+    return StepContext(t1, motion, external_rows(model, joint_torques, external_loads))
+
+
+def _advance(model: SimulationModel, state: SimulationState, A: np.ndarray, motion) -> tuple:
+    """Newmark's average-acceleration rule from ``state`` with the unknown accelerations ``A`` at
+    ``t_{n+1}``: ``(q, v, a, r, r_dot, r_ddot)`` there; the tree's configuration advances on its group."""
+    import pinocchio as pin
+
+    dt, nF = model.options.dt, model.n_free
+    q, v, a, r, rd_, ra = state.q, state.v, state.a, state.r, state.r_dot, state.r_ddot
+    a1 = a.copy()
+    a1[model.free_v] = A[:nF]
+    for _, i, _, _, ddth in motion:  # the driven accelerations at t1
+        a1[i] = ddth
+    q1 = pin.integrate(model.tree, q, dt * v + 0.25 * dt**2 * (a + a1))
+    v1 = v + 0.5 * dt * (a + a1)
+    apply_driven(model.tree, motion, q1, v1, a1)
+    ra1 = A[nF:]
+    r1 = r + dt * rd_ + 0.25 * dt**2 * (ra + ra1)
+    rd1 = rd_ + 0.5 * dt * (ra + ra1)
+    return q1, v1, a1, r1, rd1, ra1
+
+
+def evaluate(
+    model: SimulationModel, state: SimulationState, accelerations: np.ndarray, context: StepContext
+) -> Iterate:
+    """The step's :class:`Iterate` at the unknown accelerations ``accelerations`` ``(len(model.unknown),)``:
+    the state at ``t_{n+1}``, its extended state, one UVLM step to ``t_{n+1}`` on it (restarted from
+    the wake at ``t_n``) and the residual with those loads."""
+    q1, v1, a1, r1, rd1, ra1 = _advance(model, state, accelerations, context.motion)
+    ext1 = extended_state(model, q1, v1, r1, rd1)
+    kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by the loads and the inertia
+    ur = None
+    if model.lattice is None:
+        Qz = np.zeros(model.nv_ext + model.nx)
+    else:
+        s1 = surface_states(model, ext1, kin)
+        half = 0.5 * model.options.dt
+
+        def surfaces(t, state=state, s1=s1):
+            return surface_states(model, state.extended, state.kinematics) if t <= half else s1
+
+        ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options, restart=state.wake_restart)
+        Qz = aero_loads(model, kin, ur.loads[-1])
+    res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, context.loads(model, q1, v1), kin)
+    return Iterate(accelerations, q1, v1, a1, r1, rd1, ra1, ext1, res, ur)
+
+
+def residual(
+    model: SimulationModel,
+    state: SimulationState,
+    accelerations: np.ndarray,
+    *,
+    joint_torques=None,
+    external_loads=None,
+) -> Residual:
+    """The coupled equations of the step from ``state`` at the unknown accelerations ``accelerations``
+    (see the module notes): zero on ``model.unknown`` at the step's solution."""
+    ctx = step_context(model, state, joint_torques, external_loads)
+    return evaluate(model, state, np.asarray(accelerations, dtype=float), ctx).residual
+
+
+def structural_jacobian(model: SimulationModel, it: Iterate) -> np.ndarray:
+    """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent of the step)."""
+    nv, roffs, dt = model.nv, model.r_offsets, model.options.dt
+    T = it.extended.T
+    K = np.diag(np.concatenate([model.stiffness_v, np.zeros(model.nr)]))
+    for k, ec in enumerate(model.comps):
+        Yk = it.extended.tangents[k]
+        K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
+            Yk.T @ bm.coordinate_stiffness(ec.beam, it.extended.x[k]) @ Yk
+        )
+    C = np.diag(np.concatenate([model.damping_v, np.zeros(model.nr)]))
+    Jm = T.T @ it.residual.mass @ T + 0.5 * dt * C + 0.25 * dt**2 * K
+    return Jm[np.ix_(model.unknown, model.unknown)]
+
+
+def reduced_mass(model: SimulationModel, it: Iterate) -> np.ndarray:
+    """``T^T M T`` on the unknowns: the leading term of the step Jacobian, exact at every iterate."""
+    T = it.extended.T[:, model.unknown]
+    return T.T @ it.residual.mass @ T
+
+
+def exact_jacobian(model, state, context: StepContext, it: Iterate, resid: np.ndarray, floor: float) -> np.ndarray:
+    """The step residual's Jacobian at ``it`` by forward differences (one evaluation per unknown).
+
+    Each unknown's step lifts its own column above the residual's round-off floor: stiff elastic
+    forces carry an absolute noise of about ``floor`` (N), so a light coordinate's step is
+    ``1e3 floor / |J_s,ii|`` with the structure's tangent ``J_s``, within ``[1e-7, 1e-2] max(1, |A|)``.
+    """
+    Av, unknown = it.accelerations, model.unknown
+    diag = np.abs(np.diag(structural_jacobian(model, it)))
+    size = max(1.0, float(np.abs(Av).max()))
+    h = np.clip(1e3 * floor / np.maximum(diag, 1e-300), 1e-7 * size, 1e-2 * size)
+    Jx = np.empty((len(unknown), len(unknown)))
+    for i in range(len(unknown)):
+        e = Av.copy()
+        e[i] += h[i]
+        Jx[:, i] = (evaluate(model, state, e, context).residual.rows[unknown] - resid) / h[i]
+    return Jx
+
+
+def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, dA: np.ndarray) -> Iterate:
+    """The iterate of the corrected accelerations ``A = A_0 + dA`` without a new evaluation of the residual.
+
+    The correction moves the structure's velocities by ``dt/2 dA`` and its positions by ``dt^2/4 dA``:
+    the UVLM step is solved again on the iterate's positions with the new surface rates
+    (:func:`pinflex.aero.uvlm.resolve_rates`), the strain energy and the joint springs are evaluated
+    at the new state, and the prescribed joints' rows (the actuator torques) take the inertial and
+    aerodynamic parts of the change, ``T^T M T dA`` and ``T^T (Q_new - Q_0)``.
+    """
+    q1, v1, a1, r1, rd1, ra1 = _advance(model, state, A, context.motion)
+    ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
+    res0, T0 = it0.residual, it0.extended.T
+    F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
+    S1 = joint_loads(model, q1, v1)
+    U1 = bm.strain_gradient(model.strain, ext2.x)[1]
+    ur1, kin1, Qr1 = it0.uvlm, None, res0.aero
+    if it0.uvlm is not None:
+        kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
+        states = surface_states(model, ext2, kin1)
+        ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
+        Qr1 = T0.T @ aero_loads(model, res0.kinematics, ur1.loads[-1])
+        F1 -= Qr1 - res0.aero
+    F1[: model.nv] += res0.joints - S1
+    external = res0.external
+    if context.law is not None:  # the control law at the corrected state
+        external = context.loads(model, q1, v1)
+        F1 -= external - res0.external
+    F1[model.unknown] = 0.0  # the correction solves the linearized equations
+    res1 = Residual(F1, res0.inertia, res0.elastic, Qr1, res0.gravity, S1, external, res0.mass, U1, kin1)
+    return Iterate(A, q1, v1, a1, r1, rd1, ra1, ext2, res1, ur1)
+
+
+class SingularStepError(NumericalFailure):
+    """A step Jacobian (or the initial mass matrix on the unknowns) that cannot be solved."""
+
+
+def _solve(J: np.ndarray, rhs: np.ndarray, what: str) -> np.ndarray:
+    try:
+        return np.linalg.solve(J, rhs)
+    except np.linalg.LinAlgError as exc:
+        raise SingularStepError(f"{what} is singular ({exc})") from None
+
+
+class StepSolver:
+    """The step's quasi-Newton solver (see the module notes): it owns the carried Jacobian, the
+    contraction history and the acceptance rule, and carries them from one step to the next (the
+    Data of the run's Model/Data split: one solver per run).
+
+    Attributes
+    ----------
+    jacobian : ndarray (n_unknown, n_unknown) or None
+        The carried step Jacobian (exact by forward differences for up to ``_EXACT_UNKNOWNS``
+        unknowns, the structure's tangent above).
+    jacobian_exact : bool
+    jacobian_mass : ndarray or None
+        The reduced mass ``T^T M T`` of the state where the carried Jacobian was formed.
+    refresh : bool
+        Renew the Jacobian at the next step.
+    slow : bool
+        The last step needed three evaluations or more.
+    contractions : list of float
+        Residual after / before the first correction on the last steps that measured it.
+    estimated_since, estimated_total : int
+        Steps accepted on the estimate since the last measured one, and in all.
+    """
+
+    def __init__(self):
+        self.jacobian = None
+        self.jacobian_exact = False
+        self.jacobian_mass = None
+        self.refresh = False
+        self.slow = False
+        self.contractions: list[float] = []
+        self.estimated_since = 0
+        self.estimated_total = 0
+
+    def _form(self, model, state, context, it, resid, floor) -> tuple[np.ndarray, bool, bool, int]:
+        """A new carried Jacobian at ``it``: ``(J, exact, structural, evaluations spent)``."""
+        n = len(model.unknown)
+        if n <= _EXACT_UNKNOWNS:
+            self.jacobian, exact, structural, spent = (
+                exact_jacobian(model, state, context, it, resid, floor),
+                True,
+                False,
+                n,
+            )
+        else:
+            self.jacobian, exact, structural, spent = structural_jacobian(model, it), False, True, 0
+        self.jacobian_exact, self.jacobian_mass = exact, reduced_mass(model, it)
+        self.contractions.clear()  # measured on the Jacobian just replaced
+        self.refresh = False
+        return self.jacobian.copy(), exact, structural, spent
+
+    def _estimate_allowed(self, model, it: Iterate, size: float, limit: float) -> bool:
+        """Whether the first correction may be accepted unevaluated (the module notes, "Acceptance")."""
+        return bool(
+            model.options.accept_estimated
+            and self.contractions
+            and (it.uvlm is None or it.uvlm.last_step is not None)  # a step the UVLM can solve again
+            and self.estimated_since < _VERIFY_EVERY
+            and max(max(self.contractions), _MIN_CONTRACTION) * size <= limit
+        )
+
+    def solve(self, model: SimulationModel, state: SimulationState, context: StepContext, A: np.ndarray):
+        """Quasi-Newton on the step's accelerations from the predictor ``A``, monolithic in the coupling.
+
+        Starts from the carried Jacobian, refreshed at the first step and after a step that needed
+        more than three evaluations or the second step in a row that needed three (above
+        ``_EXACT_UNKNOWNS``, an exact Jacobian once computed is kept until it stalls), its reduced
+        mass ``T^T M T`` replaced by the first iterate's; Broyden's rank-one updates correct it within
+        the step. Where an iterate does not halve the residual, the step returns to its best iterate
+        with the structure's own tangent, then with the exact Jacobian (a heavy chain on a light port
+        makes the inertia's configuration dependence dominant). After the first evaluation, the
+        first correction is accepted unevaluated where the largest recently measured contraction (at
+        least ``1e-4``) times the residual is within the tolerance (:func:`corrected`).
+
+        Returns
+        -------
+        iterate : Iterate or None
+            The accepted iterate; ``None`` where the step did not converge.
+        evaluations : int
+        failure : str or None
+            The residual left, where the step did not converge.
+        estimated : bool
+            Accepted on the estimate.
+        """
+        o, unknown = model.options, model.unknown
+        best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
+        J, first, fresh = None, None, False
+        for _ in range(o.max_iterations):
+            it = evaluate(model, state, A, context)
+            count, its = count + 1, its + 1
+            resid = it.residual.rows[unknown]
+            if not len(unknown):
+                return it, count, None, False
+            scale = it.residual.scale(unknown)
+            floor = model.round_off * max(1.0, float(np.abs(it.extended.T).max()))
+            size = np.abs(resid).max()
+            limit = max(o.tolerance * scale, floor)
+            if its == 2 and first is not None and not fresh:  # the carried Jacobian's contraction
+                self.contractions.append(size / first)
+                del self.contractions[:-_CONTRACTION_MEMORY]
+                self.estimated_since = 0
+            if size <= limit:
+                self.refresh = its > 3 or (its == 3 and self.slow)  # the Jacobian lags: renew it
+                self.slow = its >= 3
+                return it, count, None, False
+            if J is None:
+                # a large system keeps a carried exact Jacobian: the stall path below renews it
+                n = len(unknown)
+                if self.jacobian is None or (self.refresh and (n <= _EXACT_UNKNOWNS or not self.jacobian_exact)):
+                    J, exact, refreshed, spent = self._form(model, state, context, it, resid, floor)
+                    count, fresh = count + spent, True  # formed here: no measure of the carried one
+                else:  # the carried Jacobian with the reduced mass of this iterate in place of its own
+                    J = self.jacobian + (reduced_mass(model, it) - self.jacobian_mass)
+            elif best is not None and size > 0.5 * best[0]:
+                size, it, resid = best
+                A = it.accelerations
+                if not refreshed:
+                    J, refreshed = structural_jacobian(model, it), True
+                elif not exact:
+                    J, exact = exact_jacobian(model, state, context, it, resid, floor), True
+                    count += len(unknown)
+                else:
+                    break
+                self.jacobian, self.jacobian_exact, self.jacobian_mass = J.copy(), exact, reduced_mass(model, it)
+                self.contractions.clear()
+            else:  # Broyden's rank-one correction from the last step taken
+                dA, dr = A - prev[0], resid - prev[1]
+                J = J + np.outer(dr - J @ dA, dA) / max(float(dA @ dA), 1e-300)
+            if best is None or size < best[0]:
+                best = (size, it, resid)
+            prev = (A, resid)
+            dA = -_solve(J, resid, f"the step Jacobian at t = {context.t1:.6g} s")
+            A = A + dA
+            if not np.isfinite(A).all():
+                break
+            if its == 1:
+                first = size
+                if self._estimate_allowed(model, it, size, limit):
+                    self.estimated_since += 1
+                    self.estimated_total += 1
+                    self.refresh, self.slow = False, False
+                    return corrected(model, state, context, it, A, dA), count, None, True
+        self.refresh = True
+        return None, count, f"residual {np.abs(resid).max():.3e} of {scale:.3e}", False
+
+
+def _record(model: SimulationModel, it: Iterate, t: float, works: WorkLedger, tau, evaluations: int, estimated: bool):
+    """The :class:`StepRecord` of an accepted iterate (or of the initial state) at time ``t``."""
+    ext, res = it.extended, it.residual
+    B = res.kinematics.poses if res.kinematics is not None else asm.root_poses(model.system, model.data, ext.q_ext)
+    loads = None if it.uvlm is None else it.uvlm.loads[-1]
+    zd = np.concatenate([ext.v_ext] + [x_.reshape(-1) for x_ in ext.x_dot])
+    kinetic = float(0.5 * zd @ res.mass @ zd)  # asm.kinetic_energy with the step's mass matrix
+    defl = 0.0
+    for k, tip0 in enumerate(model.tips):
+        tip = tip0 @ lie.exp(ext.x[k][-1])  # the tip node's pose G_N = G_N^0 Exp(x_N)
+        defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tip0)[:3, 3])))
+    return StepRecord(
+        t=t, q=it.q.copy(), v=it.v.copy(), r=it.r.copy(), r_dot=it.r_dot.copy(), kinetic=kinetic,
+        strain=res.strain_energy, works=works, torques=tau.copy(), tip_deflection=defl,
+        aero_force=np.zeros(3) if loads is None else np.array(loads.total_force), generalized_aero=np.array(res.aero),
+        evaluations=evaluations, estimated=estimated, extended=ext, root_poses=B, loads=loads,
+        wake=None if it.uvlm is None else it.uvlm.wake,
+    )  # fmt: skip
+
+
+def initial_state(model: SimulationModel) -> SimulationState:
+    """The state at ``t = 0``: the tree at its start angles, the components at
+    ``options.initial_coordinates`` at rest, the unknown accelerations from the equations at rest
+    (no aerodynamic loads at ``t = 0``)."""
+    q, v, a = initial_tree(model.tree, model.roles)
+    parts = initial_coordinates(model.system.spec.path, model.comps, model.options)
+    r = np.concatenate(parts) if parts else np.zeros(0)
+    rd_, ra = np.zeros(model.nr), np.zeros(model.nr)
+    ext = extended_state(model, q, v, r, rd_)
+    res = assemble_residual(model, q, v, a, ra, ext, np.zeros(model.nv_ext + model.nx), None)
+    unknown, F = model.unknown, res.rows
+    if len(unknown):
+        Mr = ext.T.T @ res.mass @ ext.T
+        A0 = -_solve(Mr[np.ix_(unknown, unknown)], F[unknown], "the mass matrix on the unknowns at t = 0")
+        a[model.free_v] = A0[: model.n_free]
+        ra = A0[model.n_free :].copy()
+        F = F + Mr[:, unknown] @ A0
+        res = Residual(F, res.inertia, res.elastic, res.aero, res.gravity, res.joints, None, res.mass,
+                       res.strain_energy, res.kinematics)  # fmt: skip
+    it = Iterate(np.concatenate([a[model.free_v], ra]), q, v, a, r, rd_, ra, ext, res)
+    record = _record(model, it, 0.0, WorkLedger(), res.torques(model), 0, False)
+    return SimulationState(
+        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, kinematics=None, wake_restart=None,
+        uvlm_steps=0, history=(it.accelerations,), residual=res, record=record, solver=StepSolver(),
+    )  # fmt: skip
+
+
+def _predictor(history: tuple) -> np.ndarray:
+    """The accelerations extrapolated from the last instants (exact for a quadratic history)."""
+    if len(history) == 1:
+        return history[-1]
+    if len(history) == 2:
+        return 2 * history[-1] - history[-2]
+    return 3 * history[-1] - 3 * history[-2] + history[-3]
+
+
+def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.ndarray) -> WorkLedger:
+    """The work ledger after the step from ``state`` to ``it`` (trapezoidal in time)."""
+    import pinocchio as pin
+
+    prev, res, W, dv = state.residual, it.residual, state.record.works, model.driven_v
+    tau_prev = state.record.torques
+    dz = np.concatenate([pin.difference(model.tree, state.q, it.q), it.r - state.r])
+    external = W.external
+    if prev.external is not None or res.external is not None:
+        zero = np.zeros(model.nv + model.nr)
+        e0 = zero if prev.external is None else prev.external
+        e1 = zero if res.external is None else res.external
+        external = W.external + 0.5 * (e0 + e1) @ dz
+    return WorkLedger(
+        aero=W.aero + 0.5 * (prev.aero + res.aero) @ dz,
+        actuators=W.actuators + 0.5 * (tau_prev[dv] + tau[dv]) @ dz[dv],
+        gravity=W.gravity + 0.5 * (prev.gravity + res.gravity) @ dz,
+        joints=W.joints + 0.5 * (prev.joints + res.joints) @ dz[: model.nv],
+        external=external,
+    )
+
+
+def step(
+    model: SimulationModel, state: SimulationState, *, joint_torques=None, external_loads=None
+) -> tuple[SimulationState, StepRecord]:
+    """Advance ``state`` by one step of ``model.options.dt`` (the coupled step of the module notes).
+
+    Parameters
+    ----------
+    model : SimulationModel
+    state : SimulationState
+    joint_torques : ndarray (nv,) or callable ``(t, q, v) -> ndarray (nv,)``, optional
+        Torques (N m) on the file tree's velocity coordinates. An array is held over the step (a
+        torque computed from ``state``, sampled); a callable is a control law evaluated at every
+        iterate on the step's end state ``(t_{n+1}, q_{n+1}, v_{n+1})``, so it is integrated
+        implicitly with the structure, as the joint springs are (a stiff feedback law on a light
+        hinge needs no smaller step). Their work is the ledger's ``external``.
+    external_loads : ndarray (nv + nr,), optional
+        Generalized forces on ``(v, r_dot)``, held over the step.
+
+    Returns
+    -------
+    state : SimulationState
+        The state at ``t_{n+1}``.
+    record : StepRecord
+        Its record (``state.record``).
+
+    Raises
+    ------
+    StepConvergenceError
+        The step's equations did not converge (the state before the step is on the error).
+    pinflex.errors.NumericalFailure
+        Any other numerical failure of the step (a singular Jacobian, a chart leaving its domain,
+        a non-finite UVLM state).
+    """
+    context = step_context(model, state, joint_torques, external_loads)
+    solver = state.solver
+    if model.lattice is not None and state.uvlm_steps == 2:
+        # the UVLM's dGamma/dt turns second order (eq:discrete_bernoulli): the apparent-mass part of
+        # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
+        solver.refresh = True
+        solver.contractions.clear()
+    it, count, failure, estimated = solver.solve(model, state, context, _predictor(state.history).copy())
+    if failure:
+        raise StepConvergenceError(
+            f"structure did not converge at step {state.n + 1} (t = {context.t1:.6g} s): {failure}",
+            state,
+            count,
+            failure,
+        )
+    wake, uvlm_steps = state.wake_restart, state.uvlm_steps
+    if it.uvlm is not None:
+        gamma = it.uvlm.gamma[-1]
+        wake = (it.uvlm.wake, gamma) + ((state.wake_restart[1],) if uvlm_steps >= 1 else ())
+        uvlm_steps += 1
+    tau = it.residual.torques(model)
+    record = _record(model, it, context.t1, _works(model, state, it, tau), tau, count, estimated)
+    new = SimulationState(
+        t=context.t1, n=state.n + 1, q=it.q, v=it.v, a=it.a, r=it.r, r_dot=it.r_dot, r_ddot=it.r_ddot,
+        extended=it.extended, kinematics=it.residual.kinematics, wake_restart=wake, uvlm_steps=uvlm_steps,
+        history=(state.history + (it.accelerations,))[-3:], residual=it.residual, record=record, solver=solver,
+    )  # fmt: skip
+    return new, record
