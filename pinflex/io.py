@@ -15,8 +15,9 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
     A beam component on a link: its reference axis through the points (link frame), ``elements``
     per straight segment, section ``z`` toward ``up`` (default ``0 0 1``); optional
     ``<pinflex:reduction route="full|linear|H2|H2+H3" [retained= condensed=]/>``.
-``<pinflex:surface name= beam= chordwise= spanwise= [x_ref= sweep_deg= dihedral_deg= origin=]>`` with ``<pinflex:station y= chord= [twist_deg= camber=]/>``
-    A lifting surface (:class:`pinflex.planform.Planform`, link frame) attached to a beam.
+``<pinflex:surface name= beam= chordwise= spanwise= [x_ref= sweep= dihedral= origin=]>`` with ``<pinflex:station y= chord= [twist= camber=]/>``
+    A lifting surface (:class:`pinflex.planform.Planform`, link frame) attached to a beam; ``sweep`` and
+    ``dihedral`` (one value, or one per patch between stations) and ``twist`` in the declared angle unit.
 ``<pinflex:joint name= law="prescribed|locked|free|spring_damper" [from= to= start= duration= stiffness= damping= rest=]/>``
     A joint's morphing law: a prescribed fold-angle history (smooth step from ``from`` to ``to``
     over ``duration`` starting at ``start``), locked, free, or a spring-damper.
@@ -259,7 +260,8 @@ def _section(ctx: _Ctx, el) -> bm.Section:
             nu = ctx.number(el, "nu", None, positive=True)
             if G is None and nu is None:
                 ctx.fail(el, "needs the shear modulus 'G' or the Poisson ratio 'nu'")
-            return bm.Section.from_properties(**kw, G=G, nu=nu, rho=ctx.number(el, "rho", 0.0, nonneg=True))
+            shear = {k: ctx.number(el, k, 5.0 / 6.0, positive=True) for k in ("ky", "kz")}
+            return bm.Section.from_properties(**kw, G=G, nu=nu, **shear, rho=ctx.number(el, "rho", 0.0, nonneg=True))
         stiff = [ctx.number(el, k, required=True, positive=True) for k in ("EA", "GAy", "GAz", "GJ", "EIy", "EIz")]
         m = ctx.number(el, "m", required=True, nonneg=True)
         inert = [

@@ -225,3 +225,16 @@ def test_fuzzed_model_files_raise_only_model_errors(text):
         io.loads_model(text, "fuzz.urdf")
     except io.ModelFileError as exc:
         assert str(exc).startswith("fuzz.urdf")
+
+
+def test_section_shear_factors_are_read():
+    # GA_y = k_y G A with G = E / (2 (1 + nu)) (the default k = 5/6 otherwise)
+    text = (MODELS / "cantilever.urdf").read_text()
+    plain = io.loads_model(text).sections["strip"].stiffness
+    G, A = 70e9 / (2 * 1.33), 1.8e-4
+    assert plain[1, 1] == pytest.approx(5 / 6 * G * A, rel=1e-12) and plain[2, 2] == pytest.approx(5 / 6 * G * A)
+    edited = io.loads_model(_edit(text, 'rho="2700"', 'rho="2700" ky="0.5" kz="0.9"')).sections["strip"].stiffness
+    assert edited[1, 1] == pytest.approx(0.5 * G * A, rel=1e-12) and edited[2, 2] == pytest.approx(0.9 * G * A, rel=1e-12)
+    np.testing.assert_array_equal(np.diag(edited)[[0, 3, 4, 5]], np.diag(plain)[[0, 3, 4, 5]])
+    with pytest.raises(io.ModelFileError, match=r"<pinflex:section name='strip'>: attribute 'ky' must be positive"):
+        io.loads_model(_edit(text, 'rho="2700"', 'rho="2700" ky="0"'))

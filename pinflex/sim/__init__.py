@@ -73,7 +73,7 @@ from .model import (
     initial_coordinates,
     initial_tree,
 )
-from .run import SUMMARY_KEYS, HistoryWriter, SimulationResult, collect, empty_result, simulate, summary
+from .run import SUMMARY_KEYS, EnergyLedger, HistoryWriter, SimulationResult, collect, empty_result, simulate, summary
 from .state import (
     ExtendedState,
     Iterate,
@@ -137,6 +137,7 @@ __all__ = [
     "step",
     "SUMMARY_KEYS",
     "HistoryWriter",
+    "EnergyLedger",
     "collect",
     "empty_result",
     "summary",

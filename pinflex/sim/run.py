@@ -24,6 +24,7 @@ __all__ = [
     "empty_result",
     "collect",
     "summary",
+    "EnergyLedger",
     "simulate",
 ]
 
@@ -142,15 +143,37 @@ def collect(result: SimulationResult, rec: StepRecord) -> None:
     result.tip_deflection.append(rec.tip_deflection)
 
 
+class EnergyLedger:
+    """Observer of the energy balance (eq:mechanical_energy_rate): kinetic plus strain energy against the
+    work of the aerodynamic loads, actuators, gravity, joint springs and dampers and the caller's loads.
+
+    :attr:`relative` is the largest ``|E - E_0 - W|`` over the instants seen, relative to the largest
+    energy or work (``energy_residual_rel`` of the summary; NaN before the first instant).
+    """
+
+    def __init__(self):
+        self.initial: float | None = None
+        self.imbalance = 0.0
+        self.level = 1e-300
+
+    def __call__(self, rec: StepRecord) -> None:
+        W = rec.works
+        energy = rec.kinetic + rec.strain
+        work = sum((W.aero, W.actuators, W.gravity, W.joints, W.external))
+        if self.initial is None:
+            self.initial = energy
+        self.imbalance = max(self.imbalance, abs(energy - self.initial - work))
+        self.level = max(self.level, abs(energy), *(abs(w_) for w_ in (W.aero, W.actuators, W.gravity, W.joints,
+                                                                      W.external)))  # fmt: skip
+
+    @property
+    def relative(self) -> float:
+        return float(self.imbalance / self.level) if self.initial is not None else float("nan")
+
+
 def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, evaluations, estimated: int,
-            wall: float) -> dict:  # fmt: skip
-    """The run's summary (:data:`SUMMARY_KEYS`) from its histories."""
-    E = np.array(result.kinetic) + np.array(result.strain)
-    works = [np.array(w_) for w_ in (result.work_aero, result.work_actuators, result.work_gravity, result.work_joints,
-                                     result.work_external)]  # fmt: skip
-    Wsum = sum(works)
-    level = max([np.abs(E).max(initial=0.0)] + [np.abs(w_).max(initial=0.0) for w_ in works] + [1e-300])
-    residual_ = float(np.abs(E - E[0] - Wsum).max() / level) if len(E) else float("nan")
+            wall: float, energy: EnergyLedger) -> dict:  # fmt: skip
+    """The run's summary (:data:`SUMMARY_KEYS`) from its histories and its energy ledger."""
     torques = np.array(result.joint_torques)
     tree, t = model.tree, result.t
     return {
@@ -161,7 +184,7 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "wall_s": wall,
         "realtime_factor": (float(t[-1]) / wall) if t and wall > 0 else 0.0,
         "max_tip_deflection_m": float(np.max(result.tip_deflection)) if result.tip_deflection else 0.0,
-        "energy_residual_rel": residual_,
+        "energy_residual_rel": energy.relative,
         "joint_torque_peak_Nm": {
             r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof
         }
@@ -234,7 +257,8 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
     if outdir:
         outdir.mkdir(parents=True, exist_ok=True)
         writer = HistoryWriter(model, outdir / "history.csv")
-    observers = [lambda rec: collect(result, rec)]
+    ledger = EnergyLedger()
+    observers = [lambda rec: collect(result, rec), ledger]
     if observer is not None:
         observers.append(lambda rec: observer(rec.snapshot()))
     if writer is not None:
@@ -263,7 +287,7 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
             writer.close()
     estimated = state.solver.estimated_total if state is not None else 0
     result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
-                             wall=time.perf_counter() - wall0)  # fmt: skip
+                             wall=time.perf_counter() - wall0, energy=ledger)  # fmt: skip
     if outdir:
         (outdir / "summary.json").write_text(json.dumps(result.summary, indent=2))
     return result
