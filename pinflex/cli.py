@@ -1,4 +1,4 @@
-"""The ``pinflex`` command (DESIGN.md section 5). Every study writes JSON with ``--json PATH``
+"""The ``pinflex`` command (``docs/design.md`` section 5). Every study writes JSON with ``--json PATH``
 and figures with ``--plot PATH``; the JSON keys named by the issues are a stable contract."""
 
 from __future__ import annotations
@@ -27,6 +27,13 @@ def _write_json(data: dict, path: str | None) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         with open(path, "w") as f:
             json.dump(data, f, indent=1, allow_nan=False)
+
+
+def _verify_exit(data: dict, study: str) -> int:
+    """Exit status of `pinflex verify <study>`: 1 when a gate of ``data["checks"]`` fails (listed on stderr)."""
+    from .verify.gates import exit_status
+
+    return exit_status(data, f"pinflex verify {study}")
 
 
 def _cmd_verify_element(args: argparse.Namespace) -> int:
@@ -63,7 +70,7 @@ def _cmd_verify_element(args: argparse.Namespace) -> int:
         print(f"  JSON: {args.json}")
     if args.plot:
         print(f"  plot: {args.plot}")
-    return 0
+    return _verify_exit(data, "element")
 
 
 def _cmd_verify_beam(args: argparse.Namespace) -> int:
@@ -93,7 +100,7 @@ def _cmd_verify_beam(args: argparse.Namespace) -> int:
     print(f"  frequencies 15 el {np.round(fr['15'], 3).tolist()}  converged {np.round(fr['converged'], 3).tolist()} Hz")
     print(f"  energy_drift {data['energy_drift']:.2e}   rigid_limit_rel_error {data['rigid_limit_rel_error']:.2e}")
     print("  mesh_convergence " + ", ".join(f"{k}: {v:.2e}" for k, v in data["mesh_convergence"].items()))
-    return 0
+    return _verify_exit(data, "beam")
 
 
 def _cmd_verify_manifold(args: argparse.Namespace) -> int:
@@ -108,7 +115,7 @@ def _cmd_verify_manifold(args: argparse.Namespace) -> int:
     print(
         f"  distance to exact condensation: slopes H2 {ex['slopes']['H2']:.2f} (expected 3), H2+H3 {ex['slopes']['H2+H3']:.2f} (expected at least 4)"
     )
-    return 0
+    return _verify_exit(data, "manifold")
 
 
 def _cmd_verify_cantilever(args: argparse.Namespace) -> int:
@@ -140,7 +147,7 @@ def _cmd_verify_cantilever(args: argparse.Namespace) -> int:
     for key in ("paper4", "all5"):
         print(f"  mean e2 {key}: " + "  ".join(f"{k} {v:.4f}" for k, v in data["mean_e2"][key].items()))
     print("  step_cost_ratio " + "  ".join(f"{k} {v:.1f}" for k, v in data["step_cost_ratio"].items()))
-    return 0
+    return _verify_exit(data, "cantilever")
 
 
 def _cmd_bench_beam(args: argparse.Namespace) -> int:
@@ -171,7 +178,7 @@ def _cmd_verify_attachment(args: argparse.Namespace) -> int:
         f"  normal_orientation_ok {data['normal_orientation_ok']}  station_bound_holds {data['station_bound_holds']}  "
         f"min_norm_point_residual {data['min_norm_point_residual']:.2e}"
     )
-    return 0
+    return _verify_exit(data, "attachment")
 
 
 def _cmd_bench_attachment(args: argparse.Namespace) -> int:
@@ -209,7 +216,7 @@ def _cmd_verify_aero(args: argparse.Namespace) -> int:
         f"  bernoulli_vs_kp_rigid {data['bernoulli_vs_kp_rigid']:.1e}, deformed {data['bernoulli_vs_kp_deformed']:.3f}; "
         f"power_identity_rel_error {data['power_identity_rel_error']:.1e}"
     )
-    return 0
+    return _verify_exit(data, "aero")
 
 
 def _cmd_bench_uvlm(args: argparse.Namespace) -> int:
@@ -246,7 +253,7 @@ def _cmd_verify_rom(args: argparse.Namespace) -> int:
         f"  linear_vs_nonlinear_rel {data['linear_vs_nonlinear_rel']:.2e}, theodorsen_max_rel {data['theodorsen_max_rel']:.4f}, "
         f"output_aware_gain {data['output_aware_gain']:.2f}"
     )
-    return 0
+    return _verify_exit(data, "rom")
 
 
 def _cmd_bench_rom(args: argparse.Namespace) -> int:

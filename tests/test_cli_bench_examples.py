@@ -79,6 +79,7 @@ def test_attachment_commands_contract(tmp_path, capsys):
     ):
         assert key in data
     assert data["n_random_cases"] >= 200
+    assert data["passed"] is True and data["checks"]["duality_max_rel_error"]["passed"]
     bench = tmp_path / "batt.json"
     assert (
         main(["bench", "attachment", "--json", str(bench), "--n-points", "400", "--n-loop", "20", "--repeat", "1"]) == 0

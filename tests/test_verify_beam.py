@@ -59,6 +59,16 @@ def test_small_campaign_figures(small_study):
     assert d["rigid_limit_rel_error"] < 1e-12
 
 
+def test_gates_of_the_small_campaign(small_study):
+    checks = small_study["checks"]
+    assert isinstance(small_study["passed"], bool)
+    for name in ("end_moment_circle_error", "frequencies_15_max_abs_error_hz", "energy_drift", "rigid_limit_rel_error"):
+        assert checks[name]["passed"], name
+    assert not checks["elastica_max_rel_error"]["passed"]  # 16 elements: coarser than the gate's 32
+    assert "mesh_convergence_min_order" not in checks  # two meshes give one difference, no order
+    assert all(set(c) >= {"value", "limit", "relation", "passed"} for c in checks.values())
+
+
 def test_elastica_reference_against_published_values():
     # Mattiasson's elliptic-integral tables for the dead-loaded cantilever
     w, u = elastica_reference(1.0)

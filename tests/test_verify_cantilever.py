@@ -39,3 +39,7 @@ def test_reduced_routes_track_the_full_model_on_the_same_mesh(short_study):
     for c in data["cases"]:
         assert all(s == "completed" for s in c["route_status"].values())
         assert max(c["e2"].values()) < 0.05  # same mesh, three retained modes, 0.25 s of record
+    for name in ("runs_completed", "e2_max_H2", "e2_max_H2H3"):
+        assert data["checks"][name]["passed"], name
+    assert set(data["checks"]) == {"runs_completed", "e2_max_H2", "e2_max_H2H3", "mean_e2_H2H3_over_linear"}
+    assert isinstance(data["passed"], bool)

@@ -94,6 +94,16 @@ def test_complementary_parity_part_is_one_order_higher(campaign, key, offset):
         assert min(measured) > int(n) + offset - 0.15, (key, n, min(measured))
 
 
+def test_every_gate_holds_and_the_command_exits_0(campaign):
+    data, _, stdout = campaign  # the fixture asserts the exit status 0
+    assert data["passed"] is True
+    assert all(c["passed"] for c in data["checks"].values()), data["checks"]
+    assert {"paper_case_slope_max_deviation", "d_slopes_max_deviation", "oracle_max_coefficient_difference"} <= set(
+        data["checks"]
+    )
+    assert f"gates: all {len(data['checks'])} passed" in stdout
+
+
 def test_identities_and_oracle(campaign):
     data, _, _ = campaign
     assert data["rigid_reference_max_error"] < 1e-13
@@ -165,3 +175,5 @@ def test_json_without_oracle_is_valid_json():
     data = json.loads(text)
     assert data["oracle_max_coefficient_difference"] is None
     assert data["n_cases"] == 8
+    assert "oracle_max_coefficient_difference" not in data["checks"]  # not compared: no gate (and no NaN)
+    assert isinstance(data["passed"], bool)

@@ -27,15 +27,18 @@ from .. import beam as bm
 from ..aero import lattice as la
 from ..aero import uvlm as uv
 from ..planform import Planform, Spacing
+from .gates import Check, gate_entries, worst
 
 __all__ = [
+    "LIMITS",
+    "AeroLimits",
     "AeroStudyOptions",
-    "lifting_surface_reference",
     "jones_wagner",
-    "theodorsen_plunge",
+    "lifting_surface_reference",
+    "plot_aero_study",
     "rectangular_wing",
     "run_aero_study",
-    "plot_aero_study",
+    "theodorsen_plunge",
 ]
 
 SECTION = bm.Section.from_properties(E=70e9, G=26e9, A=2e-3, Iy=4e-7, Iz=6e-6, J=1e-6, rho=2700.0)
@@ -144,8 +147,43 @@ def theodorsen_plunge(k: float) -> complex:
 
 
 @dataclass(frozen=True)
+class AeroLimits:
+    """Gates of the aerodynamic verification (the limits of ``tests/test_aero.py``).
+
+    Attributes
+    ----------
+    steady_rel_error : float
+        Largest ``|CL_alpha / CL_alpha_ref - 1|`` of the finest paneling against lifting-surface theory.
+    steady_paneling_change : float
+        Largest relative change of ``CL`` between the two finest panelings.
+    wagner : float
+        Largest ``|CL / CL_ss - phi(s)|`` for ``s >= 2`` against Jones' approximation of Wagner's function.
+    theodorsen_amplitude : float
+        Largest ``|amplitude ratio - 1|`` of the harmonic-plunge lift against Theodorsen's function.
+    theodorsen_phase_deg : float
+        Largest ``|phase error|`` against Theodorsen's function (deg).
+    bernoulli_vs_kp_rigid : float
+        Largest relative difference of the Bernoulli and Katz-Plotkin pressures on the rigid planar wing.
+    power_identity : float
+        Relative mismatch of the generalized-force and pressure powers (eq:aero_power_identity).
+    """
+
+    steady_rel_error: float = 0.01
+    steady_paneling_change: float = 2e-3
+    wagner: float = 0.02
+    theodorsen_amplitude: float = 0.03
+    theodorsen_phase_deg: float = 3.0
+    bernoulli_vs_kp_rigid: float = 1e-8
+    power_identity: float = 1e-10
+
+
+LIMITS = AeroLimits()
+"""The gates :func:`run_aero_study` applies when its options name none."""
+
+
+@dataclass(frozen=True)
 class AeroStudyOptions:
-    """Sizes of the aerodynamic verification."""
+    """Sizes of the aerodynamic verification and its gates."""
 
     steady_panels: tuple = ((4, 16), (8, 32), (16, 64))
     strip_AR: float = 200.0
@@ -157,6 +195,8 @@ class AeroStudyOptions:
     theodorsen_steps_per_period: int = 40
     theodorsen_cycles: int = 3
     wake_length_chords: float = 40.0
+    limits: AeroLimits | None = None
+    """Gates of the study; ``None``: the module's :data:`LIMITS` at run time."""
 
 
 def _steady(o: AeroStudyOptions, say) -> tuple[list, dict]:
@@ -319,8 +359,20 @@ def _power_identity(say) -> float:
     return err
 
 
+def _paneling_change(row: dict) -> float:
+    """Relative change of ``CL`` between the two finest panelings of a steady row (NaN without two)."""
+    conv = [c["CL"] for c in row["convergence"]]
+    if len(conv) < 2 or conv[-1] == 0.0:
+        return float("nan")
+    return abs(conv[-1] - conv[-2]) / abs(conv[-1])
+
+
 def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None) -> dict:
-    """Run the aerodynamic verification; returns the JSON dictionary."""
+    """Run the aerodynamic verification; returns the JSON dictionary.
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`AeroLimits`).
+    """
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
     steady, ref = _steady(options, say)
@@ -328,6 +380,51 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
     theo = _theodorsen(options, say)
     forms = _pressure_forms(say)
     power = _power_identity(say)
+    lim = LIMITS if options.limits is None else options.limits
+    checks = [
+        Check(
+            "steady_max_abs_rel_error",
+            worst(abs(r["rel_error_vs_reference"]) for r in steady),
+            lim.steady_rel_error,
+            what="lift slope of AR 4, 8, 16 at 2 and 5 deg against linear lifting-surface theory",
+        ),
+        Check(
+            "steady_paneling_max_rel_change",
+            worst(_paneling_change(r) for r in steady),
+            lim.steady_paneling_change,
+            what="relative change of CL between the two finest panelings",
+        ),
+        Check(
+            "wagner_max_abs_error_s_ge_2",
+            wagner["max_abs_error_s_ge_2"],
+            lim.wagner,
+            what="max |CL/CL_ss - phi(s)| for s >= 2 against Jones' Wagner function",
+        ),
+        Check(
+            "theodorsen_amplitude_max_deviation",
+            worst(abs(r["amplitude_ratio"] - 1.0) for r in theo),
+            lim.theodorsen_amplitude,
+            what="max |amplitude ratio - 1| of the plunge lift against Theodorsen, k = 0.1, 0.5, 1",
+        ),
+        Check(
+            "theodorsen_phase_max_abs_error_deg",
+            worst(abs(r["phase_error_deg"]) for r in theo),
+            lim.theodorsen_phase_deg,
+            what="max |phase error| against Theodorsen (deg)",
+        ),
+        Check(
+            "bernoulli_vs_kp_rigid",
+            forms["rigid"],
+            lim.bernoulli_vs_kp_rigid,
+            what="Bernoulli against Katz-Plotkin pressure on a rigid planar wing (equal there)",
+        ),
+        Check(
+            "power_identity_rel_error",
+            power,
+            lim.power_identity,
+            what="generalized-force power against the pressure power (eq:aero_power_identity)",
+        ),
+    ]
     return {
         "steady": steady,
         "steady_reference": {
@@ -346,6 +443,7 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
         "bernoulli_vs_kp_deformed": forms["deformed"],
         "power_identity_rel_error": power,
         "wall_s": time.perf_counter() - t0,
+        **gate_entries(checks),
     }
 
 

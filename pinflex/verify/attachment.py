@@ -21,8 +21,47 @@ from .. import attachment as at
 from .. import beam as bm
 from .. import lie
 from ..planform import Camber, Planform
+from .gates import Check, gate_entries
 
-__all__ = ["AttachmentStudyOptions", "configurations", "sliding", "random_state", "run_attachment_study"]
+__all__ = [
+    "LIMITS",
+    "AttachmentLimits",
+    "AttachmentStudyOptions",
+    "configurations",
+    "random_state",
+    "run_attachment_study",
+    "sliding",
+]
+
+
+@dataclass(frozen=True)
+class AttachmentLimits:
+    """Gates of the attachment study (the limits of ``tests/test_attachment.py``).
+
+    Attributes
+    ----------
+    reference_identity : float
+        Largest distance of the current surface at the reference state from ``X_0`` (m).
+    duality : float
+        Largest relative power mismatch of the velocity map and the force pullback.
+    jacobian_fd : float
+        Largest relative difference of tangents, normal variation, velocity and point Jacobians
+        from central differences.
+    station_bound_ratio : float
+        Largest ratio of the station moment change to its bound (eq:station_error).
+    min_norm_point : float
+        Largest relative residual of the minimum-norm point (eq:minimum_norm_point).
+    """
+
+    reference_identity: float = 1e-13
+    duality: float = 1e-12
+    jacobian_fd: float = 1e-6
+    station_bound_ratio: float = 1.0 + 1e-12
+    min_norm_point: float = 1e-12
+
+
+LIMITS = AttachmentLimits()
+"""The gates :func:`run_attachment_study` applies when its options name none."""
 
 
 def _section() -> bm.Section:
@@ -94,11 +133,13 @@ def random_points(att: at.Attachment, rng: np.random.Generator, n: int, margin: 
 
 @dataclass(frozen=True)
 class AttachmentStudyOptions:
-    """Random cases per configuration and check, the seed, and the central-difference step."""
+    """Random cases per configuration and check, the seed, the central-difference step and the gates."""
 
     cases: int = 64
     seed: int = 20261212
     fd_step: float = 1e-6
+    limits: AttachmentLimits | None = None
+    """Gates of the study; ``None``: the module's :data:`LIMITS` at run time."""
 
 
 def _rel(a, b) -> float:
@@ -106,7 +147,11 @@ def _rel(a, b) -> float:
 
 
 def run_attachment_study(options: AttachmentStudyOptions = AttachmentStudyOptions()) -> dict:
-    """Run all checks; returns the JSON dictionary."""
+    """Run all checks; returns the JSON dictionary.
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`AttachmentLimits`).
+    """
     t0 = time.perf_counter()
     o = options
     rng = np.random.default_rng(o.seed)
@@ -171,10 +216,49 @@ def run_attachment_study(options: AttachmentStudyOptions = AttachmentStudyOption
     sites = _site_checks(rng, o.cases)
     n_cases += sites.pop("cases")
     jac_keys = ("X_u", "X_v", "normal", "velocity", "J_X", "J_alpha")
+    lim = LIMITS if o.limits is None else o.limits
+    jac_worst = max(worst[k] for k in jac_keys)
+    checks = [
+        Check(
+            "reference_identity_max_error",
+            worst["reference_identity"],
+            lim.reference_identity,
+            what="current surface at the reference state against X_0 (m, eq:reference_identity)",
+        ),
+        Check(
+            "duality_max_rel_error",
+            worst["duality"],
+            lim.duality,
+            what="velocity map against the force pullback (eq:force_pullback), sliding charts included",
+        ),
+        Check(
+            "jacobian_fd_max_rel_error",
+            jac_worst,
+            lim.jacobian_fd,
+            what="tangents, normal variation, velocity and point Jacobians against central differences",
+        ),
+        Check.holds(
+            "normal_orientation_ok",
+            orientation["ok"],
+            what="normal follows the declared (u, v) orientation under a chart with det < 0",
+        ),
+        Check(
+            "station_bound_worst_ratio",
+            sites["station_bound_worst_ratio"],
+            lim.station_bound_ratio,
+            what="station moment change over its bound (eq:station_error)",
+        ),
+        Check(
+            "min_norm_point_residual",
+            sites["min_norm_point_residual"],
+            lim.min_norm_point,
+            what="relative residual of the minimum-norm point (eq:minimum_norm_point)",
+        ),
+    ]
     return {
         "reference_identity_max_error": worst["reference_identity"],
         "duality_max_rel_error": worst["duality"],
-        "jacobian_fd_max_rel_error": max(worst[k] for k in jac_keys),
+        "jacobian_fd_max_rel_error": jac_worst,
         "jacobian_fd_by_quantity": {k: worst[k] for k in jac_keys},
         "normal_orientation_ok": orientation["ok"],
         "orientation": orientation,
@@ -185,6 +269,7 @@ def run_attachment_study(options: AttachmentStudyOptions = AttachmentStudyOption
         "configurations": per,
         "fd_step": h,
         "wall_s": time.perf_counter() - t0,
+        **gate_entries(checks),
     }
 
 

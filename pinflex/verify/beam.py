@@ -15,14 +15,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import beam
+from .gates import Check, Relation, gate_entries, worst
 
 __all__ = [
+    "LIMITS",
+    "BeamLimits",
     "BeamStudyOptions",
-    "run_beam_study",
-    "plot_beam_study",
     "elastica_reference",
-    "table1_section",
+    "plot_beam_study",
+    "run_beam_study",
     "table1_load",
+    "table1_section",
 ]
 
 F_REF = 113.4
@@ -33,6 +36,48 @@ EULER_BERNOULLI_HZ = (4.935, 30.93, 86.60)
 BEND45_LITERATURE = {"radial": 13.72, "tangential": 23.65, "out_of_plane": 53.58}
 BEND45_BATHE_8 = {"radial": 13.4, "tangential": 23.5, "out_of_plane": 53.4}
 PAPER_15_ELEMENT_HZ = (4.939, 31.108, 87.813)
+
+
+@dataclass(frozen=True)
+class BeamLimits:
+    """Gates of the beam campaign (the limits of ``tests/test_beam.py`` unless noted).
+
+    Attributes
+    ----------
+    elastica : float
+        Largest relative error of the tip ``w/L`` and ``u/L`` against the shooting reference
+        (the 32-element limit; the study's mesh is finer).
+    end_moment_circle : float
+        Largest distance of the tip from the root when the end moment closes the circle (m).
+    bend45 : float
+        Largest relative difference of the 45-degree bend's tip displacements from the
+        literature values: the spread of the published solutions (Bathe-Bolourchi's 8-element
+        values lie up to 2.3 % from them).
+    frequencies_15_hz : float
+        Largest difference of the 15-element thickness frequencies from the paper's (Hz).
+    frequencies_euler_bernoulli : float
+        Largest relative difference of the converged frequencies from Euler-Bernoulli.
+    energy : float
+        Largest relative deviation of the total energy in free vibration (drift and maximum).
+    mesh_order : float
+        Smallest observed order of the Table 1 response between successive meshes (the
+        constant-strain elements converge as ``O(h^2)``).
+    rigid_limit : float
+        Largest relative difference of the rigid-limit mass from ``pin.Inertia``.
+    """
+
+    elastica: float = 5e-4
+    end_moment_circle: float = 1e-9
+    bend45: float = 0.02
+    frequencies_15_hz: float = 1.5e-3
+    frequencies_euler_bernoulli: float = 2e-3
+    energy: float = 1e-8
+    mesh_order: float = 1.5
+    rigid_limit: float = 1e-12
+
+
+LIMITS = BeamLimits()
+"""The gates :func:`run_beam_study` applies when its options name none."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +96,8 @@ class BeamStudyOptions:
         Length of the Table 1 record (s).
     mesh_elements : tuple of int
         Meshes of the dynamic convergence study.
+    limits : BeamLimits or None
+        Gates of the campaign; ``None``: the module's :data:`LIMITS` at run time.
     """
 
     elastica_elements: int = 64
@@ -60,6 +107,7 @@ class BeamStudyOptions:
     dt: float = 1e-3
     t_end: float = 2.5
     mesh_elements: tuple[int, ...] = (15, 30, 60)
+    limits: BeamLimits | None = None
 
 
 def table1_section() -> beam.Section:
@@ -116,7 +164,11 @@ def _rel_l2(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def run_beam_study(options: BeamStudyOptions = BeamStudyOptions(), progress=None) -> dict:
-    """Run every study; returns the JSON dictionary of the contract (see the issue)."""
+    """Run every study; returns the JSON dictionary of the contract (see the issue).
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`BeamLimits`).
+    """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
     o = options
@@ -248,7 +300,83 @@ def run_beam_study(options: BeamStudyOptions = BeamStudyOptions(), progress=None
     Mr = beam.rigid_body_mass(stiff)
     out["rigid_limit_rel_error"] = float(np.abs(Mr - ref).max() / np.abs(ref).max())
     out["wall_s"] = time.perf_counter() - t0
+    out.update(gate_entries(_checks(out, o, LIMITS if o.limits is None else o.limits)))
     return out
+
+
+def _checks(out: dict, o: BeamStudyOptions, lim: BeamLimits) -> list[Check]:
+    """The campaign's gates from its results."""
+    e = o.mesh_elements
+    diffs = [out["mesh_convergence"][f"{e[i]}_vs_{e[i + 1]}"] for i in range(len(e) - 1)]
+    # observed order between successive meshes: log(d_i / d_(i+1)) / log(n_(i+1) / n_i) of the differences
+    orders = [
+        float(np.log(diffs[i] / diffs[i + 1]) / np.log(e[i + 1] / e[i])) if diffs[i] > 0 and diffs[i + 1] > 0 else None
+        for i in range(len(diffs) - 1)
+    ]
+    fr = out["frequencies_hz"]
+    checks = [
+        Check(
+            "elastica_max_rel_error",
+            worst(max(r["w_rel_error"], r["u_rel_error"]) for r in out["elastica"]),
+            lim.elastica,
+            what="tip w/L and u/L under a dead tip load against the shooting elastica, k = 1, 2, 5, 10",
+        ),
+        Check(
+            "end_moment_circle_error",
+            out["end_moment_circle_error"],
+            lim.end_moment_circle,
+            what="tip distance from the root when the end moment 2 pi EI / L rolls the beam into a circle (m)",
+        ),
+        Check(
+            "bend45_max_rel_error_vs_literature",
+            worst(out["bend45"]["rel_error_vs_literature"].values()),
+            lim.bend45,
+            what="Bathe-Bolourchi 45-degree bend: tip displacements against the literature values",
+        ),
+        Check(
+            "frequencies_15_max_abs_error_hz",
+            worst(abs(a - b) for a, b in zip(fr["15"], PAPER_15_ELEMENT_HZ))
+            if len(fr["15"]) == len(PAPER_15_ELEMENT_HZ)
+            else float("nan"),
+            lim.frequencies_15_hz,
+            what="first three thickness frequencies of the 15-element Table 1 beam against the paper (Hz)",
+        ),
+        Check(
+            "frequencies_converged_max_rel_error_vs_euler_bernoulli",
+            worst(out["frequencies_rel_error_vs_euler_bernoulli"]),
+            lim.frequencies_euler_bernoulli,
+            what="converged thickness frequencies against Euler-Bernoulli",
+        ),
+        Check(
+            "energy_drift",
+            out["energy_drift"],
+            lim.energy,
+            what="relative change of the total energy over the free vibration",
+        ),
+        Check(
+            "energy_max_deviation",
+            out["energy_max_deviation"],
+            lim.energy,
+            what="largest relative deviation of the total energy during the free vibration",
+        ),
+        Check(
+            "rigid_limit_rel_error",
+            out["rigid_limit_rel_error"],
+            lim.rigid_limit,
+            what="rigid-limit mass of the stiffened beam against pin.Inertia",
+        ),
+    ]
+    if orders:  # two mesh differences at least
+        checks.append(
+            Check(
+                "mesh_convergence_min_order",
+                worst(orders, Relation.AT_LEAST),
+                lim.mesh_order,
+                Relation.AT_LEAST,
+                what="observed order of the Table 1 tip history between successive meshes (2 expected)",
+            )
+        )
+    return checks
 
 
 def plot_beam_study(data: dict, path: str) -> None:

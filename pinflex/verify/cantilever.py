@@ -21,11 +21,34 @@ import numpy as np
 from .. import beam as bm
 from .. import reduction as rd
 from .beam import F1_LOAD_LAW, F_REF, table1_section
+from .gates import Check, gate_entries, worst
 
-__all__ = ["CantileverStudyOptions", "run_cantilever_study", "plot_cantilever_study"]
+__all__ = ["LIMITS", "CantileverLimits", "CantileverStudyOptions", "plot_cantilever_study", "run_cantilever_study"]
 
 PAPER_MEAN_E2 = {"H2": 0.479, "H2+H3": 0.255, "linear": 0.4667}
 ROUTES = ("linear", "H2", "H2+H3")
+
+
+@dataclass(frozen=True)
+class CantileverLimits:
+    """Gates of the cantilever comparison.
+
+    Attributes
+    ----------
+    e2_nonlinear : float
+        Largest ``e2`` of the ``H2`` and ``H2+H3`` routes over the load ratios (the reduced routes
+        condense the reference's own mesh; the limit of ``tests/test_verify_cantilever.py``).
+    H2H3_over_linear : float
+        Largest ratio of the mean ``e2`` of ``H2+H3`` to that of the linear route over all load
+        ratios: the improvement of the paper's Table 2 (``0.255 / 0.4667``) at least.
+    """
+
+    e2_nonlinear: float = 0.05
+    H2H3_over_linear: float = PAPER_MEAN_E2["H2+H3"] / PAPER_MEAN_E2["linear"]
+
+
+LIMITS = CantileverLimits()
+"""The gates :func:`run_cantilever_study` applies when its options name none."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +67,8 @@ class CantileverStudyOptions:
         Retained modes, number and kind of condensed directions (:func:`pinflex.reduction.reduction_bases`).
     dt, t_end : float
         Time step and record length (s).
+    limits : CantileverLimits or None
+        Gates of the study; ``None``: the module's :data:`LIMITS` at run time.
     """
 
     etas: tuple[float, ...] = (0.10, 0.15, 0.20, 0.25, 0.30)
@@ -55,6 +80,7 @@ class CantileverStudyOptions:
     condensed_basis: rd.CondensedBasisKind = rd.CondensedBasisKind.MODAL_DERIVATIVES
     dt: float = 1e-3
     t_end: float = 2.5
+    limits: CantileverLimits | None = None
 
 
 def _load(F0: float, node: int, follower: bool):
@@ -74,7 +100,11 @@ def _errors(w: np.ndarray, w_ref: np.ndarray) -> tuple[float, float]:
 def run_cantilever_study(
     options: CantileverStudyOptions = CantileverStudyOptions(), csv_dir: str | None = None, progress=None
 ) -> dict:
-    """Run the comparison; returns the JSON dictionary (and writes one CSV per eta to ``csv_dir``)."""
+    """Run the comparison; returns the JSON dictionary (and writes one CSV per eta to ``csv_dir``).
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`CantileverLimits`).
+    """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
     o = options
@@ -159,9 +189,36 @@ def run_cantilever_study(
         return {k: float(np.mean([c[key][k] for c in sel])) for k in ROUTES} if sel else {}
 
     paper4 = (0.10, 0.15, 0.20, 0.25)
+    lim = LIMITS if o.limits is None else o.limits
+    mean_all = mean("e2", o.etas)
+    completed = all(
+        c["reference"] == "completed" and all(v == "completed" for v in c["route_status"].values()) for c in cases
+    )
+    checks = [
+        Check.holds(
+            "runs_completed",
+            completed,
+            what="the full-order reference and every route ran to t_end at every load ratio",
+        ),
+        *(
+            Check(
+                f"e2_max_{name.replace('+', '')}",
+                worst(c["e2"][name] for c in cases),
+                lim.e2_nonlinear,
+                what=f"largest relative trajectory error e2 of the {name} route against the full-order beam",
+            )
+            for name in ("H2", "H2+H3")
+        ),
+        Check(
+            "mean_e2_H2H3_over_linear",
+            mean_all["H2+H3"] / mean_all["linear"] if mean_all and mean_all["linear"] > 0 else float("nan"),
+            lim.H2H3_over_linear,
+            what="mean e2 of H2+H3 over that of the linear route, all load ratios",
+        ),
+    ]
     return {
         "cases": cases,
-        "mean_e2": {"paper4": mean("e2", paper4), "all5": mean("e2", o.etas)},
+        "mean_e2": {"paper4": mean("e2", paper4), "all5": mean_all},
         "mean_eA": {"paper4": mean("eA", paper4), "all5": mean("eA", o.etas)},
         "paper_mean_e2": PAPER_MEAN_E2,
         "f_hz": bases.frequencies_hz.tolist(),
@@ -178,6 +235,7 @@ def run_cantilever_study(
             "f1_load_law_hz": F1_LOAD_LAW,
         },
         "wall_s": time.perf_counter() - t0,
+        **gate_entries(checks),
     }
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import element as el
 from ..poly import Poly
+from .gates import Check, Relation, gate_entries, worst
 from .oracle import oracle_delta_d, oracle_sigma
 from .reference import DIGITS, exact_parity_parts
 
@@ -24,11 +25,13 @@ PAPER_CASE_GEOMETRY = 5
 """Index of the reference geometry whose first direction is the paper-style baseline."""
 
 __all__ = [
-    "ReferenceGeometry",
+    "LIMITS",
+    "ElementLimits",
     "ElementStudyOptions",
+    "ReferenceGeometry",
+    "plot_element_study",
     "reference_geometries",
     "run_element_study",
-    "plot_element_study",
 ]
 
 
@@ -57,6 +60,42 @@ def reference_geometries() -> list[ReferenceGeometry]:
 
 
 @dataclass(frozen=True)
+class ElementLimits:
+    """Gates of the element campaign (the limits of ``tests/test_verify_element.py``).
+
+    Attributes
+    ----------
+    paper_slope : float
+        Largest ``|slope - (N + 1)|`` of the paper case's raw ``d`` errors over ``N``.
+    lead_slope : float
+        Largest ``|slope - expected|`` of the parity-resolved leading part, per quantity, over
+        every case and degree (a case below round-off fails).
+    next_slope_shortfall : float
+        Largest amount by which a measured slope of the complementary parity part falls short of
+        its expected order (one above the leading part), per quantity.
+    next_measured_fraction : float
+        Smallest fraction of the cases whose complementary part is above round-off, per degree.
+    rigid_reference, endpoint_identity : float
+        Largest error of the rigid-motion and endpoint identities.
+    oracle : float
+        Largest relative coefficient difference from the truncated-power-series oracle
+        (the issue asks for 1e-10).
+    """
+
+    paper_slope: float = 0.01
+    lead_slope: float = 0.05
+    next_slope_shortfall: float = 0.15
+    next_measured_fraction: float = 0.5
+    rigid_reference: float = 1e-13
+    endpoint_identity: float = 1e-13
+    oracle: float = 1e-12
+
+
+LIMITS = ElementLimits()
+"""The gates :func:`run_element_study` applies when its options name none."""
+
+
+@dataclass(frozen=True)
 class ElementStudyOptions:
     """Options of the element campaign.
 
@@ -74,6 +113,8 @@ class ElementStudyOptions:
         Seed of the direction generator (the campaign is reproducible).
     oracle
         Compare the top-degree cards with the truncated-power-series oracle.
+    limits
+        Gates of the campaign; ``None``: the module's :data:`LIMITS` at run time.
     """
 
     h_max: float = 0.12
@@ -84,6 +125,7 @@ class ElementStudyOptions:
     max_degree: int = 5
     seed: int = 20261212
     oracle: bool = True
+    limits: ElementLimits | None = None
 
 
 QUANTITIES = ("d", "sigma", "d_action", "sigma_action")
@@ -100,7 +142,8 @@ class ElementStudyResult:
     ``slopes[quantity][kind][N]`` lists one slope per case (per case and ``lam`` for sigma), with
     ``kind`` one of ``"lead"`` (parity-resolved leading part, the contract slopes), ``"next"``
     (the complementary part, expected one order higher) and ``"plain"`` (least squares on the
-    raw error, as the paper's Fig. 1).
+    raw error, as the paper's Fig. 1). ``limits`` are the gates of :meth:`checks` (``None``: the
+    module's :data:`LIMITS`); the oracle gate exists only when the oracle was compared.
     """
 
     h: np.ndarray
@@ -117,6 +160,76 @@ class ElementStudyResult:
     cases: list[dict]
     lambdas: tuple[float, ...]
     wall_s: float = 0.0
+    limits: ElementLimits | None = None
+    oracle_compared: bool = True
+
+    def checks(self) -> list[Check]:
+        """The campaign's gates (:class:`ElementLimits`)."""
+        lim = LIMITS if self.limits is None else self.limits
+        out = [
+            Check(
+                "paper_case_slope_max_deviation",
+                worst(abs(v - (n + 1)) for n, v in self.paper_slopes.items()),
+                lim.paper_slope,
+                what="max over N of |slope - (N + 1)| of the paper case's raw d error",
+            )
+        ]
+        fractions = []
+        for q in QUANTITIES:
+            expected = _LEAD_OFFSET[q]
+            out.append(
+                Check(
+                    f"{q}_slopes_max_deviation",
+                    worst(abs(v - (n + expected)) for n, vals in self.slopes[q]["lead"].items() for v in vals),
+                    lim.lead_slope,
+                    what=f"max |slope - (N + {expected})| of the leading parity part over all cases and N",
+                )
+            )
+            shortfall = []
+            for n, vals in self.slopes[q]["next"].items():
+                v = np.asarray(vals, dtype=float)
+                fin = v[np.isfinite(v)]  # a part below round-off has no slope
+                fractions.append(fin.size / v.size if v.size else float("nan"))
+                shortfall.append(float((n + expected + 1) - fin.min()) if fin.size else float("nan"))
+            out.append(
+                Check(
+                    f"{q}_slopes_next_max_shortfall",
+                    worst(shortfall),
+                    lim.next_slope_shortfall,
+                    what=f"max of (N + {expected + 1}) - slope of the complementary parity part",
+                )
+            )
+        out += [
+            Check(
+                "next_slopes_min_measured_fraction",
+                worst(fractions, Relation.AT_LEAST),
+                lim.next_measured_fraction,
+                Relation.AT_LEAST,
+                what="smallest fraction of cases with the complementary part above round-off",
+            ),
+            Check(
+                "rigid_reference_max_error",
+                self.rigid_reference_max_error,
+                lim.rigid_reference,
+                what="rigid motions of the reference element: d = d0 and sigma = Ad(Exp(-lam d0)) q_a",
+            ),
+            Check(
+                "endpoint_identity_max_error",
+                self.endpoint_identity_max_error,
+                lim.endpoint_identity,
+                what="sigma(0) = q_a and sigma(1) = q_b for the cards and the exact map",
+            ),
+        ]
+        if self.oracle_compared:
+            out.append(
+                Check(
+                    "oracle_max_coefficient_difference",
+                    self.oracle_max_coefficient_difference,
+                    lim.oracle,
+                    what="relative coefficient difference of the top-degree cards from the oracle",
+                )
+            )
+        return out
 
     def to_json(self) -> dict:
         def clean(v):
@@ -184,6 +297,7 @@ class ElementStudyResult:
                 "reference_precision_digits": DIGITS,
                 "cases": self.cases,
                 "wall_s": self.wall_s,
+                **gate_entries(self.checks()),
             }
         )
         return out
@@ -374,6 +488,8 @@ def run_element_study(options: ElementStudyOptions = ElementStudyOptions(), prog
         cases=cases,
         lambdas=tuple(opts.lambdas),
         wall_s=time.perf_counter() - t0,
+        limits=LIMITS if opts.limits is None else opts.limits,
+        oracle_compared=opts.oracle,
     )
 
 

@@ -19,20 +19,52 @@ from .. import beam as bm
 from .. import lie
 from .. import reduction as rd
 from .beam import table1_section
+from .gates import Check, Relation, gate_entries
 
-__all__ = ["ManifoldStudyOptions", "run_manifold_study", "exact_condensation"]
+__all__ = ["LIMITS", "ManifoldLimits", "ManifoldStudyOptions", "exact_condensation", "run_manifold_study"]
+
+
+@dataclass(frozen=True)
+class ManifoldLimits:
+    """Gates of the manifold study (the limits of ``tests/test_reduction.py``).
+
+    Attributes
+    ----------
+    closure : float
+        Largest closure ``c_2``, ``c_3`` (eq:closure_metric).
+    potential_consistency : float
+        Largest relative common-order difference of the ``H2`` and ``H2+H3`` potentials.
+    slope_H2, slope_H2H3 : float
+        Smallest log-log slope of the distance to exact condensation against the amplitude
+        (``O(q^3)`` expected for ``H2``, ``O(q^4)`` or better for ``H2+H3``).
+    H2H3_over_H2 : float
+        Largest ratio of the ``H2+H3`` and ``H2`` distances at the smallest amplitude.
+    """
+
+    closure: float = 1e-12
+    potential_consistency: float = 1e-10
+    slope_H2: float = 2.7
+    slope_H2H3: float = 3.8
+    H2H3_over_H2: float = 0.1
+
+
+LIMITS = ManifoldLimits()
+"""The gates :func:`run_manifold_study` applies when its options name none."""
 
 
 @dataclass(frozen=True)
 class ManifoldStudyOptions:
     """Fixture of the manifold study: 15 elements, 3 retained modes, condensed basis of
-    :func:`pinflex.reduction.reduction_bases` (``condensed=None``: all 16 modal derivatives)."""
+    :func:`pinflex.reduction.reduction_bases` (``condensed=None``: all 16 modal derivatives),
+    the amplitudes of the check against exact condensation and the gates."""
 
     elements: int = 15
     retained: int = 3
     condensed: int | None = None
     kind: rd.CondensedBasisKind = rd.CondensedBasisKind.MODAL_DERIVATIVES
     amplitudes: tuple[float, ...] = (0.01, 0.005, 0.0025, 0.00125)
+    limits: ManifoldLimits | None = None
+    """Gates of the study; ``None``: the module's :data:`LIMITS` at run time."""
 
 
 def exact_condensation(model: bm.BeamModel, bases: rd.ReductionBases, q: np.ndarray, y0: np.ndarray) -> np.ndarray:
@@ -62,7 +94,11 @@ def exact_condensation(model: bm.BeamModel, bases: rd.ReductionBases, q: np.ndar
 
 
 def run_manifold_study(options: ManifoldStudyOptions = ManifoldStudyOptions()) -> dict:
-    """Closure, potential consistency and distance to exact condensation; JSON dictionary."""
+    """Closure, potential consistency and distance to exact condensation; JSON dictionary.
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`ManifoldLimits`).
+    """
     t0 = time.perf_counter()
     o = options
     model = bm.straight_beam("table1", 1.0, o.elements, table1_section())
@@ -81,12 +117,50 @@ def run_manifold_study(options: ManifoldStudyOptions = ManifoldStudyOptions()) -
         errors["H2+H3"].append(float(np.linalg.norm(manifold.h(3)(q) - y_exact)))
     amps = np.asarray(o.amplitudes)
     slopes = {k: float(np.polyfit(np.log(amps), np.log(v), 1)[0]) for k, v in errors.items()}
+    lim = LIMITS if o.limits is None else o.limits
+    consistency = rd.potential_consistency(model, manifold)
+    e2, e3 = errors["H2"][-1], errors["H2+H3"][-1]
+    checks = [
+        Check("c2", c[0], lim.closure, what="closure of the degree-2 homological equation"),
+        Check("c3", c[1], lim.closure, what="closure of the degree-3 homological equation"),
+        Check.holds(
+            "closure_denominators_positive",
+            all(d > 0 for d in manifold.denominators),
+            what="every closure denominator is positive (the closures are defined)",
+        ),
+        Check(
+            "potential_consistency_max_rel",
+            consistency,
+            lim.potential_consistency,
+            what="common-order difference of the H2 and H2+H3 potentials",
+        ),
+        Check(
+            "exact_condensation_slope_H2",
+            slopes["H2"],
+            lim.slope_H2,
+            Relation.AT_LEAST,
+            what="order of the H2 distance to exact static condensation (3 expected)",
+        ),
+        Check(
+            "exact_condensation_slope_H2H3",
+            slopes["H2+H3"],
+            lim.slope_H2H3,
+            Relation.AT_LEAST,
+            what="order of the H2+H3 distance to exact static condensation (at least 4 expected)",
+        ),
+        Check(
+            "exact_condensation_H2H3_over_H2",
+            e3 / e2 if e2 > 0 else float("nan"),
+            lim.H2H3_over_H2,
+            what="H2+H3 over H2 distance at the smallest amplitude",
+        ),
+    ]
     return {
         "c2": c[0],
         "c3": c[1],
         "closure_denominators": manifold.denominators,
         "closure_numerators": manifold.residual_norms,
-        "potential_consistency_max_rel": rd.potential_consistency(model, manifold),
+        "potential_consistency_max_rel": consistency,
         "exact_condensation": {
             "max_nodal_coordinate": list(o.amplitudes),
             "error": errors,
@@ -101,4 +175,5 @@ def run_manifold_study(options: ManifoldStudyOptions = ManifoldStudyOptions()) -
             "condensed_basis": o.kind.value,
         },
         "wall_s": time.perf_counter() - t0,
+        **gate_entries(checks),
     }

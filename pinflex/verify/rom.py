@@ -26,8 +26,17 @@ from ..aero import statespace as ss
 from ..aero import uvlm as uv
 from ..planform import Planform, Spacing
 from .aero import SECTION, rectangular_wing, theodorsen_plunge
+from .gates import Check, Relation, gate_entries
 
-__all__ = ["RomStudyOptions", "folding_wing", "harmonic_response", "run_rom_study", "plot_rom_study"]
+__all__ = [
+    "LIMITS",
+    "RomLimits",
+    "RomStudyOptions",
+    "folding_wing",
+    "harmonic_response",
+    "plot_rom_study",
+    "run_rom_study",
+]
 
 
 def folding_wing(chord: float = 0.3, segment: float = 0.6, panels=(4, 6)) -> tuple[la.Lattice, list]:
@@ -103,8 +112,40 @@ def _pressure_operator(lat, flight, dt):
 
 
 @dataclass(frozen=True)
+class RomLimits:
+    """Gates of the wake-ROM verification (the limits of ``tests/test_rom.py``).
+
+    Attributes
+    ----------
+    hinf_error_rel : float
+        Largest H-infinity error of the truncated model on the frequency grid, over the full model's peak gain.
+    error_over_bound : float
+        Largest ratio of that error to the a-priori balanced-truncation bound.
+    reduced_fraction : float
+        Largest reduced order as a fraction of the wake states.
+    linear_vs_nonlinear : float
+        Largest relative difference of the linear model and the nonlinear UVLM (0.1 deg pitch oscillation).
+    theodorsen : float
+        Largest ``|H / C_Theodorsen - 1|`` of the linear model's two-dimensional strip.
+    output_aware_gain : float
+        Smallest ratio of the joint-force errors of pressure and generalized-force balancing at equal order.
+    """
+
+    hinf_error_rel: float = 0.01
+    error_over_bound: float = 1.0
+    reduced_fraction: float = 0.10
+    linear_vs_nonlinear: float = 0.005
+    theodorsen: float = 0.03
+    output_aware_gain: float = 1.0
+
+
+LIMITS = RomLimits()
+"""The gates :func:`run_rom_study` applies when its options name none."""
+
+
+@dataclass(frozen=True)
 class RomStudyOptions:
-    """Sizes of the wake-ROM verification."""
+    """Sizes of the wake-ROM verification and its gates."""
 
     speed: float = 10.0
     wake_chords: float = 10.0
@@ -115,6 +156,8 @@ class RomStudyOptions:
     pitch_k: float = 0.3
     pitch_periods: int = 3
     theodorsen_k: tuple = (0.1, 0.5, 1.0)
+    limits: RomLimits | None = None
+    """Gates of the study; ``None``: the module's :data:`LIMITS` at run time."""
 
 
 def _hinf(Gf, Dbd, red, omega, p_rows=None):
@@ -133,7 +176,11 @@ def _hinf(Gf, Dbd, red, omega, p_rows=None):
 
 
 def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -> dict:
-    """Run the study; returns the JSON dictionary."""
+    """Run the study; returns the JSON dictionary.
+
+    The dictionary carries ``passed`` and ``checks`` (:func:`pinflex.verify.gates.gate_entries`)
+    with the gates of ``options.limits`` (:class:`RomLimits`).
+    """
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
     o = options
@@ -239,13 +286,14 @@ def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -
             "nonlinear": y_nl[:, jrows].tolist(), "linear": y_lin[:, jrows].tolist(), "reduced": y_red[:, jrows].tolist()}  # fmt: skip
     Gj = Gf[:, jrows[0]]
     Gr = ss.frequency_response(red, omega)[:, jrows[0]]
-    return {
+    bound = red.error_bound()
+    data = {
         "order_full": n_wake,
         "order_reduced": r,
         "reduced_fraction": r / n_wake,
         "hsv": hsv.tolist(),
         "hinf_error_rel": err / peak,
-        "bound_rel": red.error_bound() / peak,
+        "bound_rel": bound / peak,
         "direct_preserved": direct,
         "linear_vs_nonlinear_rel": lin_vs_nl,
         "reduced_vs_full_time_rel": red_vs_full,
@@ -270,6 +318,56 @@ def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -
         },
         "wall_s": time.perf_counter() - t0,
     }
+    data.update(gate_entries(_checks(data, LIMITS if o.limits is None else o.limits)))
+    return data
+
+
+def _checks(data: dict, lim: RomLimits) -> list[Check]:
+    """The study's gates from its JSON dictionary."""
+    return [
+        Check(
+            "hinf_error_rel",
+            data["hinf_error_rel"],
+            lim.hinf_error_rel,
+            what="H-infinity error of the truncated model on the grid over the full model's peak gain",
+        ),
+        Check(
+            "hinf_error_over_bound",
+            data["hinf_error_rel"] / data["bound_rel"] if data["bound_rel"] > 0 else float("nan"),
+            lim.error_over_bound,
+            what="that error over the a-priori balanced-truncation bound",
+        ),
+        Check(
+            "reduced_fraction",
+            data["reduced_fraction"],
+            lim.reduced_fraction,
+            what="reduced order over the wake states",
+        ),
+        Check.holds(
+            "direct_preserved",
+            data["direct_preserved"],
+            what="D and D_bdot of the reduced model equal the full model's",
+        ),
+        Check(
+            "linear_vs_nonlinear_rel",
+            data["linear_vs_nonlinear_rel"],
+            lim.linear_vs_nonlinear,
+            what="linear model against the nonlinear UVLM, 0.1 deg pitch oscillation (generalized-force outputs)",
+        ),
+        Check(
+            "theodorsen_max_rel",
+            data["theodorsen_max_rel"],
+            lim.theodorsen,
+            what="max |H / C(k) - 1| of the linear model's strip against Theodorsen, k = 0.1, 0.5, 1",
+        ),
+        Check(
+            "output_aware_gain",
+            data["output_aware_gain"],
+            lim.output_aware_gain,
+            Relation.AT_LEAST,
+            what="joint-force error of pressure balancing over generalized-force balancing at equal order",
+        ),
+    ]
 
 
 def plot_rom_study(data: dict, path: str) -> None:
