@@ -28,6 +28,8 @@ import numpy as np
 from . import element as el
 from . import lie
 from .errors import InputError
+from .kernels import kernel, se3
+from .kernels.section import PARALLEL_SECTIONS, section_kernel, section_kernel_parallel
 from .spec import JointLaw, JointLawKind, ModelSpec
 
 __all__ = [
@@ -329,7 +331,7 @@ def _port_layout(system: System):
     return cached
 
 
-@numba.njit(cache=True)
+@kernel("f2 f2 ? f2 f2 f3 f2")
 def _port_kernel(xN, xdN, maps, q, v, D, tdot):
     """Port by port from its component's tip node ``x_N`` and rate: the configuration ``Exp(x_N)`` as
     Pinocchio's ``XYZQUAT`` (the quaternion of Eigen's rotation-matrix conversion, equal to
@@ -340,7 +342,7 @@ def _port_kernel(xN, xdN, maps, q, v, D, tdot):
     for i in range(xN.shape[0]):
         for k in range(6):
             t[k] = xN[i, k]
-        lie._exp_into(t, H)
+        se3.exp_into(t, H)
         q[i, 0], q[i, 1], q[i, 2] = H[0, 3], H[1, 3], H[2, 3]
         tr = H[0, 0] + H[1, 1] + H[2, 2]
         if tr > 0.0:  # Eigen's quaternion of a rotation matrix, (x, y, z, w)
@@ -363,7 +365,7 @@ def _port_kernel(xN, xdN, maps, q, v, D, tdot):
             q[i, 3 + c] = (H[c, a] + H[a, c]) * r
         for k in range(6):
             t[k] = -xN[i, k]
-        lie._dexp_into(t, D[i], False, S)
+        se3.dexp_into(t, D[i], False, S)
         size = 0.0
         for k in range(6):
             acc = 0.0
@@ -375,10 +377,10 @@ def _port_kernel(xN, xdN, maps, q, v, D, tdot):
             h = 1e-5 / size
             for k in range(6):
                 t[k] = -(xN[i, k] + h * xdN[i, k])
-            lie._dexp_into(t, Dp, False, S)
+            se3.dexp_into(t, Dp, False, S)
             for k in range(6):
                 t[k] = -(xN[i, k] - h * xdN[i, k])
-            lie._dexp_into(t, Dm, False, S)
+            se3.dexp_into(t, Dm, False, S)
             for k in range(6):
                 acc = 0.0
                 for j in range(6):
@@ -604,9 +606,6 @@ def _sections(beam, x):
 
     ``x`` has shape ``(..., N, 6)``: several states of the same beam are evaluated in one batch.
     """
-    from . import element as el
-    from . import lie
-
     E, g = beam.n_elements, len(_LAMBDA)
     lead = x.shape[:-2]
     shape = lead + (E, g, 6)
@@ -636,8 +635,6 @@ def component_inertia(beam, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _inertia_blocks(beam, G, Y, w):
     """:func:`component_inertia` from the section poses, Jacobians and weights of :func:`_sections`."""
-    from . import lie
-
     A = lie.Ad(lie.inverse(G))  # (E, g, 6, 6)
     M = beam.mass[:, None]  # (E, 1, 6, 6)
     MA, MY = M @ A, M @ Y
@@ -731,8 +728,6 @@ class _SectionBatch:
 
 
 def _section_batch(system: System) -> _SectionBatch:
-    from . import lie
-
     cached = system.__dict__.get("_section_batch_cache")
     if cached is not None:
         return cached
@@ -782,23 +777,21 @@ def _section_batch(system: System) -> _SectionBatch:
 def _batch_sections(batch: _SectionBatch, X):
     """Section coordinates ``sigma (S, 6)`` (state 0) and Jacobians ``Y (n, S, 6, 12)`` of stacked nodal
     states ``X (n, Ntot, 6)``."""
-    from . import element as el
-
     n, S = X.shape[0], len(batch.lam)
     d0, lam = _tiled_references(batch, n)
     m = n * S
     qa, qb, d, sig, Y = np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6, 12))
     status, info = np.zeros(m, dtype=np.int8), np.zeros(m)
-    chunks = min(numba.get_num_threads(), m) if m >= el._PARALLEL_SECTIONS else 1
+    chunks = min(numba.get_num_threads(), m) if m >= PARALLEL_SECTIONS else 1
     _sections_kernel(
         np.require(X, np.float64, ("C", "W")), batch.node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info
     )
     if status.any():
-        el._raise_section_failure(status, info)
+        el.raise_section_failure(status, info)
     return sig[:S], Y.reshape(n, S, 6, 12)
 
 
-@numba.njit(cache=True)
+@kernel("f3 i1r f2 f1 i f2 f2 f2 f2 f3 b1 f1")
 def _sections_kernel(X, node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info):
     """The section kernel (:func:`pinflex.element.section_batch` without ``sigma_q``) of every state
     ``X[j] (Ntot, 6)`` on the batch's sections: their end nodes gathered into ``qa, qb`` state by state."""
@@ -810,9 +803,9 @@ def _sections_kernel(X, node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info
                 qa[j * S + s, c], qb[j * S + s, c] = X[j, a, c], X[j, a + 1, c]
     sig_q = np.empty((0, 6, 12))
     if chunks > 1:
-        el._section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks)
+        section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks)
     else:
-        el._section_kernel(
+        section_kernel(
             d0, qa, qb, lam, d, sig, sig_q, Y, status, info, np.int64(0), qa.shape[0]
         )  # int64, not a literal
 
@@ -829,7 +822,7 @@ def _tiled_references(batch: _SectionBatch, n: int):
     return cache[n]
 
 
-@numba.njit(cache=True, fastmath=True)
+@kernel("f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1", fastmath=True)
 def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD, with_mass, M, b):
     """Section by section: the pose ``G = G_ref Exp(sigma)``, ``A = Ad(G^-1)``, the inertia sums
     ``w A^T M A`` (per component) and, on the free coordinates, ``w J^T A^T M Y`` and ``w Y^T M Y``, and
@@ -846,16 +839,9 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                                     np.empty(6), np.empty(6))  # fmt: skip
     for s in range(sig.shape[0]):
         k, e, na, w = comp[s], s // g, node_a[s], weight[s]
-        lie._exp_into(sig[s], E)
-        for i in range(4):
-            for j in range(4):
-                G[i, j] = (
-                    G_ref[s, i, 0] * E[0, j]
-                    + G_ref[s, i, 1] * E[1, j]
-                    + G_ref[s, i, 2] * E[2, j]
-                    + G_ref[s, i, 3] * E[3, j]
-                )
-        lie.adjoint_inverse_into(G, A)
+        se3.exp_into(sig[s], E)
+        se3.compose_into(G_ref[s], E, G)
+        se3.adjoint_inverse_into(G, A)
         if with_mass:  # the mass sums (the force below needs none of them)
             for i in range(6):
                 for j in range(6):
@@ -1057,7 +1043,7 @@ def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: flo
     return M, b
 
 
-@numba.njit(cache=True)
+@kernel("f2 f2 i1r f f3 f1")
 def _rate_neighbours(X, XD, node_offsets, fd_step, states, inv2h):
     """``states = [X, X + h XD, X - h XD]`` with each component's step ``h = fd_step / max |x_dot|`` (zero for
     a component at rest) and ``inv2h = 1 / (2 h)`` (zero at rest); returns whether any component moves."""
@@ -1123,8 +1109,6 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
     """
     import pinocchio as pin
 
-    from . import lie
-
     q, _ = _check(system, q)
     g = np.asarray(gravity, dtype=float)
     if g.shape != (3,) or not np.isfinite(g).all():
@@ -1157,10 +1141,3 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
         out[off : off + n] = fx[1:].reshape(-1)
         off += n
     return out
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_section_terms, "f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1")
-lie.load_kernel(_rate_neighbours, "f2 f2 i1r f f3 f1")
-lie.load_kernel(_port_kernel, "f2 f2 ? f2 f2 f3 f2")
-lie.load_kernel(_sections_kernel, "f3 i1r f2 f1 i f2 f2 f2 f2 f3 b1 f1")

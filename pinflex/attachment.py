@@ -46,6 +46,8 @@ from . import beam as bm
 from . import element as el
 from . import lie
 from .errors import InputError
+from .kernels import kernel, se3
+from .kernels.section import PARALLEL_SECTIONS, section_kernel, section_kernel_parallel
 from .planform import Planform, Spacing
 
 __all__ = [
@@ -641,7 +643,7 @@ def _stacked_states(ps: PointSet, nodal_coordinates, root_poses):
     return np.concatenate([st[0] for st in states]), np.stack([st[1] for st in states])
 
 
-@numba.njit(cache=True)
+@kernel("f3 f2 f2r f2r f2r f3r f3 i1r f3 f3 f2 f1 f3 f3 f3")
 def _surface_kernel(Gc, k, rho, rho_s, rho_w, D, B, surface, comp, world, normal, area, g, dual, W):
     """Point by point: ``X_c = p + R rho``, ``X_,s = R (kappa_v + kappa_w x rho + rho_,s)``, ``X_,upsilon =
     R rho_,upsilon`` and the chain rule to ``X_,u, X_,v`` (eq:current_surface, eq:Xs, eq:Xupsilon,
@@ -682,17 +684,12 @@ def _surface_kernel(Gc, k, rho, rho_s, rho_w, D, B, surface, comp, world, normal
         for r in range(3):
             dual[i, 0, r] = (gvv * world[3, i, r] - guv * world[4, i, r]) * idet
             dual[i, 1, r] = (-guv * world[3, i, r] + guu * world[4, i, r]) * idet
-        for r in range(4):
-            for col in range(4):
-                W[i, r, col] = (
-                    B[b, r, 0] * Gc[i, 0, col]
-                    + B[b, r, 1] * Gc[i, 1, col]
-                    + B[b, r, 2] * Gc[i, 2, col]
-                    + B[b, r, 3] * Gc[i, 3, col]
-                )
+        se3.compose_into(B[b], Gc[i], W[i])
 
 
-@numba.njit(cache=True)
+@kernel(
+    "f2 f3 i1r i1r i1r i1r f2r f1r f2r f3r f2r f2r f2r f3r i f2 f2 f2 f1 f2 f2 f3 f3 f3 b1 f1 f3 f3 f2 f3 f3 f2 f1 f3 f3 f3"
+)
 def _points_kernel(x, B, first, inverse, node_a, surface, d0, lam, L, G0, rho, rho_s, rho_w, D, chunks,
                    d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, G_s, status, info,
                    Gc, Y, k, comp, world, normal, area, g, dual, W):  # fmt: skip
@@ -707,9 +704,9 @@ def _points_kernel(x, B, first, inverse, node_a, surface, d0, lam, L, G0, rho, r
             d0_s[f, c], qa_s[f, c], qb_s[f, c] = d0[i, c], x[a, c], x[a + 1, c]
         lam_s[f] = lam[i]
     if chunks > 1:
-        el._section_kernel_parallel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, chunks)
+        section_kernel_parallel(d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, chunks)
     else:
-        el._section_kernel(
+        section_kernel(
             d0_s, qa_s, qb_s, lam_s, d_s, sig_s, sig_q_s, Y_s, status, info, np.int64(0), n_sec
         )  # int64, not a literal
     for f in range(n_sec):
@@ -720,12 +717,8 @@ def _points_kernel(x, B, first, inverse, node_a, surface, d0, lam, L, G0, rho, r
         i = first[f]
         for c in range(6):
             t[c] = sig_s[f, c]
-        lie._exp_into(t, E)
-        for r in range(4):
-            for c in range(4):
-                G_s[f, r, c] = (
-                    G0[i, r, 0] * E[0, c] + G0[i, r, 1] * E[1, c] + G0[i, r, 2] * E[2, c] + G0[i, r, 3] * E[3, c]
-                )
+        se3.exp_into(t, E)
+        se3.compose_into(G0[i], E, G_s[f])
     for p in range(inverse.shape[0]):
         f = inverse[p]
         for r in range(4):
@@ -794,13 +787,13 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
         np.empty((n_pts, 2, 3)),
         np.empty((n_pts, 4, 4)),
     )
-    chunks = min(numba.get_num_threads(), n_sec) if n_sec >= el._PARALLEL_SECTIONS else 1
+    chunks = min(numba.get_num_threads(), n_sec) if n_sec >= PARALLEL_SECTIONS else 1
     _points_kernel(
         x, B, *_index_arrays(ps), d0, lam, L, G0, rho, rho_s, rho_w, D, chunks, *sec, status, info,
         Gc, Y, k, comp, world, normal, area, g, dual, W,
     )  # fmt: skip
     if status.any():
-        el._raise_section_failure(status, info)
+        el.raise_section_failure(status, info)
     Xc, _, _, Xu_c, Xv_c = comp
     X, X_s, X_w, X_u, X_v = world
     bad = np.flatnonzero(~(area > 0))
@@ -837,7 +830,7 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
     return out
 
 
-@numba.njit(cache=True)
+@kernel("f3 f3 f2r f3 f2 i1r f2 i1r f2")
 def _velocity_kernel(Gc, W, rho, Y, xd, node_a, VB, surface, out):
     """``X_dot = v_S + w_S x (R_w rho)`` with the section twist ``Ad(G_S^-1) V_B + Y [x_a_dot; x_b_dot]``
     (eq:surface_velocity), written as ``R_B (v_B + w_B x X_c) + R_w (e_v + e_w x rho)``, ``e = Y x_dot``,
@@ -872,7 +865,7 @@ def _velocity_kernel(Gc, W, rho, Y, xd, node_a, VB, surface, out):
             out[i, r] = acc
 
 
-@numba.njit(cache=True)
+@kernel("i1 f3 f3 f2 f3 f2 f2 f2 f2 i1r i1r f2 f2 f2 f1")
 def _pullback_kernel(rows, Gc, W, rho, Y, X_s, X_w, rates, f, node_a, surface, wrench, Qx, QB, Qa):
     """Section wrenches ``w = [R_w^T f; rho x R_w^T f]`` (eq:section_wrench), ``Q_x += Y^T w`` on the
     element's end nodes, ``Q_B += Ad(G_S^-1)^T w = [R f_S; p x R f_S + R m_S]`` (eq:force_pullback) and
@@ -1282,13 +1275,3 @@ def section_wrench(section_pose, X_L, f, c_L=None) -> np.ndarray:
     m = np.cross(np.asarray(X_L) - XS, f) + (0.0 if c_L is None else np.asarray(c_L, dtype=float))
     RT = np.swapaxes(R, -1, -2)
     return np.concatenate([_mv(RT, f), _mv(RT, m)], axis=-1)
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(
-    _points_kernel,
-    "f2 f3 i1r i1r i1r i1r f2r f1r f2r f3r f2r f2r f2r f3r i f2 f2 f2 f1 f2 f2 f3 f3 f3 b1 f1 f3 f3 f2 f3 f3 f2 f1 f3 f3 f3",
-)
-lie.load_kernel(_pullback_kernel, "i1 f3 f3 f2 f3 f2 f2 f2 f2 i1r i1r f2 f2 f2 f1")
-lie.load_kernel(_surface_kernel, "f3 f2 f2r f2r f2r f3r f3 i1r f3 f3 f2 f1 f3 f3 f3")
-lie.load_kernel(_velocity_kernel, "f3 f3 f2r f3 f2 i1r f2 i1r f2")

@@ -8,7 +8,7 @@ constant strain ``(d - d0)/L_e`` and the element-averaged section stiffness
 (eq:average_section_stiffness, eq:element_potential).
 
 Increments. The state is the array of nodal poses; the solvers move it by right increments
-``G_k <- G_k Exp(Delta_k)`` (the body perturbation of DESIGN.md). Internal forces and tangent
+``G_k <- G_k Exp(Delta_k)`` (the body perturbation of docs/design.md). Internal forces and tangent
 stiffness are the exact gradient and Hessian of ``Delta -> U(G Exp(Delta))`` at ``Delta = 0``: the
 first-order part of ``d(Delta)`` is ``[-dexp_inv(d), dexp_inv(-d)]`` and the second-order part is
 the degree-2 anchored card with the current ``d`` as anchor (eq:chi_d, eq:F_series,
@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -35,6 +34,8 @@ from scipy.linalg import block_diag
 from . import element as el
 from . import lie
 from .errors import InputError, NumericalFailure
+from .kernels import kernel, se3
+from .kernels.section import CHART_JUMP, relative_log_into
 
 __all__ = [
     "Section",
@@ -51,6 +52,7 @@ __all__ = [
     "element_forces",
     "internal_force",
     "tangent_stiffness",
+    "geometric_blocks",
     "NodalLoad",
     "SectionLoad",
     "DistributedLoad",
@@ -389,12 +391,25 @@ def internal_force(model: BeamModel, poses: np.ndarray) -> np.ndarray:
     return f
 
 
-def _geometric_blocks(d: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Hessian of ``g . d2(Delta)`` for each element, ``(n, 12, 12)``.
+def geometric_blocks(d: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Geometric (stress) part of the element tangent stiffness: the Hessian of ``g . d2(Delta)`` per element.
 
     ``d2`` is the degree-2 part of ``Log(Exp(-x) Exp(d) Exp(y))`` in ``Delta = (x, y)``:
     ``d2 = -1/2 F1^-1 [A0 x, r] - F1^-1 Omega_2(F1^-1 r, F1^-1 r)`` with ``r = y - A0 x``,
     ``A0 = Ad(Exp(-d))``, ``F1 = dexp_{-d}`` and ``Omega_2`` of eq:magnus2 (Gauss quadrature).
+    :func:`tangent_stiffness` adds it to the material part ``J^T K J / L``.
+
+    Parameters
+    ----------
+    d : ndarray, shape (n, 6)
+        Current relative logs of the elements (m, rad).
+    g : ndarray, shape (n, 6)
+        Element stress resultants ``K (d - d0) / L`` (N, N m).
+
+    Returns
+    -------
+    ndarray, shape (n, 12, 12)
+        Symmetric blocks on the element's end increments ``(x, y)`` (N/m, N, N m by block).
     """
     n = len(d)
     f = el.se3_structure_constants()
@@ -437,7 +452,7 @@ def tangent_stiffness(model: BeamModel, poses: np.ndarray, *, element_blocks: bo
         g = np.einsum("eij,ej->ei", model.stiffness[sl], d[sl] - model.d0[sl]) / model.lengths[sl, None]
         J = np.concatenate([-lie.dexp_inv(d[sl]), lie.dexp_inv(-d[sl])], axis=-1)
         KJ = model.stiffness[sl] @ J / model.lengths[sl, None, None]
-        H[sl] = np.swapaxes(J, -1, -2) @ KJ + _geometric_blocks(d[sl], g)
+        H[sl] = np.swapaxes(J, -1, -2) @ KJ + geometric_blocks(d[sl], g)
     if element_blocks:
         return H
     return _assemble(H, model.n_nodes)
@@ -1228,7 +1243,7 @@ def strain_batch(beams, names) -> StrainBatch:
     )
 
 
-@numba.njit(cache=True)
+@kernel("f2 f2 f3 f1 i1 f2 f1 b1 f1")
 def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
     """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
     right-increment forces ``-dexp_inv(d)^T g`` and ``dexp_inv(-d)^T g`` added into ``f`` and the strain
@@ -1239,7 +1254,7 @@ def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
     t, di, dd, g = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
     for e in range(L.shape[0]):
         a = node_a[e]
-        code, val = el._relative_log_into(d0[e], X[a], X[a + 1], di, E0, E1, E2, E3, t)
+        code, val = relative_log_into(d0[e], X[a], X[a + 1], di, E0, E1, E2, E3, t)
         if code != 0:
             status[e], info[e] = code, val
             continue
@@ -1251,7 +1266,7 @@ def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
                 acc += K[e, i, j] * dd[j]
             g[i] = acc / L[e]
             energy[0] += 0.5 * dd[i] * g[i]
-        lie._dexp_into(di, D, True, S)
+        se3.dexp_into(di, D, True, S)
         for j in range(6):
             acc = 0.0
             for i in range(6):
@@ -1259,7 +1274,7 @@ def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
             f[a, j] -= acc
         for k in range(6):
             t[k] = -di[k]
-        lie._dexp_into(t, D, True, S)
+        se3.dexp_into(t, D, True, S)
         for j in range(6):
             acc = 0.0
             for i in range(6):
@@ -1269,7 +1284,7 @@ def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
     for n in range(X.shape[0]):
         for k in range(6):
             t[k] = -X[n, k]
-        lie._dexp_into(t, D, False, S)
+        se3.dexp_into(t, D, False, S)
         for j in range(6):
             acc = 0.0
             for i in range(6):
@@ -1315,7 +1330,7 @@ def strain_gradient(batch: StrainBatch, xs):
     if np.any(status):
         i = int(np.argmax(status != 0))
         where = f"beam {batch.names[batch.comp[i]]!r}, element {batch.element[i]}"
-        if status[i] == el._CHART_JUMP:
+        if status[i] == CHART_JUMP:
             raise ElementChartError(
                 f"{where}: relative rotation left the log chart around its reference ({info[i]:.3f} rad from d0); "
                 "refine the mesh"
@@ -1334,7 +1349,3 @@ def coordinate_stiffness(model: BeamModel, x) -> np.ndarray:
     K = tangent_stiffness(model, poses_from_coordinates(model, xf)).toarray()
     Jr = block_diag(*lie.dexp(-xf))
     return (Jr.T @ K @ Jr)[6:, 6:]
-
-
-# the compiled kernel loads with the module (pinflex.lie.load_kernel)
-lie.load_kernel(strain_kernel, "f2 f2 f3 f1 i1 f2 f1 b1 f1")

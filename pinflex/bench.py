@@ -149,7 +149,7 @@ def bench_beam(options: BeamBenchOptions = BeamBenchOptions()) -> dict:
             f[e] += Ja[0].T @ g[0]
             f[e + 1] += Jb[0].T @ g[0]
             J = np.concatenate([Ja[0], Jb[0]], axis=-1)
-            H = J.T @ sub.stiffness[0] @ J / sub.lengths[0] + beam._geometric_blocks(d, g)[0]
+            H = J.T @ sub.stiffness[0] @ J / sub.lengths[0] + beam.geometric_blocks(d, g)[0]
             dof = 6 * e + np.arange(12)
             rows.append(np.repeat(dof, 12))
             cols.append(np.tile(dof, 12))
@@ -369,7 +369,7 @@ def bench_rom(options: RomBenchOptions = RomBenchOptions()) -> dict:
     """
     from .aero import statespace as ss
     from .aero import uvlm as uv
-    from .verify.rom import _bending_modes, folding_wing
+    from .verify.rom import bending_modes, folding_wing
 
     o = options
     lat, joints = folding_wing()
@@ -377,7 +377,7 @@ def bench_rom(options: RomBenchOptions = RomBenchOptions()) -> dict:
     nu = lat.surfaces[0].panels[0][0]
     dt = chord / (nu * V)
     flight = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.225)
-    modes = {si: _bending_modes(a.beam) for si, a in enumerate(lat.surfaces)}
+    modes = {si: bending_modes(a.beam) for si, a in enumerate(lat.surfaces)}
     full = ss.linearize(lat, flight, dt, 10 * nu, ss.generalized_force_outputs(lat, flight, modes=modes, joints=joints))
     bal = ss.balance(full)
     omega = np.concatenate([[0.0], np.geomspace(1e-3, np.pi, 80)]) / dt

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
 from . import lie
+from .kernels import section
 from .poly import Poly, basis, bilinear
 
 __all__ = [
@@ -51,6 +52,7 @@ __all__ = [
     "section_coordinate_jacobian",
     "section_state",
     "section_batch",
+    "raise_section_failure",
     "section_operators",
     "se3_structure_constants",
     "poly_bracket",
@@ -462,20 +464,33 @@ def section_batch(d0, qa, qb, lam, *, sigma_q: bool = True):
     d, sig = np.empty((n, 6)), np.empty((n, 6))
     sig_q, Y = np.empty((n if sigma_q else 0, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
-    if n >= _PARALLEL_SECTIONS:
-        _section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
+    if n >= section.PARALLEL_SECTIONS:
+        section.section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
     else:
-        _section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
+        section.section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
     if status.any():
-        _raise_section_failure(status, info)
+        raise_section_failure(status, info)
     return d, sig, sig_q, Y
 
 
-def _raise_section_failure(status: np.ndarray, info: np.ndarray) -> None:
-    """Raise the :class:`pinflex.lie.LogBranchError` of the first failed section of a compiled section batch
-    (``status (n,)`` and ``info (n,)`` as the section kernels write them)."""
+def raise_section_failure(status: np.ndarray, info: np.ndarray) -> None:
+    """Raise the error of the first failed section of a compiled section batch.
+
+    Parameters
+    ----------
+    status : ndarray of int8, shape (n,)
+        The section kernels' status codes (:func:`pinflex.kernels.section.section_kernel`): 0 for
+        a section evaluated, :data:`pinflex.kernels.section.CHART_JUMP` or a log status otherwise.
+    info : ndarray, shape (n,)
+        The failure's value: the rotation of ``d - d0`` or the rotation angle of the log (rad).
+
+    Raises
+    ------
+    pinflex.lie.LogBranchError
+        Always (with the flat batch index of the first failed section); call it where ``status.any()``.
+    """
     i = int(np.argmax(status != 0))
-    if status[i] == _CHART_JUMP:
+    if status[i] == section.CHART_JUMP:
         raise lie.LogBranchError(
             f"the relative rotation left the principal log chart around d0 (rotation of d - d0 reaches "
             f"{info[i]:.4f} rad at flat batch index {i}): the endpoint perturbation is too large for this "
@@ -485,186 +500,6 @@ def _raise_section_failure(status: np.ndarray, info: np.ndarray) -> None:
         f"rotation angle {info[i]:.15f} rad at flat batch index {i} is within 1e-10 of pi: "
         "the principal logarithm is not unique there"
     )
-
-
-_CHART_JUMP = 9
-
-
-@numba.njit(cache=True)
-def _mm(A, B, C):
-    """``C = A @ B`` for small matrices (scalar kernel)."""
-    for i in range(A.shape[0]):
-        for j in range(B.shape[1]):
-            acc = 0.0
-            for k in range(A.shape[1]):
-                acc += A[i, k] * B[k, j]
-            C[i, j] = acc
-
-
-@numba.njit(cache=True)
-def _mm_se3(A, B, C):
-    """``C = A @ B`` for block upper-triangular 6 x 6 matrices ``[[X, Y], [0, Z]]`` (adjoints, dexp and their
-    products): four 3 x 3 products instead of a full 6 x 6 one; ``C`` must not alias ``A`` or ``B``."""
-    for i in range(3):
-        for j in range(3):
-            c11, c12, c22 = 0.0, 0.0, 0.0
-            for k in range(3):
-                c11 += A[i, k] * B[k, j]
-                c12 += A[i, k] * B[k, j + 3] + A[i, k + 3] * B[k + 3, j + 3]
-                c22 += A[i + 3, k + 3] * B[k + 3, j + 3]
-            C[i, j], C[i, j + 3], C[i + 3, j + 3], C[i + 3, j] = c11, c12, c22, 0.0
-
-
-@numba.njit(cache=True)
-def _Ad_into(H, out):
-    """``Ad(H) = [[R, p^ R], [0, R]]`` of one pose into ``out (6, 6)``."""
-    p1, p2, p3 = H[0, 3], H[1, 3], H[2, 3]
-    for j in range(3):
-        r1, r2, r3 = H[0, j], H[1, j], H[2, j]
-        for i in range(3):
-            out[i, j] = H[i, j]
-            out[i + 3, j + 3] = H[i, j]
-            out[i + 3, j] = 0.0
-        out[0, j + 3] = -p3 * r2 + p2 * r3
-        out[1, j + 3] = p3 * r1 - p1 * r3
-        out[2, j + 3] = -p2 * r1 + p1 * r2
-
-
-_PARALLEL_SECTIONS = 48  # from this many sections a batch is split over the threads
-
-
-@numba.njit(cache=True, parallel=True)
-def _section_kernel_parallel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, chunks):
-    """:func:`_section_kernel` on ``chunks`` contiguous chunks of the sections (one per thread)."""
-    n = lam.shape[0]
-    for c in numba.prange(chunks):
-        _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, c * n // chunks, (c + 1) * n // chunks)
-
-
-@numba.njit(cache=True)
-def _relative_log_into(d0, qa, qb, out, E0, E1, E2, E3, t):
-    """``d = Log(Exp(-q_a) Exp(d0) Exp(q_b))`` of one element into ``out (6,)`` (eq:d_exact, scalar kernel);
-    returns ``(status, info)``: a log failure of :func:`pinflex.lie._log_into`, or ``_CHART_JUMP`` with
-    the rotation of ``d - d0`` where it leaves the principal chart around ``d0``. ``E0..E3 (4, 4)`` and
-    ``t (6,)`` are scratch."""
-    for k in range(6):
-        t[k] = -qa[k]
-    lie._exp_into(t, E0)
-    lie._exp_into(d0, E1)
-    lie._exp_into(qb, E2)
-    _mm(E0, E1, E3)
-    _mm(E3, E2, E0)
-    code, val = lie._log_into(E0, out, False, 0.0, 1e-10)
-    if code != 0:
-        return code, val
-    j1, j2, j3 = out[3] - d0[3], out[4] - d0[4], out[5] - d0[5]
-    jump = np.sqrt(j1 * j1 + j2 * j2 + j3 * j3)
-    if jump > np.pi:
-        return _CHART_JUMP, jump
-    return 0, 0.0
-
-
-@numba.njit(cache=True)
-def _same_element(d0, qa, qb, i):
-    """Section ``i`` has the reference and end-node coordinates of section ``i - 1`` (bit for bit)."""
-    for k in range(6):
-        if d0[i, k] != d0[i - 1, k] or qa[i, k] != qa[i - 1, k] or qb[i, k] != qb[i - 1, k]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
-def _section_kernel(d0, qa, qb, lam, d, sig, sig_q, Y, status, info, lo, hi):
-    """The exact section maps of eq:d_exact, eq:sigma_exact and eq:sigma_operators for sections ``lo:hi``.
-
-    The element's own terms (``d``, ``Exp(q_a)``, ``dexp_{-q_a}``, ``J_a``, ``J_b``) are computed once
-    for a run of consecutive sections of one element (the quadrature points of an element, the
-    stations of a surface on it) and reused bit for bit.
-    """
-    S = np.empty((11, 3, 3))
-    E0, E1, E2, E3 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    Eqa = np.empty((4, 4))  # Exp(q_a), per element
-    M0, M1, M3 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
-    M4, M5, M6, M7 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
-    Dqa, JA, JB = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))  # dexp(-q_a), -J_a, J_b per element
-    di, sgi, sqi = np.empty(6), np.empty(6), np.empty((6, 12))
-    t = np.empty(6)
-    have = False  # the element terms in Eqa, Dqa, JA, JB, di belong to section i - 1
-    for i in range(lo, hi):
-        li = lam[i]
-        if not (have and _same_element(d0, qa, qb, i)):
-            have = False
-            code, val = _relative_log_into(d0[i], qa[i], qb[i], di, E0, E1, E2, E3, t)
-            if code != 0:
-                status[i], info[i] = code, val
-                continue
-            for k in range(6):
-                t[k] = qa[i, k]
-            lie._exp_into(t, Eqa)
-            # M0 = dexp_inv(-d), M1 = Ad(Exp(-d)), Dqa = dexp(-q_a), M3 = dexp(-q_b); every factor is block
-            # upper-triangular (adjoints and dexp of se(3)), so are the products
-            for k in range(6):
-                t[k] = -di[k]
-            lie._dexp_into(t, M0, True, S)
-            lie._exp_into(t, E0)
-            _Ad_into(E0, M1)
-            for k in range(6):
-                t[k] = -qa[i, k]
-            lie._dexp_into(t, Dqa, False, S)
-            for k in range(6):
-                t[k] = -qb[i, k]
-            lie._dexp_into(t, M3, False, S)
-            _mm_se3(M0, M1, M7)
-            _mm_se3(M7, Dqa, JA)  # M0 M1 Dqa = -J_a
-            _mm_se3(M0, M3, JB)  # J_b
-            have = True
-        # sigma = Log(Exp(-lam d0) Exp(q_a) Exp(lam d))
-        for k in range(6):
-            t[k] = -li * d0[i, k]
-        lie._exp_into(t, E0)
-        for k in range(6):
-            t[k] = li * di[k]
-        lie._exp_into(t, E2)
-        _mm(E0, Eqa, E3)
-        _mm(E3, E2, E0)
-        code, val = lie._log_into(E0, sgi, False, 0.0, 1e-10)
-        if code != 0:
-            status[i], info[i] = code, val
-            continue
-        # M4 = lam dexp(-lam d), M5 = Ad(Exp(-lam d)), M6 = dexp_inv(-sigma)
-        for k in range(6):
-            t[k] = -li * di[k]
-        lie._dexp_into(t, M4, False, S)
-        lie._exp_into(t, E0)
-        _Ad_into(E0, M5)
-        want_q = sig_q.shape[0] > 0  # an empty sigma_q: the caller needs sigma and Y only
-        if want_q:
-            for k in range(6):
-                t[k] = -sgi[k]
-            lie._dexp_into(t, M6, True, S)
-        for a in range(6):
-            for b in range(6):
-                M4[a, b] *= li
-        # Y_a = M5 Dqa - M4 (M0 M1 Dqa), Y_b = M4 J_b
-        _mm_se3(M5, Dqa, M0)
-        _mm_se3(M4, JA, M3)
-        _mm_se3(M4, JB, M1)
-        for a in range(6):
-            for b in range(6):
-                M0[a, b] -= M3[a, b]  # Y_a
-                Y[i, a, b] = M0[a, b]
-                Y[i, a, b + 6] = M1[a, b]
-        for a in range(6):
-            d[i, a], sig[i, a] = di[a], sgi[a]
-        if want_q:  # sigma_q = dexp_inv(-sigma) [Y_a, Y_b]
-            _mm_se3(M6, M0, M3)
-            _mm_se3(M6, M1, M7)
-            for a in range(6):
-                for b in range(6):
-                    sqi[a, b], sqi[a, b + 6] = M3[a, b], M7[a, b]
-            for a in range(6):
-                for b in range(12):
-                    sig_q[i, a, b] = sqi[a, b]
 
 
 def section_operators(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -936,8 +771,3 @@ def _read_only(p: Poly) -> Poly:
     """Freeze a card's coefficients: cards are shared descriptions, not work arrays."""
     p.coeffs.setflags(write=False)
     return p
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_section_kernel, "f2 f2 f2 f1 f2 f2 f3 f3 b1 f1 i i")
-lie.load_kernel(_section_kernel_parallel, "f2 f2 f2 f1 f2 f2 f3 f3 b1 f1 i")

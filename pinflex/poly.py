@@ -17,16 +17,15 @@ from functools import lru_cache
 from math import comb
 from typing import Sequence
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 
-from . import lie
+from .kernels import kernel
 
 __all__ = ["MonomialBasis", "basis", "Poly", "bilinear", "stack"]
 
 
-@numba.njit(cache=True)
+@kernel("i1 i1 f2 f2")
 def monomials_kernel(pred, var, zt, out):
     """``out[m] = out[pred[m]] * zt[var[m]]`` in the graded order (``pred[m] < m``), ``out[0] = 1``."""
     for p in range(zt.shape[1]):
@@ -451,7 +450,3 @@ def stack(polys: Sequence[Poly], axis: int = 0) -> Poly:
         raise ValueError("cannot stack polynomials on different bases")
     ax = axis if axis >= 0 else axis - 1
     return Poly(b, np.stack([p.coeffs for p in polys], axis=ax))
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(monomials_kernel, "i1 i1 f2 f2")

@@ -57,7 +57,18 @@ FORMAT = 1
 ROUTE_NAMES = ("linear", "H2", "H2+H3")
 """The route names a stored file may carry (those :func:`pinflex.reduction.reduced_route` gives)."""
 
-ROUTE_SOURCES = ("lie.py", "poly.py", "element.py", "beam.py", "reduction.py", "route_cache.py", "routes.py")
+ROUTE_SOURCES = (
+    "kernels/__init__.py",
+    "kernels/se3.py",
+    "kernels/section.py",
+    "lie.py",
+    "poly.py",
+    "element.py",
+    "beam.py",
+    "reduction.py",
+    "route_cache.py",
+    "routes.py",
+)
 """The modules whose code builds (or stores) a route: a change to any of them retires the stored routes."""
 
 _MEMBERS = ("header", "chart", "tangent", "potential")

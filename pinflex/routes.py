@@ -12,14 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from . import beam as bm
-from . import lie
-from . import poly
+from . import poly, route_cache
 from . import reduction as rd
-from . import route_cache
+from .kernels import kernel
 
 __all__ = [
     "RouteTables",
@@ -57,7 +55,9 @@ def route_tables(route: rd.ReducedRoute) -> RouteTables | None:
         return None
     b_ = route.chart.basis
     M = b_.size
-    chart, tangent = (np.ascontiguousarray(p_.coeffs.reshape(-1, M), dtype=np.float64) for p_ in (route.chart, route.tangent))
+    chart, tangent = (
+        np.ascontiguousarray(p_.coeffs.reshape(-1, M), dtype=np.float64) for p_ in (route.chart, route.tangent)
+    )
     return RouteTables(pred=b_.pred, var=b_.var, chart=chart, tangent=tangent)
 
 
@@ -166,7 +166,7 @@ def expand_all(comps, rs, r_dots, *, curvature: bool = True) -> list:
     return out
 
 
-@numba.njit(cache=True)
+@kernel("i1 i1 f2 f2 f2 f2 f2 f2 f3 f2")
 def route_kernel(pred, var, chart, tangent, r, rd, x, xd, J, c):
     """Point by point ``x = chart(r)``, ``J = tangent(r) (6n, m)``, ``x_dot = J r_dot`` and, where ``c`` has
     rows, the curvature ``c = (dJ/dt) r_dot`` as the central difference of the tangent at ``r +- h r_dot``
@@ -242,7 +242,3 @@ def component_coordinates(
         _BUILT[key] = (route, route_tables(route))
     route, tables = _BUILT[key]
     return ElasticCoordinates(name, beam, route, tables)
-
-
-# the compiled kernel loads with the module (pinflex.lie.load_kernel)
-lie.load_kernel(route_kernel, "i1 i1 f2 f2 f2 f2 f2 f2 f3 f2")

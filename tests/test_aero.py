@@ -97,7 +97,7 @@ def test_rows_kernel_is_the_segment_sum_of_a_structured_wake():
     lat = rectangular(4, 2, 4)
     res = uv.simulate_uvlm(lat, uv.FlightCondition(), lambda t: [uv.SurfaceState()], 6, uv.UVLMOptions(dt=0.05))
     pts = uv.lattice_geometry(lat).X_P
-    ref = bs.segment_velocity(pts, *uv._wake_segments(lat, res.wake), lat.core)
+    ref = bs.segment_velocity(pts, *uv.wake_segments(lat, res.wake), lat.core)
     np.testing.assert_allclose(uv._wake_velocity(lat, res.wake, pts), ref, rtol=1e-12, atol=1e-15)
 
 

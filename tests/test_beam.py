@@ -123,7 +123,7 @@ def test_tangent_stiffness_is_the_hessian_on_the_group(model, rng):
     # the geometric part matters: dropping it fails at a stressed configuration
     d = beam._relative_logs(model, P)
     Ja, Jb, g = beam.element_forces(model, d)
-    assert np.abs(beam._assemble(beam._geometric_blocks(d, g), model.n_nodes).toarray()).max() > 1e-4 * scale
+    assert np.abs(beam._assemble(beam.geometric_blocks(d, g), model.n_nodes).toarray()).max() > 1e-4 * scale
 
 
 def test_strain_energy_is_root_invariant(model, rng):

@@ -234,7 +234,9 @@ def test_section_shear_factors_are_read():
     G, A = 70e9 / (2 * 1.33), 1.8e-4
     assert plain[1, 1] == pytest.approx(5 / 6 * G * A, rel=1e-12) and plain[2, 2] == pytest.approx(5 / 6 * G * A)
     edited = io.loads_model(_edit(text, 'rho="2700"', 'rho="2700" ky="0.5" kz="0.9"')).sections["strip"].stiffness
-    assert edited[1, 1] == pytest.approx(0.5 * G * A, rel=1e-12) and edited[2, 2] == pytest.approx(0.9 * G * A, rel=1e-12)
+    assert edited[1, 1] == pytest.approx(0.5 * G * A, rel=1e-12) and edited[2, 2] == pytest.approx(
+        0.9 * G * A, rel=1e-12
+    )
     np.testing.assert_array_equal(np.diag(edited)[[0, 3, 4, 5]], np.diag(plain)[[0, 3, 4, 5]])
     with pytest.raises(io.ModelFileError, match=r"<pinflex:section name='strip'>: attribute 'ky' must be positive"):
         io.loads_model(_edit(text, 'rho="2700"', 'rho="2700" ky="0"'))

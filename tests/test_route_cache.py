@@ -248,6 +248,7 @@ def test_key_follows_the_sources(cantilever, monkeypatch, tmp_path):
     model, _, _ = cantilever
     here = Path(pinflex.__file__).parent
     for name in rc.ROUTE_SOURCES:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_bytes((here / name).read_bytes())
     monkeypatch.setattr(pinflex, "__file__", str(tmp_path / "__init__.py"))
     key = rc.route_key(model, "H2", 2, 3)

@@ -206,10 +206,8 @@ def test_strain_energy_of_each_component_ignores_the_free_flying_root():
 
 
 def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monkeypatch):
-    from pinflex import poly
+    from pinflex import poly, route_cache, routes
     from pinflex import reduction as rd
-
-    from pinflex import route_cache, routes
 
     monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(routes, "_BUILT", {})
@@ -352,7 +350,7 @@ def test_expanded_route_state_equals_the_route_polynomials():
 
 
 def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types():
-    # the kernels load with their modules (lie.load_kernel): a run that called one with other array types
+    # the kernels load with their modules (pinflex.kernels.kernel): a run that called one with other array types
     # would compile or load a second specialization on its first step
     from pinflex import lie
 
@@ -360,10 +358,10 @@ def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types(
         sim.simulate(asm.build_system(io.load_model(MODELS / name)), sim.SimulationOptions(t_end=0.03))
     names = {k.py_func.__name__ for k, _ in lie.LOADED_KERNELS}
     assert {
-        "_section_kernel_parallel",
+        "section_kernel_parallel",
         "_section_terms",
-        "_velocity",
-        "_rows_velocity",
+        "segment_velocity_kernel",
+        "rows_velocity_kernel",
         "_pressure_kernel",
         "strain_kernel",
     } <= names

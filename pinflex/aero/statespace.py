@@ -40,7 +40,18 @@ import scipy.linalg as sla
 from .. import attachment as at
 from .biot_savart import segment_normalwash_matrix
 from .lattice import Lattice, ring_segments
-from .uvlm import AeroError, FlightCondition, _bound_aic, _states, lattice_geometry, solve_steady
+from .uvlm import (
+    AeroError,
+    FlightCondition,
+    Wake,
+    bound_aic,
+    bound_segments,
+    induced_velocity,
+    lattice_geometry,
+    solve_steady,
+    surface_states,
+    wake_segments,
+)
 
 __all__ = [
     "WakeStateSpace",
@@ -56,6 +67,8 @@ __all__ = [
     "Balancer",
     "balance",
     "balanced_truncation",
+    "frozen_wake_aic",
+    "reference_u_bar",
 ]
 
 
@@ -131,7 +144,7 @@ def generalized_force_outputs(
         A revolute joint at ``point`` about ``axis`` (world) carrying the listed surfaces: its
         generalized force ``axis . sum (X - point) x f``.
     """
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     geom = lattice_geometry(lat, states)
     rows, names = [], []
     for si, (att, st) in enumerate(zip(lat.surfaces, states)):
@@ -172,8 +185,29 @@ def panel_pressure_outputs(lat: Lattice) -> OutputMap:
     return OutputMap(W=np.eye(lat.n_rings), names=tuple(f"pi[{r}]" for r in range(lat.n_rings)))
 
 
-def _frozen_wake_aic(lat: Lattice, geom, U: np.ndarray, dt: float, rows: int) -> np.ndarray:
-    """Influence ``(R, rows T)`` of unit-strength frozen wake rings (row-major) at the operator sites."""
+def frozen_wake_aic(lat: Lattice, geom, U: np.ndarray, dt: float, rows: int) -> np.ndarray:
+    """Influence ``A_w`` of unit-strength frozen wake rings at the operator sites (the wake of :func:`linearize`).
+
+    ``rows`` rows of rings laid from the trailing edge along the free stream, one ``U dt`` each.
+
+    Parameters
+    ----------
+    lat : Lattice
+    geom : LatticeGeometry
+        The lattice at the reference (:func:`pinflex.aero.uvlm.lattice_geometry`).
+    U : ndarray, shape (3,)
+        Free stream (m/s).
+    dt : float
+        Time step (s).
+    rows : int
+        Wake rows.
+
+    Returns
+    -------
+    ndarray, shape (R, rows T)
+        Normal velocity at each operator site per unit strength of each wake ring, row-major
+        (row ``k`` of trailing-edge ring ``t`` in column ``k T + t``) (1/m).
+    """
     Nt = len(lat.te_nodes)
     te = geom.nodes[lat.te_nodes]
     nodes = te[None] + (np.arange(rows + 1)[:, None, None] * dt) * U
@@ -203,14 +237,14 @@ def linearize(
     """
     if not (dt > 0 and rows >= 2):
         raise AeroError(f"linearization needs dt > 0 and at least 2 wake rows, got dt = {dt}, rows = {rows}")
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     U = np.asarray(flight.velocity, dtype=float)
     geom = lattice_geometry(lat, states)
     outputs = generalized_force_outputs(lat, flight, states) if outputs is None else outputs
     R = lat.n_rings
     T = lat.te_segment_nodes.shape[0]
-    Ab = _bound_aic(lat, geom)
-    Aw = _frozen_wake_aic(lat, geom, U, dt, rows)
+    Ab = bound_aic(lat, geom)
+    Aw = frozen_wake_aic(lat, geom, U, dt, rows)
     lu = sla.lu_factor(Ab)
     Ab_inv_Aw = sla.lu_solve(lu, Aw)  # (R, rows T)
     Ab_inv = sla.lu_solve(lu, np.eye(R))
@@ -238,7 +272,7 @@ def linearize(
     xdot = (3.0 * Sx - 4.0 * S1 + S2) / (2.0 * dt)
     # pressure operator in the frozen-reference form
     steady = solve_steady(lat, flight, states)
-    u_bar = _reference_u_bar(lat, geom, steady.gamma, U, dt)
+    u_bar = reference_u_bar(lat, geom, steady.gamma, U, dt)
     c0 = np.einsum("rai,ri->ra", geom.dual, u_bar - geom.V_P)
     up, root = lat.upstream, lat.rootward
     Du = np.eye(R) / lat.panel_du[:, None]
@@ -264,14 +298,33 @@ def linearize(
     return WakeStateSpace(A=A, B=B, C=C, D=D, D_bdot=D_bdot, dt=float(dt), rows=rows, outputs=outputs, point=point)
 
 
-def _reference_u_bar(lat, geom, gamma0, U, dt):
-    from .uvlm import Wake, _bound_segments, _velocity, _wake_segments
+def reference_u_bar(lat, geom, gamma0, U, dt):
+    """The reference velocity ``u_bar_0`` of the frozen-reference pressure (eq:discrete_bernoulli) at the
+    pressure sites: the free stream plus the velocity induced by the steady bound circulation and its
+    steady wake (one row reaching 1000 ``U / |U|`` m downstream with the trailing-edge strengths).
 
+    Parameters
+    ----------
+    lat : Lattice
+    geom : LatticeGeometry
+        The lattice at the reference.
+    gamma0 : ndarray, shape (R,)
+        Steady ring strengths at the reference (m^2/s, :func:`pinflex.aero.uvlm.solve_steady`).
+    U : ndarray, shape (3,)
+        Free stream (m/s), nonzero.
+    dt : float
+        Time step (s); unused (the steady wake does not depend on it).
+
+    Returns
+    -------
+    ndarray, shape (R, 3)
+        ``u_bar_0`` at ``geom.X_P`` (m/s).
+    """
     te = geom.nodes[lat.te_nodes]
     speed = np.linalg.norm(U)
     row = np.stack([te, te + 1000.0 * U / speed])
     wake = Wake(nodes=row, gamma=gamma0[lat.te_rings][None, :])
-    return U + _velocity(geom.X_P, [_bound_segments(lat, geom, gamma0), _wake_segments(lat, wake)], lat.core)
+    return U + induced_velocity(geom.X_P, [bound_segments(lat, geom, gamma0), wake_segments(lat, wake)], lat.core)
 
 
 @numba.njit(cache=True)

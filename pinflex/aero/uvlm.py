@@ -48,10 +48,9 @@ from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
 
 from .. import attachment as at
-from .. import lie
 from ..errors import InputError, NumericalFailure
-from .biot_savart import _rows_velocity as _rows_velocity_kernel
-from .biot_savart import _velocity as _velocity_kernel
+from ..kernels import kernel
+from ..kernels.biot_savart import rows_velocity_kernel, segment_velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
 from .lattice import Lattice, ring_segments
 
@@ -71,6 +70,11 @@ __all__ = [
     "StepParts",
     "lattice_rates",
     "resolve_rates",
+    "surface_states",
+    "bound_segments",
+    "wake_segments",
+    "induced_velocity",
+    "bound_aic",
     "AeroDivergenceError",
     "simulate_uvlm",
 ]
@@ -188,7 +192,24 @@ class LatticeGeometry:
     (reused by :func:`lattice_rates`)."""
 
 
-def _states(lat: Lattice, states) -> list[SurfaceState]:
+def surface_states(lat: Lattice, states) -> list[SurfaceState]:
+    """One :class:`SurfaceState` per surface of the lattice: ``states`` as a list, checked for its length.
+
+    Parameters
+    ----------
+    lat : Lattice
+    states : SurfaceState, sequence of SurfaceState, or None
+        ``None``: every surface at rest in its reference; a single state for a one-surface lattice.
+
+    Returns
+    -------
+    list of SurfaceState, one per ``lat.surfaces``
+
+    Raises
+    ------
+    AeroError
+        Where the number of states differs from the number of surfaces.
+    """
     if states is None:
         return [SurfaceState() for _ in lat.surfaces]
     states = list(states) if isinstance(states, (list, tuple)) else [states]
@@ -253,7 +274,7 @@ def _lattice_points(lat: Lattice, alphas: tuple):
 
 def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     """Evaluate nodes and sites of the lattice for the surfaces' states (one batch over all surfaces and sites)."""
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     ps, ps_P, scatter = _lattice_points(lat, tuple(float(st.alpha) for st in states))
     xs, xds, VBs = zip(*[_rates_or_zero(att, st) for att, st in zip(lat.surfaces, states)])
     ev = at.evaluate_points(ps, xs, [st.B for st in states])
@@ -294,7 +315,7 @@ def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometr
     """
     if geom.point_evaluation is None:
         raise AeroError("lattice_rates needs a geometry from lattice_geometry (it keeps the point evaluation)")
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     ps, ev, scatter = geom.point_evaluation
     xds = [_rates_or_zero(att, st)[1] for att, st in zip(lat.surfaces, states)]
     VBs = [_rates_or_zero(att, st)[2] for att, st in zip(lat.surfaces, states)]
@@ -360,9 +381,23 @@ def _wake_strengths(lat: Lattice, wake: Wake):
     return Gpad[1:] - Gpad[:-1], Gz[:, tip_of] - Gz[:, root_of]
 
 
-def _wake_segments(lat: Lattice, wake: Wake):
-    """Wake segments ``(a, b, Gamma)`` and their net strengths (:func:`_wake_strengths`), each segment once:
-    the spanwise ones row by row, then the streamwise ones."""
+def wake_segments(lat: Lattice, wake: Wake):
+    """The wake's vortex segments with their net strengths (:func:`_wake_strengths`), each segment once:
+    the spanwise ones row by row, then the streamwise ones.
+
+    Parameters
+    ----------
+    lat : Lattice
+    wake : Wake
+        ``rows`` rows of rings on ``wake.nodes (rows + 1, Nt, 3)``.
+
+    Returns
+    -------
+    a, b : ndarray, shape (S, 3)
+        Segment start and end points (m); ``S = (rows + 1) T + rows Nt`` (none without rows).
+    gamma : ndarray, shape (S,)
+        Net segment strengths (m^2/s).
+    """
     rows = wake.rows
     if rows == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
@@ -380,11 +415,11 @@ def _wake_segments(lat: Lattice, wake: Wake):
 def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
     """Velocity induced by the wake at ``points (n, 3)`` (checked, finite) on its structured rows
     (:func:`pinflex.aero.biot_savart.rows_velocity`): the same sum as the segments of
-    :func:`_wake_segments`, with each node's distance to a point taken once."""
+    :func:`wake_segments`, with each node's distance to a point taken once."""
     if wake.rows == 0:
         return np.zeros_like(points)
     span_g, chord_g = _wake_strengths(lat, wake)
-    return _rows_velocity_kernel(
+    return rows_velocity_kernel(
         np.ascontiguousarray(points.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
         np.ascontiguousarray(chord_g), *_te_segment_ends(lat), float(lat.core) ** 2,
         min(numba.get_num_threads(), max(len(points), 1)),
@@ -417,7 +452,7 @@ def _te_node_rings_of(lat: Lattice):
     return tip_of, root_of
 
 
-@numba.njit(cache=True)
+@kernel("i2 f2 f1 f1")
 def _segment_strengths(owner, sign, gamma, out):
     """Net strength of each segment: the sum of its owning rings' strengths with their orientation."""
     for j in range(owner.shape[0]):
@@ -428,7 +463,25 @@ def _segment_strengths(owner, sign, gamma, out):
         out[j] = acc
 
 
-def _bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
+def bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
+    """The bound rings' unique segments with their net strengths: each the sum of its owning rings'
+    strengths with their orientation.
+
+    Parameters
+    ----------
+    lat : Lattice
+    geom : LatticeGeometry
+        The lattice at one instant (its ``nodes``).
+    gamma : ndarray, shape (R,)
+        Ring strengths (m^2/s).
+
+    Returns
+    -------
+    a, b : ndarray, shape (S, 3)
+        Segment start and end points (m), the segments of ``lat.segments``.
+    gamma : ndarray, shape (S,)
+        Net segment strengths (m^2/s).
+    """
     g = np.empty(lat.owner.shape[0])
     _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
@@ -436,7 +489,7 @@ def _bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
 
 def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> np.ndarray:
     """Velocity induced by the bound rings of strengths ``gamma (R,)`` at the pressure sites ``X_P``
-    (:func:`_induced` of :func:`_bound_segments`); the segments' end points are gathered once per lattice
+    (:func:`_induced` of :func:`bound_segments`); the segments' end points are gathered once per lattice
     geometry (a geometry with new rates, :func:`lattice_rates`, shares its nodes and them)."""
     cached = lat.__dict__.get("_bound_ends_cache")
     if cached is None or cached[0] is not geom.nodes:
@@ -445,7 +498,7 @@ def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> n
         object.__setattr__(lat, "_bound_ends_cache", cached)
     g = np.empty(lat.owner.shape[0])
     _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
-    return _velocity_kernel(np.ascontiguousarray(geom.X_P), cached[1], cached[2], g, float(lat.core) ** 2)
+    return segment_velocity_kernel(np.ascontiguousarray(geom.X_P), cached[1], cached[2], g, float(lat.core) ** 2)
 
 
 def _float_signs(lat: Lattice) -> np.ndarray:
@@ -458,19 +511,38 @@ def _float_signs(lat: Lattice) -> np.ndarray:
 
 
 def _induced(points, part, core) -> np.ndarray:
-    """:func:`_velocity` of one segment set built here from checked geometry (finite lattice points, a
+    """:func:`induced_velocity` of one segment set built here from checked geometry (finite lattice points, a
     wake checked at every step): the compiled kernel without the public entry's checks."""
     a, b, g = part
     if len(g) == 0:
         return np.zeros_like(points)
-    return _velocity_kernel(
+    return segment_velocity_kernel(
         np.ascontiguousarray(points), np.ascontiguousarray(a.T), np.ascontiguousarray(b.T),
         np.ascontiguousarray(g, dtype=float), float(core) ** 2,
     )  # fmt: skip
 
 
-def _velocity(points, parts, core, single: bool = False) -> np.ndarray:
-    """Velocity induced at ``points`` by the segment sets ``parts = [(a, b, g), ...]``."""
+def induced_velocity(points, parts, core, single: bool = False) -> np.ndarray:
+    """Velocity induced at ``points`` by the segment sets ``parts = [(a, b, g), ...]``
+    (:func:`pinflex.aero.biot_savart.segment_velocity` of their union).
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+        Target points (m).
+    parts : list of (ndarray (S_k, 3), ndarray (S_k, 3), ndarray (S_k,))
+        Segment starts, ends (m) and strengths (m^2/s), e.g. :func:`bound_segments`,
+        :func:`wake_segments`.
+    core : float
+        Core radius ``delta`` (m).
+    single : bool
+        Evaluate in single precision (free-wake convection).
+
+    Returns
+    -------
+    ndarray, shape (P, 3)
+        Induced velocity (m/s).
+    """
     a = np.concatenate([p[0] for p in parts])
     b = np.concatenate([p[1] for p in parts])
     g = np.concatenate([p[2] for p in parts])
@@ -479,7 +551,21 @@ def _velocity(points, parts, core, single: bool = False) -> np.ndarray:
     return segment_velocity(points, a, b, g, core, single=single)
 
 
-def _bound_aic(lat: Lattice, geom: LatticeGeometry) -> np.ndarray:
+def bound_aic(lat: Lattice, geom: LatticeGeometry) -> np.ndarray:
+    """The bound rings' aerodynamic influence matrix ``A_b`` (eq:AIC): the normal-wash at each operator
+    site ``X_O`` with normal ``n_O`` of each ring at unit strength.
+
+    Parameters
+    ----------
+    lat : Lattice
+    geom : LatticeGeometry
+        The lattice at one instant.
+
+    Returns
+    -------
+    ndarray, shape (R, R)
+        ``A_b[i, r]``: normal velocity at site ``i`` per unit strength of ring ``r`` (1/m).
+    """
     a, b = geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]]
     return segment_normalwash_matrix(geom.X_O, geom.n_O, a, b, lat.owner, lat.sign, lat.n_rings, lat.core)
 
@@ -565,7 +651,7 @@ def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureFor
     return gamma_dot + c[:, 0] * Du + c[:, 1] * Dv
 
 
-@numba.njit(cache=True)
+@kernel("f1 f1 i1 i1 f1 f1 f f2 f2 f2 f3 f2 f2 f2 f1 f2 f ? f1 f2 f2")
 def _pressure_kernel(gamma, gamma_dot, upstream, rootward, du, dv, o, u_free_wake, u_bound, V, dual, X_u, X_v,
                      normal, dA, X, density, bernoulli, pi, f, totals):  # fmt: skip
     """:func:`_pressure` and the panel forces ``rho pi n dA`` with their sums, ring by ring (scalar kernel):
@@ -688,7 +774,7 @@ def resolve_rates(
         raise AeroError("resolve_rates needs a run of a deforming lattice that kept its last step")
     if options.dt != step.dt:
         raise AeroError(f"resolve_rates: options.dt = {options.dt} differs from the run's step {step.dt}")
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     geom = lattice_rates(lat, step.geometry, states)
     g_new, loads = _solve_and_load(
         lat, flight, options, geom, states, step.u_wake, step.lu, step.gamma_start, step.gamma_before,
@@ -715,7 +801,7 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
 
     The surfaces' rates in ``states`` enter the boundary condition (a steadily moving surface).
     """
-    states = _states(lat, states)
+    states = surface_states(lat, states)
     geom = lattice_geometry(lat, states)
     U = np.asarray(flight.velocity, dtype=float)
     speed = np.linalg.norm(U)
@@ -723,13 +809,13 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
         raise AeroError("steady solve needs a non-zero free stream")
     te = geom.nodes[lat.te_nodes]
     row = np.stack([te, te + options.steady_wake_length * U / speed])
-    A = _bound_aic(lat, geom) + _first_row_aic(lat, geom, row)
+    A = bound_aic(lat, geom) + _first_row_aic(lat, geom, row)
     b = -np.einsum("ri,ri->r", geom.n_O, U - geom.V_O)
     gamma = np.linalg.solve(A, b)
     _check_finite("steady bound circulation", gamma)
     wake = Wake(nodes=row, gamma=gamma[lat.te_rings][None, :])
-    u_fw = U + _velocity(geom.X_P, [_wake_segments(lat, wake)], lat.core)
-    u_b = _velocity(geom.X_P, [_bound_segments(lat, geom, gamma)], lat.core)
+    u_fw = U + induced_velocity(geom.X_P, [wake_segments(lat, wake)], lat.core)
+    u_b = induced_velocity(geom.X_P, [bound_segments(lat, geom, gamma)], lat.core)
     return _loads(lat, geom, states, gamma, np.zeros_like(gamma), u_fw, u_b, flight, options.pressure)
 
 
@@ -836,7 +922,7 @@ def simulate_uvlm(
     ts, gs, fs, ms, keep = [], [], [], [], []
     # the lattice at t = 0 is needed for the first wake row (no wake yet) and for free-wake convection
     needs_prev = wake.rows == 0 or options.wake is WakeModel.FREE
-    geom_prev = lattice_geometry(lat, _states(lat, kinematics(0.0))) if needs_prev else None
+    geom_prev = lattice_geometry(lat, surface_states(lat, kinematics(0.0))) if needs_prev else None
 
     last = [None]
 
@@ -849,7 +935,7 @@ def simulate_uvlm(
     rigid_cache = {}
     for n in range(n_steps):
         t = (n + 1) * dt
-        states = _states(lat, kinematics(t))
+        states = surface_states(lat, kinematics(t))
         rigid = len(lat.surfaces) == 1 and all(st.x is None and st.alpha == 0.0 for st in states)
         geom = _rigid_geometry(lat, states[0], rigid_cache) if rigid else lattice_geometry(lat, states)
         # convect the wake (row 0 is the trailing edge of the previous step), then shed a new row that
@@ -858,8 +944,8 @@ def simulate_uvlm(
         old = wake.nodes if wake.rows > 0 else geom_prev.nodes[lat.te_nodes][None]
         if options.wake is WakeModel.FREE:
             flat = old.reshape(-1, 3)
-            parts = [_bound_segments(lat, geom_prev, gamma), _wake_segments(lat, wake)]
-            moved = old + dt * (U + _velocity(flat, parts, lat.core, single=True)).reshape(old.shape)
+            parts = [bound_segments(lat, geom_prev, gamma), wake_segments(lat, wake)]
+            moved = old + dt * (U + induced_velocity(flat, parts, lat.core, single=True)).reshape(old.shape)
         else:
             moved = old + dt * U
         nodes = np.concatenate([geom.nodes[lat.te_nodes][None], moved])
@@ -868,9 +954,9 @@ def simulate_uvlm(
             nodes, gam = nodes[: options.max_wake_rows + 1], gam[: options.max_wake_rows]
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
-            lu = _lu_factor(_bound_aic(lat, geom))  # finite geometry; the solution is checked
+            lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked
         u_w = _wake_velocity(lat, wake, np.concatenate([geom.X_O, geom.X_P]))
-        step_lu = lu if rigid else _lu_factor(_bound_aic(lat, geom))  # the solution is checked
+        step_lu = lu if rigid else _lu_factor(bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(
             lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order
         )
@@ -888,8 +974,3 @@ def simulate_uvlm(
         if keep_loads or n == n_steps - 1:
             keep = (keep + [loads]) if keep_loads else [loads]
     return result()
-
-
-# the compiled kernels load with the module (pinflex.lie.load_kernel)
-lie.load_kernel(_pressure_kernel, "f1 f1 i1 i1 f1 f1 f f2 f2 f2 f3 f2 f2 f2 f1 f2 f ? f1 f2 f2")
-lie.load_kernel(_segment_strengths, "i2 f2 f1 f1")

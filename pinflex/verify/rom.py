@@ -30,6 +30,7 @@ from .gates import Check, Relation, gate_entries
 
 __all__ = [
     "LIMITS",
+    "bending_modes",
     "RomLimits",
     "RomStudyOptions",
     "folding_wing",
@@ -55,7 +56,9 @@ def folding_wing(chord: float = 0.3, segment: float = 0.6, panels=(4, 6)) -> tup
     return la.build_lattice(atts), joints
 
 
-def _bending_modes(beam: bm.BeamModel, m: int = 2) -> np.ndarray:
+def bending_modes(beam: bm.BeamModel, m: int = 2) -> np.ndarray:
+    """The first ``m`` mass-normalized bending modes of a clamped beam on all its nodes, root included,
+    ``(6 n_nodes, m)`` (the study's surface motions)."""
     phi = rd.reduction_bases(beam, m, 1, rd.CondensedBasisKind.MODES).phi
     return np.concatenate([np.zeros((6, m)), phi])  # node 0 is the clamped root
 
@@ -73,15 +76,15 @@ def harmonic_response(lat, flight, dt: float, rows: int, W: np.ndarray, b: np.nd
     """
     import scipy.linalg as sla
 
-    from ..aero.uvlm import _bound_aic, lattice_geometry
+    from ..aero.uvlm import bound_aic, lattice_geometry
 
     geom = lattice_geometry(lat)
     U = np.asarray(flight.velocity, dtype=float)
     T = lat.te_segment_nodes.shape[0]
-    Aw = ss._frozen_wake_aic(lat, geom, U, dt, rows).reshape(lat.n_rings, rows, T)
+    Aw = ss.frozen_wake_aic(lat, geom, U, dt, rows).reshape(lat.n_rings, rows, T)
     z = np.exp(1j * omega * dt)
     Awz = np.einsum("rkt,k->rt", Aw, z ** -np.arange(rows))
-    lu = sla.lu_factor(_bound_aic(lat, geom))
+    lu = sla.lu_factor(bound_aic(lat, geom))
     K = np.zeros((T, lat.n_rings))
     K[np.arange(T), lat.te_rings] = 1.0
     x0 = np.linalg.solve(z * np.eye(T) + K @ sla.lu_solve(lu, Awz), K @ sla.lu_solve(lu, b.astype(complex)))
@@ -99,7 +102,7 @@ def _pressure_operator(lat, flight, dt):
     geom = lattice_geometry(lat)
     U = np.asarray(flight.velocity, dtype=float)
     steady = solve_steady(lat, flight)
-    c0 = np.einsum("rai,ri->ra", geom.dual, ss._reference_u_bar(lat, geom, steady.gamma, U, dt) - geom.V_P)
+    c0 = np.einsum("rai,ri->ra", geom.dual, ss.reference_u_bar(lat, geom, steady.gamma, U, dt) - geom.V_P)
     up, root, o = lat.upstream, lat.rootward, lat.options.ring_offset
 
     def apply(g, gd):
@@ -190,7 +193,7 @@ def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -
     dt = chord / (nu * o.speed)
     rows = int(round(o.wake_chords * nu))
     flight = uv.FlightCondition(velocity=(o.speed, 0.0, 0.0), density=1.225)
-    modes = {si: _bending_modes(a.beam) for si, a in enumerate(lat.surfaces)}
+    modes = {si: bending_modes(a.beam) for si, a in enumerate(lat.surfaces)}
     gf = ss.generalized_force_outputs(lat, flight, modes=modes, joints=joints)
     full = ss.linearize(lat, flight, dt, rows, gf)
     n_wake = full.order
