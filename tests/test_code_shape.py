@@ -90,3 +90,37 @@ def test_cited_documents_exist():
             continue
         missing |= {m for m in cited.findall(text) if not (ROOT / m).is_file()}
     assert (ROOT / "docs" / "design.md").is_file() and not missing, missing
+
+
+def _set_attribute_targets(tree):
+    """``(function, target name, annotation)`` of every ``object.__setattr__(target, ...)`` in a module."""
+    out = []
+    for fn in _functions(tree):
+        notes = {a.arg: ast.unparse(a.annotation) if a.annotation is not None else None for a in fn.args.args}
+        for node in ast.walk(fn):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "__setattr__"
+                and isinstance(node.func.value, ast.Name)
+                and node.func.value.id == "object"
+                and node.args
+                and isinstance(node.args[0], ast.Name)
+            ):
+                name = node.args[0].id
+                out.append((fn.name, name, notes.get(name)))
+    return out
+
+
+def test_no_module_writes_into_another_modules_frozen_objects():
+    # a frozen object is changed only by its own class (its own __post_init__ or methods) or by the
+    # module that defines its class (a cache built once); other modules keep their tables themselves
+    bad, seen = [], 0
+    for path in _sources():
+        tree = ast.parse(path.read_text())
+        classes = {n.name for n in ast.walk(tree) if isinstance(n, ast.ClassDef)}
+        for fn, target, note in _set_attribute_targets(tree):
+            seen += 1
+            if target != "self" and (note is None or note.strip("'\"") not in classes):
+                bad.append(f"{path.relative_to(ROOT)}: {fn} writes into {target}: {note}")
+    assert seen >= 10 and not bad, bad

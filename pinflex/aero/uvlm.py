@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import enum
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -229,15 +230,37 @@ def _rates_or_zero(att, st: SurfaceState):
 _POINT_SETS = 8  # point sets kept per lattice (one per set of morphing parameters)
 
 
+@dataclass(eq=False)
+class _LatticeTables:
+    """The UVLM's work arrays of one lattice, built on first use and kept here (not on the lattice): the
+    point sets by morphing parameters, the trailing-edge segments' ends and node rings, the bound
+    segments' end points of the last geometry, the segment signs as floats, the pressure sites' order."""
+
+    point_sets: dict = field(default_factory=dict)
+    te_segment_ends: tuple | None = None
+    te_node_rings: tuple | None = None
+    bound_ends: tuple | None = None
+    float_signs: np.ndarray | None = None
+    pressure_order: np.ndarray | None = None
+
+
+_TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Lattice -> _LatticeTables
+
+
+def _tables(lat: Lattice) -> _LatticeTables:
+    """The :class:`_LatticeTables` of ``lat`` (made on first use; they go with the lattice)."""
+    t = _TABLES.get(lat)
+    if t is None:
+        t = _TABLES[lat] = _LatticeTables()
+    return t
+
+
 def _lattice_points(lat: Lattice, alphas: tuple):
     """The lattice's material points as attachment point sets: ``(all, pressure, scatter)``, built once per
     lattice and morphing parameters. ``all`` holds, surface by surface, its nodes, operator sites and
     pressure sites; ``scatter[key] = (rows, sources, gather)`` maps them back to the lattice's arrays
     (``key`` ``"N"``, ``"O"``, ``"P"``): ``out[rows] = all[sources]``, or at once ``out = all[gather]``."""
-    cache = lat.__dict__.get("_point_sets")
-    if cache is None:
-        cache = {}
-        object.__setattr__(lat, "_point_sets", cache)
+    cache = _tables(lat).point_sets
     hit = cache.get(alphas)
     if hit is not None:
         return hit
@@ -428,20 +451,18 @@ def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
 
 def _te_segment_ends(lat: Lattice):
     """The trailing-edge segments' root and tip node indices (into ``te_nodes``), contiguous int64 (cached)."""
-    cached = lat.__dict__.get("_te_segment_ends_cache")
-    if cached is None:
-        cached = tuple(np.array(lat.te_segment_nodes[:, k], dtype=np.int64) for k in (0, 1))
-        object.__setattr__(lat, "_te_segment_ends_cache", cached)
-    return cached
+    t = _tables(lat)
+    if t.te_segment_ends is None:
+        t.te_segment_ends = tuple(np.array(lat.te_segment_nodes[:, k], dtype=np.int64) for k in (0, 1))
+    return t.te_segment_ends
 
 
 def _te_node_rings(lat: Lattice):
     """For each trailing-edge node, the trailing-edge segment whose tip (root) it is; ``T`` if none (cached)."""
-    cached = lat.__dict__.get("_te_node_rings_cache")
-    if cached is None:
-        cached = _te_node_rings_of(lat)
-        object.__setattr__(lat, "_te_node_rings_cache", cached)
-    return cached
+    t = _tables(lat)
+    if t.te_node_rings is None:
+        t.te_node_rings = _te_node_rings_of(lat)
+    return t.te_node_rings
 
 
 def _te_node_rings_of(lat: Lattice):
@@ -491,11 +512,11 @@ def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> n
     """Velocity induced by the bound rings of strengths ``gamma (R,)`` at the pressure sites ``X_P``
     (:func:`_induced` of :func:`bound_segments`); the segments' end points are gathered once per lattice
     geometry (a geometry with new rates, :func:`lattice_rates`, shares its nodes and them)."""
-    cached = lat.__dict__.get("_bound_ends_cache")
+    t = _tables(lat)
+    cached = t.bound_ends
     if cached is None or cached[0] is not geom.nodes:
         ends = tuple(np.ascontiguousarray(geom.nodes[lat.segments[:, k]].T) for k in (0, 1))
-        cached = (geom.nodes, *ends)
-        object.__setattr__(lat, "_bound_ends_cache", cached)
+        cached = t.bound_ends = (geom.nodes, *ends)
     g = np.empty(lat.owner.shape[0])
     _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
     return segment_velocity_kernel(np.ascontiguousarray(geom.X_P), cached[1], cached[2], g, float(lat.core) ** 2)
@@ -503,11 +524,10 @@ def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> n
 
 def _float_signs(lat: Lattice) -> np.ndarray:
     """The lattice's segment orientations ``sign`` as contiguous float64 (cached)."""
-    cached = lat.__dict__.get("_float_signs_cache")
-    if cached is None:
-        cached = np.ascontiguousarray(lat.sign, dtype=float)
-        object.__setattr__(lat, "_float_signs_cache", cached)
-    return cached
+    t = _tables(lat)
+    if t.float_signs is None:
+        t.float_signs = np.ascontiguousarray(lat.sign, dtype=float)
+    return t.float_signs
 
 
 def _induced(points, part, core) -> np.ndarray:
@@ -622,11 +642,12 @@ class AeroLoads:
 
 def _pressure_order(lat: Lattice) -> np.ndarray:
     """The pressure sites surface by surface (the order of the lattice's pressure point set), cached."""
-    cached = lat.__dict__.get("_pressure_order_cache")
-    if cached is None:
-        cached = np.concatenate([np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))])
-        object.__setattr__(lat, "_pressure_order_cache", cached)
-    return cached
+    t = _tables(lat)
+    if t.pressure_order is None:
+        t.pressure_order = np.concatenate(
+            [np.flatnonzero(lat.pressure.surface == si) for si in range(len(lat.surfaces))]
+        )
+    return t.pressure_order
 
 
 def _pressure(lat, geom, gamma, gamma_dot, u_bar, u_free_wake, form: PressureForm) -> np.ndarray:
