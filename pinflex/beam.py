@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -362,8 +363,7 @@ def strain_energy(model: BeamModel, poses: np.ndarray) -> float:
 
     Depends on relative nodal poses only (eq:local_potential_result).
     """
-    dd = _relative_logs(model, poses) - model.d0
-    return float(0.5 * np.einsum("ei,eij,ej,e->", dd, model.stiffness, dd, 1.0 / model.lengths))
+    return _element_forces(model, poses)[2]
 
 
 def element_forces(model: BeamModel, d: np.ndarray):
@@ -376,15 +376,27 @@ def element_forces(model: BeamModel, d: np.ndarray):
     return -lie.dexp_inv(d), lie.dexp_inv(-d), g
 
 
+def _element_forces(model: BeamModel, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Every element's start- and end-node forces ``(E, 6)`` and the strain energy, from the nodal poses."""
+    d = np.ascontiguousarray(_relative_logs(model, poses))
+    fa, fb, energy = np.zeros((model.n_elements, 6)), np.zeros((model.n_elements, 6)), np.zeros(1)
+    element_forces_kernel(
+        d, _read_only(model.d0), _read_only(model.stiffness), _read_only(model.lengths), fa, fb, energy
+    )
+    return fa, fb, float(energy[0])
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only C-contiguous float64 view of ``a`` (one array type for the kernel, whatever the model's flags)."""
+    v = np.ascontiguousarray(a, dtype=np.float64).view()
+    v.setflags(write=False)
+    return v
+
+
 def internal_force(model: BeamModel, poses: np.ndarray) -> np.ndarray:
-    """Gradient of the strain energy with respect to nodal right increments, shape ``(n+1, 6)`` (N, N m)."""
-    d = _relative_logs(model, poses)
-    fa, fb = np.empty((model.n_elements, 6)), np.empty((model.n_elements, 6))
-    for a in range(0, model.n_elements, _CHUNK):
-        sl = slice(a, a + _CHUNK)
-        g = np.einsum("eij,ej->ei", model.stiffness[sl], d[sl] - model.d0[sl]) / model.lengths[sl, None]
-        fa[sl] = -np.einsum("eji,ej->ei", lie.dexp_inv(d[sl]), g)
-        fb[sl] = np.einsum("eji,ej->ei", lie.dexp_inv(-d[sl]), g)
+    """Gradient of the strain energy with respect to nodal right increments, shape ``(n+1, 6)`` (N, N m);
+    element by element :func:`element_forces_into` (the strain-energy kernel the simulator shares)."""
+    fa, fb, _ = _element_forces(model, poses)
     f = np.zeros((model.n_nodes, 6))
     f[:-1] += fa
     f[1:] += fb
@@ -1243,6 +1255,47 @@ def strain_batch(beams, names) -> StrainBatch:
     )
 
 
+@numba.njit(cache=True, inline="always")
+def element_forces_into(d, d0, K, L, fa, fb, energy, D, S, t, dd, g):
+    """One element's strain forces (eq:element_potential): ``g = K (d - d0) / L``, the right-increment forces
+    ``-dexp_inv(d)^T g`` added into ``fa (6,)`` (start node) and ``dexp_inv(-d)^T g`` into ``fb (6,)`` (end
+    node), and ``1/2 (d - d0) . g`` into ``energy[0]`` (J); ``D, S, t, dd, g`` are work buffers. The one
+    strain-energy kernel of :func:`internal_force`, :func:`strain_energy` and :func:`strain_gradient`."""
+    for k in range(6):
+        dd[k] = d[k] - d0[k]
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += K[i, j] * dd[j]
+        g[i] = acc / L
+        energy[0] += 0.5 * dd[i] * g[i]
+    se3.dexp_into(d, D, True, S)
+    for j in range(6):
+        acc = 0.0
+        for i in range(6):
+            acc += D[i, j] * g[i]
+        fa[j] -= acc
+    for k in range(6):
+        t[k] = -d[k]
+    se3.dexp_into(t, D, True, S)
+    for j in range(6):
+        acc = 0.0
+        for i in range(6):
+            acc += D[i, j] * g[i]
+        fb[j] += acc
+
+
+@kernel("f2 f2r f3r f1r f2 f2 f1")
+def element_forces_kernel(d, d0, K, L, fa, fb, energy):
+    """:func:`element_forces_into` of every element of relative logs ``d (E, 6)``: forces into
+    ``fa, fb (E, 6)``, the strain energy into ``energy[0]``."""
+    S = np.empty((11, 3, 3))
+    D = np.empty((6, 6))
+    t, dd, g = np.empty(6), np.empty(6), np.empty(6)
+    for e in range(L.shape[0]):
+        element_forces_into(d[e], d0[e], K[e], L[e], fa[e], fb[e], energy, D, S, t, dd, g)
+
+
 @kernel("f2 f2 f3 f1 i1 f2 f1 b1 f1")
 def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
     """Element by element: ``d = Log(Exp(-x_a) Exp(d0) Exp(x_b))``, ``g = K (d - d0) / L``, the nodal
@@ -1258,28 +1311,7 @@ def strain_kernel(X, d0, K, L, node_a, f, energy, status, info):
         if code != 0:
             status[e], info[e] = code, val
             continue
-        for k in range(6):
-            dd[k] = di[k] - d0[e, k]
-        for i in range(6):
-            acc = 0.0
-            for j in range(6):
-                acc += K[e, i, j] * dd[j]
-            g[i] = acc / L[e]
-            energy[0] += 0.5 * dd[i] * g[i]
-        se3.dexp_into(di, D, True, S)
-        for j in range(6):
-            acc = 0.0
-            for i in range(6):
-                acc += D[i, j] * g[i]
-            f[a, j] -= acc
-        for k in range(6):
-            t[k] = -di[k]
-        se3.dexp_into(t, D, True, S)
-        for j in range(6):
-            acc = 0.0
-            for i in range(6):
-                acc += D[i, j] * g[i]
-            f[a + 1, j] += acc
+        element_forces_into(di, d0[e], K[e], L[e], f[a], f[a + 1], energy, D, S, t, dd, g)
     fn = np.empty(6)
     for n in range(X.shape[0]):
         for k in range(6):

@@ -450,3 +450,28 @@ def test_section_twist_map_is_Y_sigma_anchored_at_the_current_state(rng):
         for q, l in enumerate(lam):
             _, Y_sigma = el.section_coordinate_jacobian(d[e], np.zeros(6), np.zeros(6), l)
             np.testing.assert_allclose(Y[e, q], Y_sigma, atol=1e-14)
+
+
+def test_the_strain_kernel_equals_the_array_form_of_the_element_forces():
+    # the one compiled strain-energy kernel (beam.element_forces_into) against the array formulas
+    # g = K (d - d0) / L, f_a = -dexp_inv(d)^T g, f_b = dexp_inv(-d)^T g, U = 1/2 sum (d - d0) . g
+    model = beam.arc_beam("a", 0.8, 1.2, 12, alu_section())
+    rng = np.random.default_rng(3)
+    x = np.vstack([np.zeros(6), 0.05 * rng.standard_normal((model.n_nodes - 1, 6))])
+    P = beam.poses_from_coordinates(model, x)
+    d = lie.log(lie.inverse(P[:-1]) @ P[1:])
+    g = np.einsum("eij,ej->ei", model.stiffness, d - model.d0) / model.lengths[:, None]
+    ref = np.zeros((model.n_nodes, 6))
+    ref[:-1] -= np.einsum("eji,ej->ei", lie.dexp_inv(d), g)
+    ref[1:] += np.einsum("eji,ej->ei", lie.dexp_inv(-d), g)
+    f = beam.internal_force(model, P)
+    np.testing.assert_allclose(f, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    assert np.abs(ref).max() > 1.0  # a real deformation
+    U = 0.5 * float(np.sum((d - model.d0) * g))
+    assert beam.strain_energy(model, P) == pytest.approx(U, rel=1e-13)
+    # the simulator's batch in nodal coordinates: the same forces pulled back by dexp_{-x}^T
+    batch = beam.strain_batch([model], ["a"])
+    grad, energy = beam.strain_gradient(batch, [x[1:]])
+    pulled = np.einsum("kji,kj->ki", lie.dexp(-x), f)[1:].reshape(-1)
+    np.testing.assert_allclose(grad, pulled, rtol=0, atol=1e-12 * np.abs(pulled).max())
+    assert energy == pytest.approx(U, rel=1e-13)
