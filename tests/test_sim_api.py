@@ -172,3 +172,35 @@ def test_the_feedback_example_holds_the_commanded_fold_angle():
     assert abs(float(m.group(1)) - 20.0) < 1.0 and float(m.group(2)) < 5.0
     e = re.search(r"E - E0 = ([-\d.]+) J, work = ([-\d.]+) J \(controller ([-\d.]+) J\)", out)
     assert e and float(e.group(3)) > 0 and abs(float(e.group(1)) - float(e.group(2))) < 1e-4 * float(e.group(3))
+
+
+def test_a_route_cached_by_another_pinflex_version_is_rebuilt(tmp_path, monkeypatch):
+    import json
+
+    import pinflex
+    from pinflex import reduction as rd
+    from pinflex import route_cache, routes
+
+    monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(routes, "_BUILT", {})
+    spec = io.load_model(MODELS / "folding_wing.urdf")
+    b = spec.beams["spar1"]
+    first = routes.component_coordinates("spar1", b.model, b.route, b.retained, b.condensed)
+    (path,) = (tmp_path / "routes").glob("*.npz")
+    with np.load(path, allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    header = json.loads(bytes(members["header"]).decode())
+    assert header["pinflex_version"] == pinflex.__version__
+    header["pinflex_version"] = "0.0.1"  # as another pinflex wrote it
+    members["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    np.savez(path, **members)
+    builds = []
+    real = rd.reduction_bases
+    monkeypatch.setattr(rd, "reduction_bases", lambda *a, **k: builds.append(1) or real(*a, **k))
+    monkeypatch.setattr(routes, "_BUILT", {})
+    again = routes.component_coordinates("spar1", b.model, b.route, b.retained, b.condensed)
+    assert builds == [1]  # refused and rebuilt, not trusted
+    np.testing.assert_array_equal(again.route.chart.coeffs, first.route.chart.coeffs)
+    with np.load(path, allow_pickle=False) as z:
+        assert json.loads(bytes(z["header"]).decode())["pinflex_version"] == pinflex.__version__  # rewritten
+    assert route_cache.load_route(path.stem, b.model) is not None
