@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -277,7 +279,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         opts = sim.SimulationOptions(
             dt=args.dt, t_end=args.t_end, aero=not args.no_aero, gravity=not args.no_gravity, full_order=args.full_order
         )
-    except (io.ModelFileError, assembly.AssemblyError, sim.SimulationError) as exc:
+    except InputError as exc:  # a model file, system or options that cannot run, named
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
     from tqdm import tqdm
@@ -300,7 +302,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     try:
         res = sim.simulate(system, opts, out=args.out, progress=progress, observer=recorder)
-    except sim.SimulationError as exc:
+    except InputError as exc:
         bar.close()
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
