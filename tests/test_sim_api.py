@@ -204,3 +204,24 @@ def test_a_route_cached_by_another_pinflex_version_is_rebuilt(tmp_path, monkeypa
     with np.load(path, allow_pickle=False) as z:
         assert json.loads(bytes(z["header"]).decode())["pinflex_version"] == pinflex.__version__  # rewritten
     assert route_cache.load_route(path.stem, b.model) is not None
+
+
+def test_branches_of_one_state_step_independently_and_repeatably(wing):
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.05))
+    state = sim.initial_state(model)
+    for _ in range(4):
+        state, _ = sim.step(model, state)
+    load = np.zeros(model.nv + model.nr)
+    load[model.nv] = 0.5  # on the first elastic coordinate (the fold joints are driven: a torque there moves nothing)
+    a, b = state.branch(), state.branch()
+    assert a.solver is not state.solver and a.solver.jacobian is not state.solver.jacobian
+    np.testing.assert_array_equal(a.solver.jacobian, state.solver.jacobian)
+    for _ in range(3):
+        a, ra = sim.step(model, a)
+        b, rb = sim.step(model, b)
+    np.testing.assert_array_equal(ra.r, rb.r)  # the same input from copies of one state: the same steps
+    c = state.branch()
+    for _ in range(3):
+        c, rc = sim.step(model, c, external_loads=load)
+    assert np.abs(rc.r - ra.r).max() > 1e-3 * np.abs(ra.r).max()  # another input, another branch
+    np.testing.assert_array_equal(sim.step(model, state.branch())[1].r, sim.step(model, state.branch())[1].r)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -287,6 +288,12 @@ class SimulationState:
     @property
     def works(self) -> WorkLedger:
         return self.record.works
+
+    def branch(self) -> SimulationState:
+        """This state with a copy of its solver: :func:`pinflex.sim.step` advances the solver's carried
+        Jacobian and contraction history, so stepping one state twice (two control inputs, a
+        perturbation study) starts each branch from a copy to keep them independent and repeatable."""
+        return dataclasses.replace(self, solver=self.solver.copy())
 
 
 def extended_state(model: SimulationModel, q, v, r, r_dot, *, state_only: bool = False) -> ExtendedState:

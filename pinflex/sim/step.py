@@ -275,6 +275,16 @@ class StepSolver:
         self.estimated_since = 0
         self.estimated_total = 0
 
+    def copy(self) -> StepSolver:
+        """An independent solver with the same carried state (to step one state along two branches)."""
+        new = StepSolver()
+        new.__dict__.update(self.__dict__)
+        new.contractions = list(self.contractions)
+        for name in ("jacobian", "jacobian_mass"):
+            if getattr(self, name) is not None:
+                setattr(new, name, getattr(self, name).copy())
+        return new
+
     def _form(self, model, state, context, it, resid, floor) -> tuple[np.ndarray, bool, bool, int]:
         """A new carried Jacobian at ``it``: ``(J, exact, structural, evaluations spent)``."""
         n = len(model.unknown)
@@ -489,6 +499,12 @@ def step(
         The state at ``t_{n+1}``.
     record : StepRecord
         Its record (``state.record``).
+
+    Notes
+    -----
+    The returned state shares ``state.solver``, whose carried Jacobian and contraction history the
+    step advances; to step the same state more than once, step each branch from
+    :meth:`SimulationState.branch`.
 
     Raises
     ------
