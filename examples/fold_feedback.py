@@ -57,7 +57,7 @@ for _ in range(model.n_steps):
 first = sim.initial_state(model).record
 W = record.works
 energy = record.kinetic + record.strain - first.kinetic - first.strain
-work = W.aero + W.actuators + W.gravity + W.joints + W.external
+work = W.total  # aerodynamic, actuator, gravity, joint-spring and controller work
 print(f"{model.n_steps} steps to t = {state.t:.3f} s")
 print(f"fold1: command {np.degrees(command):.1f} deg, final {np.degrees(angles[-1]):.2f} deg, "
       f"largest tracking error {np.degrees(np.abs(errors)).max():.2f} deg")  # fmt: skip

@@ -206,22 +206,56 @@ def test_a_route_cached_by_another_pinflex_version_is_rebuilt(tmp_path, monkeypa
     assert route_cache.load_route(path.stem, b.model) is not None
 
 
-def test_branches_of_one_state_step_independently_and_repeatably(wing):
+def test_stepping_leaves_the_state_as_it_was_and_repeats_exactly(wing):
     model = sim.build_model(wing, sim.SimulationOptions(t_end=0.05))
     state = sim.initial_state(model)
     for _ in range(4):
         state, _ = sim.step(model, state)
+    jacobian, contractions = state.solver.jacobian.copy(), list(state.solver.contractions)
+    first = [sim.step(model, state)[1] for _ in range(3)]
+    np.testing.assert_array_equal(state.solver.jacobian, jacobian)  # the solver of the state is untouched
+    assert state.solver.contractions == contractions
+    for rec in first[1:]:
+        np.testing.assert_array_equal(rec.r, first[0].r)
+        np.testing.assert_array_equal(rec.torques, first[0].torques)
+        assert rec.evaluations == first[0].evaluations and rec.estimated == first[0].estimated
+    # another input from the same state is another branch, and leaves the first one as it was
     load = np.zeros(model.nv + model.nr)
     load[model.nv] = 0.5  # on the first elastic coordinate (the fold joints are driven: a torque there moves nothing)
-    a, b = state.branch(), state.branch()
-    assert a.solver is not state.solver and a.solver.jacobian is not state.solver.jacobian
-    np.testing.assert_array_equal(a.solver.jacobian, state.solver.jacobian)
-    for _ in range(3):
-        a, ra = sim.step(model, a)
-        b, rb = sim.step(model, b)
-    np.testing.assert_array_equal(ra.r, rb.r)  # the same input from copies of one state: the same steps
-    c = state.branch()
-    for _ in range(3):
-        c, rc = sim.step(model, c, external_loads=load)
-    assert np.abs(rc.r - ra.r).max() > 1e-3 * np.abs(ra.r).max()  # another input, another branch
-    np.testing.assert_array_equal(sim.step(model, state.branch())[1].r, sim.step(model, state.branch())[1].r)
+    other = sim.step(model, state, external_loads=load)[1]
+    assert np.abs(other.r - first[0].r).max() > 1e-3 * np.abs(first[0].r).max()
+    np.testing.assert_array_equal(sim.step(model, state)[1].r, first[0].r)
+
+
+def test_a_diverging_step_stops_the_run_with_its_results(wing, monkeypatch, tmp_path):
+    from pinflex.sim import solver
+
+    real = solver._predictor
+    calls = []
+
+    def wild(history):
+        calls.append(1)
+        A = real(history)
+        return A + 1e200 if len(calls) == 4 else A  # the fourth step starts from an absurd guess
+
+    monkeypatch.setattr(solver, "_predictor", wild)
+    res = sim.simulate(wing, sim.SimulationOptions(t_end=0.05), out=str(tmp_path))
+    assert res.summary["steps"] == 3 and len(res.t) == 4
+    assert "DivergedIterateError" in res.summary["stopped_because"], res.summary["stopped_because"]
+    assert res.summary["stopped_because"].startswith("stopped at t = 0.015 s")
+    assert (tmp_path / "summary.json").is_file() and len((tmp_path / "history.csv").read_text().splitlines()) == 5
+
+
+def test_steps_accepted_on_the_estimate_satisfy_the_equations(wing):
+    # the estimated acceptance never evaluates the residual at the accepted accelerations: evaluate it
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.3))
+    state, checked = sim.initial_state(model), 0
+    for _ in range(model.n_steps):
+        prev, (state, rec) = state, sim.step(model, state)
+        if rec.estimated:
+            res = sim.residual(model, prev, state.history[-1])
+            unknown = model.unknown
+            # (0.89 of the tolerance at most here; 2.7 with the UVLM step not solved again for the new rates)
+            assert np.abs(res.rows[unknown]).max() <= 1.25 * model.options.tolerance * res.scale(unknown)
+            checked += 1
+    assert checked >= 30

@@ -74,6 +74,22 @@ from .model import (
     initial_tree,
 )
 from .run import SUMMARY_KEYS, EnergyLedger, HistoryWriter, SimulationResult, collect, empty_result, simulate, summary
+from .solver import (
+    DivergedIterateError,
+    SingularStepError,
+    StepContext,
+    StepConvergenceError,
+    StepSolver,
+    corrected,
+    evaluate,
+    exact_jacobian,
+    initial_state,
+    reduced_mass,
+    residual,
+    step,
+    step_context,
+    structural_jacobian,
+)
 from .state import (
     ExtendedState,
     Iterate,
@@ -89,21 +105,6 @@ from .state import (
     joint_loads,
     surface_states,
 )
-from .step import (
-    SingularStepError,
-    StepContext,
-    StepConvergenceError,
-    StepSolver,
-    corrected,
-    evaluate,
-    exact_jacobian,
-    initial_state,
-    reduced_mass,
-    residual,
-    step,
-    step_context,
-    structural_jacobian,
-)
 
 __all__ = [
     "SimulationOptions",
@@ -111,6 +112,7 @@ __all__ = [
     "SimulationError",
     "StepConvergenceError",
     "SingularStepError",
+    "DivergedIterateError",
     "ElasticCoordinates",
     "elastic_coordinates",
     "expand_all",

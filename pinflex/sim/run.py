@@ -14,8 +14,8 @@ from threadpoolctl import ThreadpoolController
 from .. import assembly as asm
 from ..errors import NumericalFailure
 from .model import SimulationModel, SimulationOptions, build_model
+from .solver import StepConvergenceError, initial_state, step
 from .state import StepRecord
-from .step import StepConvergenceError, initial_state, step
 
 __all__ = [
     "SimulationResult",
@@ -104,13 +104,13 @@ class HistoryWriter:
             qcols += [f"q_{tree.names[j]}"] if nq_j == 1 else [f"q_{tree.names[j]}_{i}" for i in range(nq_j)]
         self._file.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
                                    "work_actuators_J", "work_gravity_J", "work_joints_J",
-                                   *[f"torque_{r_.name}_Nm" for r_ in model.one_dof]]) + "\n")  # fmt: skip
+                                   *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J"]) + "\n")  # fmt: skip
 
     def __call__(self, rec: StepRecord) -> None:
         W, tree = rec.works, self.model.tree
         torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
         row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
-               *torques]  # fmt: skip
+               *torques, W.external]  # fmt: skip
         self._file.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
         self._file.flush()
 
@@ -159,7 +159,7 @@ class EnergyLedger:
     def __call__(self, rec: StepRecord) -> None:
         W = rec.works
         energy = rec.kinetic + rec.strain
-        work = sum((W.aero, W.actuators, W.gravity, W.joints, W.external))
+        work = W.total
         if self.initial is None:
             self.initial = energy
         self.imbalance = max(self.imbalance, abs(energy - self.initial - work))

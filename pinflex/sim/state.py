@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -15,7 +14,7 @@ from ..routes import expand_all
 from .model import SimulationError, SimulationModel
 
 if TYPE_CHECKING:
-    from .step import StepSolver
+    from .solver import StepSolver
 
 __all__ = [
     "StepSnapshot",
@@ -177,6 +176,11 @@ class WorkLedger:
     joints: float = 0.0
     external: float = 0.0
 
+    @property
+    def total(self) -> float:
+        """All the work done on the system (J): what the kinetic plus strain energy gained."""
+        return sum((self.aero, self.actuators, self.gravity, self.joints, self.external))
+
 
 @dataclass(frozen=True, eq=False)
 class StepRecord:
@@ -252,8 +256,6 @@ class SimulationState:
     r, r_dot, r_ddot : ndarray (nr,)
         Elastic coordinates, rates and accelerations.
     extended : ExtendedState
-    kinematics : pinflex.assembly.RootKinematics or None
-        Root kinematics of the state where a step computed them (the UVLM's surfaces at ``t_n``).
     wake_restart : tuple or None
         ``(Wake, Gamma_n[, Gamma_n-1])``: where the next UVLM step restarts; ``None`` before the first.
     uvlm_steps : int
@@ -264,8 +266,8 @@ class SimulationState:
         The equations at this state (its loads enter the next step's work).
     record : StepRecord
     solver : StepSolver
-        The quasi-Newton solver's carried state (its Jacobian and contraction history); a work
-        object shared by the states of one run.
+        The quasi-Newton solver's carried state (its Jacobian and contraction history) as this state
+        left it; :func:`pinflex.sim.step` works on a copy, so a state is never changed by stepping it.
     """
 
     t: float
@@ -277,7 +279,6 @@ class SimulationState:
     r_dot: np.ndarray
     r_ddot: np.ndarray
     extended: ExtendedState
-    kinematics: asm.RootKinematics | None
     wake_restart: tuple | None
     uvlm_steps: int
     history: tuple
@@ -289,11 +290,10 @@ class SimulationState:
     def works(self) -> WorkLedger:
         return self.record.works
 
-    def branch(self) -> SimulationState:
-        """This state with a copy of its solver: :func:`pinflex.sim.step` advances the solver's carried
-        Jacobian and contraction history, so stepping one state twice (two control inputs, a
-        perturbation study) starts each branch from a copy to keep them independent and repeatable."""
-        return dataclasses.replace(self, solver=self.solver.copy())
+    @property
+    def kinematics(self) -> asm.RootKinematics | None:
+        """Root kinematics of this state where its step computed them (the UVLM's surfaces at ``t_n``)."""
+        return self.residual.kinematics
 
 
 def extended_state(model: SimulationModel, q, v, r, r_dot, *, state_only: bool = False) -> ExtendedState:

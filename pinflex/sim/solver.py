@@ -13,7 +13,7 @@ from .. import assembly as asm
 from .. import beam as bm
 from .. import lie
 from ..aero import uvlm as uv
-from ..errors import NumericalFailure
+from ..errors import InputError, NumericalFailure
 from .model import SimulationModel, apply_driven, driven_motion, initial_coordinates, initial_tree
 from .state import (
     Iterate,
@@ -36,6 +36,7 @@ _CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last meas
 __all__ = [
     "StepConvergenceError",
     "SingularStepError",
+    "DivergedIterateError",
     "StepContext",
     "step_context",
     "evaluate",
@@ -56,7 +57,7 @@ class StepConvergenceError(NumericalFailure):
     Attributes
     ----------
     state : SimulationState
-        The last accepted state (nothing of the failed step is in it).
+        The last accepted state, unchanged (the step worked on a copy of its solver).
     evaluations : int
         Residual evaluations the failed step spent.
     reason : str
@@ -87,7 +88,7 @@ class StepContext:
         """The caller's generalized loads ``(nv + nr,)`` at an iterate's ``(q, v)`` (``None`` without any)."""
         if self.law is None:
             return self.external
-        tau = external_rows(model, self.law(self.t1, q, v), None)
+        tau = external_rows(model, self.law(self.t1, q.copy(), v.copy()), None)
         return tau if self.external is None else tau + self.external
 
 
@@ -120,6 +121,29 @@ def _advance(model: SimulationModel, state: SimulationState, A: np.ndarray, moti
     return q1, v1, a1, r1, rd1, ra1
 
 
+class DivergedIterateError(NumericalFailure):
+    """An iterate of a step whose state the model cannot evaluate: the step drove it out of the finite
+    numbers or out of the range its maps accept (a diverging step)."""
+
+
+def _iterate_state(model, context: StepContext, q, v, r, r_dot, *, state_only=False, ext=None):
+    """An iterate's extended state and, unless ``state_only``, its root kinematics (shared by the loads
+    and the inertia). The inputs were checked when the model was built, so a state that the extended
+    tree refuses here is one the step diverged to: :class:`DivergedIterateError`."""
+    if not all(np.isfinite(x_).all() for x_ in (q, v, r, r_dot)):
+        raise DivergedIterateError(f"t = {context.t1:.6g} s: an iterate of the step is not finite (the step diverged)")
+    try:
+        if ext is None:
+            ext = extended_state(model, q, v, r, r_dot, state_only=state_only)
+            if state_only:
+                return ext, None
+        return ext, asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
+    except InputError as exc:
+        raise DivergedIterateError(
+            f"t = {context.t1:.6g} s: an iterate of the step cannot be evaluated ({exc})"
+        ) from exc
+
+
 def evaluate(
     model: SimulationModel, state: SimulationState, accelerations: np.ndarray, context: StepContext
 ) -> Iterate:
@@ -127,8 +151,7 @@ def evaluate(
     the state at ``t_{n+1}``, its extended state, one UVLM step to ``t_{n+1}`` on it (restarted from
     the wake at ``t_n``) and the residual with those loads."""
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, accelerations, context.motion)
-    ext1 = extended_state(model, q1, v1, r1, rd1)
-    kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by the loads and the inertia
+    ext1, kin = _iterate_state(model, context, q1, v1, r1, rd1)
     ur = None
     if model.lattice is None:
         Qz = np.zeros(model.nv_ext + model.nx)
@@ -209,14 +232,14 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
     aerodynamic parts of the change, ``T^T M T dA`` and ``T^T (Q_new - Q_0)``.
     """
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, A, context.motion)
-    ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
+    ext2, _ = _iterate_state(model, context, q1, v1, r1, rd1, state_only=True)
     res0, T0 = it0.residual, it0.extended.T
     F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
     S1 = joint_loads(model, q1, v1)
     U1 = bm.strain_gradient(model.strain, ext2.x)[1]
     ur1, kin1, Qr1 = it0.uvlm, None, res0.aero
     if it0.uvlm is not None:
-        kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
+        kin1 = _iterate_state(model, context, q1, v1, r1, rd1, ext=ext2)[1]
         states = surface_states(model, ext2, kin1)
         ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
         Qr1 = T0.T @ aero_loads(model, res0.kinematics, ur1.loads[-1])
@@ -439,7 +462,7 @@ def initial_state(model: SimulationModel) -> SimulationState:
     it = Iterate(np.concatenate([a[model.free_v], ra]), q, v, a, r, rd_, ra, ext, res)
     record = _record(model, it, 0.0, WorkLedger(), res.torques(model), 0, False)
     return SimulationState(
-        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, kinematics=None, wake_restart=None,
+        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, wake_restart=None,
         uvlm_steps=0, history=(it.accelerations,), residual=res, record=record, solver=StepSolver(),
     )  # fmt: skip
 
@@ -502,9 +525,8 @@ def step(
 
     Notes
     -----
-    The returned state shares ``state.solver``, whose carried Jacobian and contraction history the
-    step advances; to step the same state more than once, step each branch from
-    :meth:`SimulationState.branch`.
+    ``state`` is not changed: the step advances a copy of its solver (the carried Jacobian and
+    contraction history), so stepping one state twice gives the same result twice.
 
     Raises
     ------
@@ -515,7 +537,7 @@ def step(
         a non-finite UVLM state).
     """
     context = step_context(model, state, joint_torques, external_loads)
-    solver = state.solver
+    solver = state.solver.copy()  # the new state's; the given state stays as it was
     if model.lattice is not None and state.uvlm_steps == 2:
         # the UVLM's dGamma/dt turns second order (eq:discrete_bernoulli): the apparent-mass part of
         # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
@@ -538,7 +560,7 @@ def step(
     record = _record(model, it, context.t1, _works(model, state, it, tau), tau, count, estimated)
     new = SimulationState(
         t=context.t1, n=state.n + 1, q=it.q, v=it.v, a=it.a, r=it.r, r_dot=it.r_dot, r_ddot=it.r_ddot,
-        extended=it.extended, kinematics=it.residual.kinematics, wake_restart=wake, uvlm_steps=uvlm_steps,
+        extended=it.extended, wake_restart=wake, uvlm_steps=uvlm_steps,
         history=(state.history + (it.accelerations,))[-3:], residual=it.residual, record=record, solver=solver,
     )  # fmt: skip
     return new, record
