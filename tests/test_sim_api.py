@@ -259,3 +259,16 @@ def test_steps_accepted_on_the_estimate_satisfy_the_equations(wing):
             assert np.abs(res.rows[unknown]).max() <= 1.25 * model.options.tolerance * res.scale(unknown)
             checked += 1
     assert checked >= 30
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e200])
+@pytest.mark.parametrize("which", [0, -1], ids=["first segment", "last segment"])
+def test_an_iterate_out_of_range_is_a_numerical_failure(wing, bad, which):
+    # a NaN, an infinity or an absurd acceleration: refused as a diverged iterate, never as bad input
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.05))
+    state = sim.initial_state(model)
+    A = state.history[-1].copy()
+    A[which] = bad
+    with pytest.raises(sim.DivergedIterateError, match=r"t = 0\.005 s: an iterate of the step") as exc:
+        sim.residual(model, state, A)
+    assert isinstance(exc.value, errors.NumericalFailure) and not isinstance(exc.value, errors.InputError)

@@ -5,6 +5,7 @@ See :mod:`pinflex.sim` (the module notes) for the scheme.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,22 +127,25 @@ class DivergedIterateError(NumericalFailure):
     numbers or out of the range its maps accept (a diverging step)."""
 
 
-def _iterate_state(model, context: StepContext, q, v, r, r_dot, *, state_only=False, ext=None):
-    """An iterate's extended state and, unless ``state_only``, its root kinematics (shared by the loads
-    and the inertia). The inputs were checked when the model was built, so a state that the extended
-    tree refuses here is one the step diverged to: :class:`DivergedIterateError`."""
-    if not all(np.isfinite(x_).all() for x_ in (q, v, r, r_dot)):
-        raise DivergedIterateError(f"t = {context.t1:.6g} s: an iterate of the step is not finite (the step diverged)")
+@contextlib.contextmanager
+def _iterate_guard(context: StepContext):
+    """Evaluating an iterate's state: the model's inputs were checked when it was built, so a state that
+    the extended tree, the attachment or the UVLM refuses here (not finite, out of a map's range) is one
+    the step diverged to, a :class:`DivergedIterateError` naming what refused it."""
     try:
-        if ext is None:
-            ext = extended_state(model, q, v, r, r_dot, state_only=state_only)
-            if state_only:
-                return ext, None
-        return ext, asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    except InputError as exc:
+        yield
+    except NumericalFailure:
+        raise
+    except (InputError, ArithmeticError) as exc:  # a refused state, or a kernel's division by zero or overflow
         raise DivergedIterateError(
-            f"t = {context.t1:.6g} s: an iterate of the step cannot be evaluated ({exc})"
+            f"t = {context.t1:.6g} s: an iterate of the step cannot be evaluated ({type(exc).__name__}: {exc})"
         ) from exc
+
+
+def _check_finite(context: StepContext, *arrays) -> None:
+    """Raise :class:`DivergedIterateError` where an iterate's state is not finite."""
+    if not all(np.isfinite(a_).all() for a_ in arrays):
+        raise DivergedIterateError(f"t = {context.t1:.6g} s: an iterate of the step is not finite (the step diverged)")
 
 
 def evaluate(
@@ -151,20 +155,26 @@ def evaluate(
     the state at ``t_{n+1}``, its extended state, one UVLM step to ``t_{n+1}`` on it (restarted from
     the wake at ``t_n``) and the residual with those loads."""
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, accelerations, context.motion)
-    ext1, kin = _iterate_state(model, context, q1, v1, r1, rd1)
+    _check_finite(context, q1, v1, r1, rd1)
+    with _iterate_guard(context):
+        ext1 = extended_state(model, q1, v1, r1, rd1)
+        kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by loads and inertia
+    external = context.loads(model, q1, v1)  # the caller's law: its own errors are the caller's
     ur = None
-    if model.lattice is None:
-        Qz = np.zeros(model.nv_ext + model.nx)
-    else:
-        s1 = surface_states(model, ext1, kin)
-        half = 0.5 * model.options.dt
+    with _iterate_guard(context):
+        if model.lattice is None:
+            Qz = np.zeros(model.nv_ext + model.nx)
+        else:
+            s1 = surface_states(model, ext1, kin)
+            half = 0.5 * model.options.dt
 
-        def surfaces(t, state=state, s1=s1):
-            return surface_states(model, state.extended, state.kinematics) if t <= half else s1
+            def surfaces(t, state=state, s1=s1):
+                return surface_states(model, state.extended, state.kinematics) if t <= half else s1
 
-        ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options, restart=state.wake_restart)
-        Qz = aero_loads(model, kin, ur.loads[-1])
-    res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, context.loads(model, q1, v1), kin)
+            ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options,
+                                  restart=state.wake_restart)  # fmt: skip
+            Qz = aero_loads(model, kin, ur.loads[-1])
+        res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin)
     return Iterate(accelerations, q1, v1, a1, r1, rd1, ra1, ext1, res, ur)
 
 
@@ -232,16 +242,19 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
     aerodynamic parts of the change, ``T^T M T dA`` and ``T^T (Q_new - Q_0)``.
     """
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, A, context.motion)
-    ext2, _ = _iterate_state(model, context, q1, v1, r1, rd1, state_only=True)
+    _check_finite(context, q1, v1, r1, rd1)
+    with _iterate_guard(context):
+        ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
     res0, T0 = it0.residual, it0.extended.T
     F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
     S1 = joint_loads(model, q1, v1)
     U1 = bm.strain_gradient(model.strain, ext2.x)[1]
     ur1, kin1, Qr1 = it0.uvlm, None, res0.aero
     if it0.uvlm is not None:
-        kin1 = _iterate_state(model, context, q1, v1, r1, rd1, ext=ext2)[1]
-        states = surface_states(model, ext2, kin1)
-        ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
+        with _iterate_guard(context):
+            kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
+            states = surface_states(model, ext2, kin1)
+            ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
         Qr1 = T0.T @ aero_loads(model, res0.kinematics, ur1.loads[-1])
         F1 -= Qr1 - res0.aero
     F1[: model.nv] += res0.joints - S1
