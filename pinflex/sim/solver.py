@@ -5,7 +5,6 @@ See :mod:`pinflex.sim` (the module notes) for the scheme.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,24 +126,19 @@ class DivergedIterateError(NumericalFailure):
     numbers or out of the range its maps accept (a diverging step)."""
 
 
-@contextlib.contextmanager
-def _iterate_guard(context: StepContext):
-    """Evaluating an iterate's state: the model's inputs were checked when it was built, so a state that
-    the extended tree, the attachment or the UVLM refuses here (not finite, out of a map's range) is one
-    the step diverged to, a :class:`DivergedIterateError` naming what refused it."""
-    try:
-        yield
-    except NumericalFailure:
-        raise
-    except (InputError, ArithmeticError) as exc:  # a refused state, or a kernel's division by zero or overflow
-        raise DivergedIterateError(
-            f"t = {context.t1:.6g} s: an iterate of the step cannot be evaluated ({type(exc).__name__}: {exc})"
-        ) from exc
+def _diverged(context: StepContext, exc: Exception) -> DivergedIterateError:
+    """The :class:`DivergedIterateError` of an iterate whose evaluation raised ``exc``: the model's inputs
+    were checked when it was built, so a state that the extended tree, the attachment or the UVLM
+    refuses inside a step (out of a map's range), or a kernel's division by zero or overflow on it, is
+    one the step diverged to."""
+    return DivergedIterateError(
+        f"t = {context.t1:.6g} s: an iterate of the step cannot be evaluated ({type(exc).__name__}: {exc})"
+    )
 
 
-def _check_finite(context: StepContext, *arrays) -> None:
+def _check_finite(context: StepContext, q, v, r, r_dot) -> None:
     """Raise :class:`DivergedIterateError` where an iterate's state is not finite."""
-    if not all(np.isfinite(a_).all() for a_ in arrays):
+    if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(r).all() and np.isfinite(r_dot).all()):
         raise DivergedIterateError(f"t = {context.t1:.6g} s: an iterate of the step is not finite (the step diverged)")
 
 
@@ -156,12 +150,11 @@ def evaluate(
     the wake at ``t_n``) and the residual with those loads."""
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, accelerations, context.motion)
     _check_finite(context, q1, v1, r1, rd1)
-    with _iterate_guard(context):
-        ext1 = extended_state(model, q1, v1, r1, rd1)
-        kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by loads and inertia
     external = context.loads(model, q1, v1)  # the caller's law: its own errors are the caller's
     ur = None
-    with _iterate_guard(context):
+    try:
+        ext1 = extended_state(model, q1, v1, r1, rd1)
+        kin = asm.root_kinematics(model.system, model.data, ext1.q_ext, ext1.v_ext)  # shared by loads and inertia
         if model.lattice is None:
             Qz = np.zeros(model.nv_ext + model.nx)
         else:
@@ -175,6 +168,10 @@ def evaluate(
                                   restart=state.wake_restart)  # fmt: skip
             Qz = aero_loads(model, kin, ur.loads[-1])
         res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin)
+    except NumericalFailure:
+        raise
+    except (InputError, ArithmeticError) as exc:
+        raise _diverged(context, exc) from exc
     return Iterate(accelerations, q1, v1, a1, r1, rd1, ra1, ext1, res, ur)
 
 
@@ -243,18 +240,22 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
     """
     q1, v1, a1, r1, rd1, ra1 = _advance(model, state, A, context.motion)
     _check_finite(context, q1, v1, r1, rd1)
-    with _iterate_guard(context):
-        ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
     res0, T0 = it0.residual, it0.extended.T
-    F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
-    S1 = joint_loads(model, q1, v1)
-    U1 = bm.strain_gradient(model.strain, ext2.x)[1]
     ur1, kin1, Qr1 = it0.uvlm, None, res0.aero
-    if it0.uvlm is not None:
-        with _iterate_guard(context):
+    try:
+        ext2 = extended_state(model, q1, v1, r1, rd1, state_only=True)
+        U1 = bm.strain_gradient(model.strain, ext2.x)[1]
+        if it0.uvlm is not None:
             kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
             states = surface_states(model, ext2, kin1)
             ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
+    except NumericalFailure:
+        raise
+    except (InputError, ArithmeticError) as exc:
+        raise _diverged(context, exc) from exc
+    F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
+    S1 = joint_loads(model, q1, v1)
+    if it0.uvlm is not None:
         Qr1 = T0.T @ aero_loads(model, res0.kinematics, ur1.loads[-1])
         F1 -= Qr1 - res0.aero
     F1[: model.nv] += res0.joints - S1
