@@ -247,11 +247,18 @@ class _LatticeTables:
 _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Lattice -> _LatticeTables
 
 
+_LAST: list = [lambda: None, None]  # the last lattice asked for (a weak reference) and its tables
+
+
 def _tables(lat: Lattice) -> _LatticeTables:
-    """The :class:`_LatticeTables` of ``lat`` (made on first use; they go with the lattice)."""
+    """The :class:`_LatticeTables` of ``lat`` (made on first use; they go with the lattice). A step asks for
+    them about ten times, so the last lattice's are kept at hand."""
+    if _LAST[0]() is lat:
+        return _LAST[1]
     t = _TABLES.get(lat)
     if t is None:
         t = _TABLES[lat] = _LatticeTables()
+    _LAST[:] = [weakref.ref(lat), t]
     return t
 
 

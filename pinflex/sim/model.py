@@ -133,6 +133,8 @@ class SimulationModel:
         Spring-damper joints' stiffness (N m/rad) and damping (N m s/rad) by velocity index.
     one_dof : tuple of JointRole
         The 1-DoF joints (the history's and summary's torque columns).
+    springs : tuple of JointRole
+        The joints with a spring or a damper.
     gravity : ndarray (3,) or None
         Gravity (m/s^2) where the run applies it.
     lattice : pinflex.aero.lattice.Lattice or None
@@ -167,6 +169,7 @@ class SimulationModel:
     stiffness_v: np.ndarray
     damping_v: np.ndarray
     one_dof: tuple
+    springs: tuple
     gravity: np.ndarray | None
     lattice: object
     surface_components: tuple
@@ -186,11 +189,6 @@ class SimulationModel:
     def n_free(self) -> int:
         """The number of free tree coordinates among the unknowns."""
         return len(self.free_v)
-
-    @property
-    def springs(self) -> tuple:
-        """The joints with a spring or a damper."""
-        return tuple(r_ for r_ in self.roles if r_.spring)
 
     def split(self, r: np.ndarray) -> list[np.ndarray]:
         """``r`` (nr,) as each component's coordinates."""
@@ -241,6 +239,7 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
         nv=nv, nv_ext=system.model.nv, nr=nr, nx=int(noffs[-1]), driven_v=driven_v, free_v=free_v,
         unknown=np.concatenate([free_v, nv + np.arange(nr)]).astype(int), stiffness_v=k_v, damping_v=c_v,
         one_dof=tuple(r_ for r_ in roles if model.joints[r_.joint].nv == 1),
+        springs=tuple(r_ for r_ in roles if r_.spring),
         gravity=g_vec if (o.gravity and np.any(g_vec)) else None,
         tips=tuple(ec.beam.reference_poses[-1] for ec in comps),
         # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
