@@ -270,9 +270,67 @@ def _cmd_bench_rom(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_seconds(text: str) -> float:
+    """An argparse type: a positive, finite time in seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive, finite number of seconds, got {text!r}")
+    return value
+
+
+def _at_least_one(text: str) -> int:
+    """An argparse type: an integer of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
+    return value
+
+
+def _output_problem(args: argparse.Namespace) -> str | None:
+    """Why ``--out`` or ``--html`` cannot be written (checked before the run starts), or None."""
+    import os
+
+    if args.dt > args.t_end:
+        return f"--dt ({args.dt} s) is larger than --t-end ({args.t_end} s): the run would take no step"
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            return f"--out {args.out}: exists and is not a folder"
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            return f"--out {args.out}: cannot create the folder ({exc.strerror or exc})"
+        if not os.access(out, os.W_OK | os.X_OK):
+            return f"--out {args.out}: the folder is not writable"
+    if args.html:
+        html = Path(args.html)
+        if html.is_dir():
+            return f"--html {args.html}: is a folder, not a file"
+        try:
+            html.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            return f"--html {args.html}: cannot create its folder ({exc.strerror or exc})"
+        if not os.access(html.parent, os.W_OK | os.X_OK) or (html.exists() and not os.access(html, os.W_OK)):
+            return f"--html {args.html}: cannot be written"
+    return None
+
+
+_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal's number, as shells report it
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import assembly, io, sim, viz
 
+    problem = _output_problem(args)
+    if problem:
+        print(f"pinflex simulate: {problem}", file=sys.stderr)
+        return 2
     try:
         spec = io.load_model(args.model)
         system = assembly.build_system(spec)
@@ -307,25 +365,40 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
     bar.close()
+    _report_run(args, spec.name, system, res, recorder)
     s = res.summary
+    if s.get("interrupted") in _SIGNAL_EXIT:
+        return _SIGNAL_EXIT[s["interrupted"]]
+    return 0 if s["stopped_because"] == "t_end reached" else 1
+
+
+def _report_run(args: argparse.Namespace, name: str, system, res, recorder) -> None:
+    """Print a run's summary and write its frames, plots and animation where asked."""
+    from . import viz
+
+    s = res.summary
+    fmt = lambda v, f: "n/a" if v is None or not np.isfinite(v) else format(v, f)  # noqa: E731
     print(
-        f"pinflex simulate {spec.name}: {s['steps']} steps to t = {s['t_end']:.3f} s in {s['wall_s']:.1f} s "
+        f"pinflex simulate {name}: {s['steps']} steps to t = {s['t_end']:.3f} s in {s['wall_s']:.1f} s "
         f"(realtime factor {s['realtime_factor']:.3f}); max tip deflection {s['max_tip_deflection_m']:.4f} m; "
-        f"energy_residual_rel {s['energy_residual_rel']:.2e}; {s['stopped_because']}"
+        f"energy_residual_rel {fmt(s['energy_residual_rel'], '.2e')}; {s['stopped_because']}"
     )
-    frames = recorder.frames() if recorder is not None else None
+    frames = recorder.frames() if recorder is not None and res.t else None
     if args.out:
         out = Path(args.out)
-        frames.save(out / "frames.npz")
-        written = ["summary.json", "history.csv", "frames.npz"]
-        if not args.no_plots:
+        written = ["summary.json", "history.csv"]
+        if frames is not None:
+            frames.save(out / "frames.npz")
+            written.append("frames.npz")
+        if not args.no_plots and res.t:
             plots = viz.write_plots(res, system, out / "plots")
             written.append(f"plots/ ({len(plots)} PNG)")
         print(f"  results in {args.out}/: {', '.join(written)}")
-    if args.html:
-        path = viz.export_html(frames, args.html, title=f"{spec.name} (pinflex)")
+    if args.html and frames is not None:
+        path = viz.export_html(frames, args.html, title=f"{name} (pinflex)")
         print(f"  animation: {path} ({path.stat().st_size / 1e6:.1f} MB, plays offline)")
-    return 0 if s["stopped_because"] == "t_end reached" else 1
+    elif args.html:
+        print("  no animation: the run recorded no instant", file=sys.stderr)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -385,14 +458,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="coupled aeroelastic simulation of a model file (the main job)")
     p.add_argument("model", help="model file (URDF with pinflex elements)")
-    p.add_argument("--t-end", type=float, default=1.0, help="end time (s)")
-    p.add_argument("--dt", type=float, default=0.005, help="time step (s)")
+    p.add_argument("--t-end", type=_positive_seconds, default=1.0, help="end time (s)")
+    p.add_argument("--dt", type=_positive_seconds, default=0.005, help="time step (s)")
     p.add_argument("--out", metavar="DIR", help="write summary.json and history.csv here")
     p.add_argument("--html", metavar="FILE", help="write a self-contained HTML animation of the run (plays offline)")
     p.add_argument("--view", action="store_true", help="live meshcat view on 127.0.0.1 while the run goes")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots into DIR/plots")
     p.add_argument(
-        "--record-every", type=int, metavar="N", help="record every N-th step for views (default: <= 400 frames)"
+        "--record-every",
+        type=_at_least_one,
+        metavar="N",
+        help="record every N-th step for views (default: <= 400 frames)",
     )
     p.add_argument("--no-aero", action="store_true", help="structure and joints only")
     p.add_argument("--no-gravity", action="store_true", help="ignore the model file's gravity")

@@ -208,6 +208,10 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
     o = options
     if not (o.dt > 0 and o.t_end > 0):
         raise SimulationError(f"dt and t_end must be positive, got {o.dt}, {o.t_end}")
+    if not (np.isfinite(o.dt) and np.isfinite(o.t_end)):
+        raise SimulationError(f"dt and t_end must be finite, got {o.dt}, {o.t_end}")
+    if o.dt > o.t_end:
+        raise SimulationError(f"dt ({o.dt} s) must not exceed t_end ({o.t_end} s): the run would take no step")
     model, spec = system.tree, system.spec
     try:
         roles = asm.joint_roles(system)

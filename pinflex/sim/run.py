@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -86,32 +89,35 @@ SUMMARY_KEYS: dict[str, str] = {
     "coupling_iterations_mean": "residual evaluations per step, on average",
     "coupling_steps_estimated": "steps accepted on the estimate (see the module notes)",
     "coupling": "the coupling scheme, in words",
+    "interrupted": "the signal that ended the run at a step boundary ('SIGINT', 'SIGTERM'), or null",
 }
 """The keys of ``summary.json`` (and :attr:`SimulationResult.summary`) with their units: a contract
 for scripts (keys are added, never renamed or dropped)."""
 
 
 class HistoryWriter:
-    """Observer that appends one row per recorded instant to ``history.csv`` (flushed as the run goes)."""
+    """Observer that appends one row per recorded instant to ``history.csv`` (flushed as the run goes; a CSV
+    writer quotes a name with a comma or a line break, so the header always matches the rows)."""
 
     def __init__(self, model: SimulationModel, path: Path):
         tree = model.tree
         self.model = model
-        self._file = open(path, "w")  # noqa: SIM115 - kept open for the run, closed by close()
+        self._file = open(path, "w", newline="")  # noqa: SIM115 - kept open for the run, closed by close()
+        self._csv = csv.writer(self._file, lineterminator="\n")
         qcols = []
         for j in range(1, tree.njoints):
             nq_j = tree.joints[j].nq
             qcols += [f"q_{tree.names[j]}"] if nq_j == 1 else [f"q_{tree.names[j]}_{i}" for i in range(nq_j)]
-        self._file.write(",".join(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
-                                   "work_actuators_J", "work_gravity_J", "work_joints_J",
-                                   *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J"]) + "\n")  # fmt: skip
+        self._csv.writerow(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
+                            "work_actuators_J", "work_gravity_J", "work_joints_J",
+                            *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J"])  # fmt: skip
 
     def __call__(self, rec: StepRecord) -> None:
         W, tree = rec.works, self.model.tree
         torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
         row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
                *torques, W.external]  # fmt: skip
-        self._file.write(",".join(f"{v_:.10g}" for v_ in row) + "\n")
+        self._csv.writerow([f"{v_:.10g}" for v_ in row])
         self._file.flush()
 
     def close(self) -> None:
@@ -179,7 +185,7 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
     return {
         "model": model.system.spec.name,
         "t_end": float(t[-1]) if t else 0.0,
-        "steps": len(t) - 1,
+        "steps": max(len(t) - 1, 0),
         "dt": model.options.dt,
         "wall_s": wall,
         "realtime_factor": (float(t[-1]) / wall) if t and wall > 0 else 0.0,
@@ -202,6 +208,7 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "coupling_iterations_mean": float(np.mean(evaluations)) if evaluations else 0.0,
         "coupling_steps_estimated": estimated,
         "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
+        "interrupted": None,
     }
 
 
@@ -248,6 +255,48 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+class SignalStop:
+    """While a run goes (in the main thread): SIGINT and SIGTERM end it at the next step boundary, with its
+    results and summary kept (``stopped_because`` and ``interrupted`` name the signal); a second SIGINT
+    interrupts at once. The previous handlers come back when the run ends."""
+
+    def __init__(self):
+        self.received: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self) -> SignalStop:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.getsignal(sig)
+                signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.received = signal.Signals(signum).name
+
+    def __exit__(self, *exc) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+
+
+def _json_safe(value):
+    """``value`` with every non-finite float as ``None`` (JSON has no NaN or infinity)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def write_summary(path: Path, summary_: dict) -> None:
+    """``summary.json``: valid JSON in every outcome (``null`` where a value is unknown or not finite)."""
+    path.write_text(json.dumps(_json_safe(summary_), indent=2, allow_nan=False))
+
+
 def _run(system, options, *, out, progress, observer) -> SimulationResult:
     wall0 = time.perf_counter()
     model = build_model(system, options)
@@ -263,12 +312,16 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
         observers.append(lambda rec: observer(rec.snapshot()))
     if writer is not None:
         observers.append(writer)
-    stopped, evaluations, state = "t_end reached", [], None
+    stopped, evaluations, state, signals = "t_end reached", [], None, SignalStop()
     try:
+        signals.__enter__()
         state = initial_state(model)
         for obs in observers:
             obs(state.record)
         for n in range(model.n_steps):
+            if signals.received:
+                stopped = f"interrupted by {signals.received} at t = {state.t:.6g} s"
+                break
             try:
                 state, rec = step(model, state)
             except StepConvergenceError as exc:
@@ -283,11 +336,13 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
     except (NumericalFailure, FloatingPointError) as exc:
         stopped = f"stopped at t = {result.t[-1] if result.t else 0.0:.6g} s: {type(exc).__name__}: {exc}"
     finally:
+        signals.__exit__()
         if writer is not None:
             writer.close()
     estimated = state.solver.estimated_total if state is not None else 0
     result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
                              wall=time.perf_counter() - wall0, energy=ledger)  # fmt: skip
+    result.summary["interrupted"] = signals.received
     if outdir:
-        (outdir / "summary.json").write_text(json.dumps(result.summary, indent=2))
+        write_summary(outdir / "summary.json", result.summary)
     return result
