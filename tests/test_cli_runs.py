@@ -123,3 +123,61 @@ def test_a_signal_ends_the_run_at_a_step_with_everything_written(tmp_path, sig, 
     assert len(rows) == s["steps"] + 2 and 3 <= s["steps"] < 6000  # every recorded instant kept, header included
     assert (out / "frames.npz").is_file() and (out / "run.html").stat().st_size > 1e5
     assert os.path.getsize(out / "summary.json") > 0 and issubclass(sim.SingularStepError, errors.NumericalFailure)
+
+
+def test_a_damaged_frames_file_is_refused_by_name(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["simulate", str(WING), "--t-end", "0.02", "--out", str(out), "--no-plots"]) == 0
+    good = (out / "frames.npz").read_bytes()
+    assert cli.main(["view", str(out), "--html", str(tmp_path / "ok.html")]) == 0
+    import numpy as np
+
+    with np.load(out / "frames.npz", allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    cases = {
+        "truncated": good[: len(good) // 2],
+        "garbage": b"PK\x03\x04 not a zip",
+        "empty": b"",
+    }
+    for name, data in cases.items():
+        (out / "frames.npz").write_bytes(data)
+        assert cli.main(["view", str(out), "--html", str(tmp_path / f"{name}.html")]) == 2, name
+        err = capsys.readouterr().err
+        assert f"{out / 'frames.npz'}: not a pinflex frames file" in err and "Traceback" not in err, (name, err)
+    edited = dict(members, t=members["t"][:2])  # fewer times than frames
+    np.savez(out / "frames.npz", **edited)
+    assert cli.main(["view", str(out), "--html", str(tmp_path / "edited.html")]) == 2
+    assert "member 'nodes' has (5,) frames, 't' has 2" in capsys.readouterr().err
+    assert not any((tmp_path / f"{n}.html").exists() for n in (*cases, "edited"))
+
+
+MASSLESS = """<?xml version="1.0"?>
+<robot name="massless" xmlns:pinflex="https://pinflex.dev/schema/1">
+  <link name="base"><inertial><mass value="1"/><inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="tip"/>
+  <joint name="hinge" type="revolute">
+    <parent link="base"/><child link="tip"/><axis xyz="1 0 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/>
+  </joint>
+  <pinflex:joint name="hinge" law="free"/>
+</robot>
+"""
+
+
+def test_a_singular_step_names_its_joint_and_link(tmp_path, capsys):
+    model_file = tmp_path / "massless.urdf"
+    model_file.write_text(MASSLESS)
+    out = tmp_path / "out"
+    assert cli.main(["simulate", str(model_file), "--t-end", "0.02", "--out", str(out)]) == 1
+    s = _strict_json(out / "summary.json")
+    assert s["stopped_because"] == (
+        "stopped at t = 0 s: SingularStepError: the mass matrix on the unknowns at t = 0 is singular "
+        "(Singular matrix); the singular direction is on joint 'hinge' (link 'tip')"
+    )
+    assert "Traceback" not in capsys.readouterr().err
+    # the names of the other unknowns: a component's elastic coordinates
+    model = sim.build_model(asm.build_system(io.load_model(WING)), sim.SimulationOptions())
+    assert [sim.solver.unknown_name(model, i) for i in (0, 4, 8)] == [
+        "beam 'spar1' elastic coordinate 0",
+        "beam 'spar2' elastic coordinate 1",
+        "beam 'spar3' elastic coordinate 2",
+    ]

@@ -37,6 +37,7 @@ __all__ = [
     "StepConvergenceError",
     "SingularStepError",
     "DivergedIterateError",
+    "unknown_name",
     "StepContext",
     "step_context",
     "evaluate",
@@ -272,11 +273,40 @@ class SingularStepError(NumericalFailure):
     """A step Jacobian (or the initial mass matrix on the unknowns) that cannot be solved."""
 
 
-def _solve(J: np.ndarray, rhs: np.ndarray, what: str) -> np.ndarray:
+def _solve(model: SimulationModel, J: np.ndarray, rhs: np.ndarray, what: str) -> np.ndarray:
+    """``J^-1 rhs`` on the unknowns; a singular ``J`` is a :class:`SingularStepError` naming the unknowns
+    of its null direction (a free joint on a massless link, a component without mass or stiffness)."""
     try:
         return np.linalg.solve(J, rhs)
     except np.linalg.LinAlgError as exc:
-        raise SingularStepError(f"{what} is singular ({exc})") from None
+        raise SingularStepError(f"{what} is singular ({exc}){_null_direction(model, J)}") from None
+
+
+def unknown_name(model: SimulationModel, i: int) -> str:
+    """The unknown ``i`` of ``model.unknown`` in words: a free tree coordinate by its joint and link, or a
+    component's elastic coordinate."""
+    tree = model.tree
+    if i < model.n_free:
+        iv = int(model.free_v[i])
+        j = next(
+            j for j in range(1, tree.njoints) if tree.joints[j].idx_v <= iv < tree.joints[j].idx_v + tree.joints[j].nv
+        )
+        links = [f.name for f in tree.frames if f.parentJoint == j and str(f.type) == "BODY"]
+        return f"joint {tree.names[j]!r}" + (f" (link {links[0]!r})" if links else "")
+    k = i - model.n_free
+    c = int(np.searchsorted(model.r_offsets, k, side="right") - 1)
+    return f"beam {model.comps[c].name!r} elastic coordinate {k - int(model.r_offsets[c])}"
+
+
+def _null_direction(model: SimulationModel, J: np.ndarray) -> str:
+    """``"; it has no ... on joint 'x' (link 'y')"``: the unknowns that carry the null direction of ``J``."""
+    try:
+        _, sv, Vt = np.linalg.svd(J)
+    except np.linalg.LinAlgError:
+        return ""
+    v = np.abs(Vt[-1])
+    names = [unknown_name(model, int(i)) for i in np.flatnonzero(v >= 0.5 * v.max())]
+    return f"; the singular direction is on {', '.join(names)}" if names else ""
 
 
 class StepSolver:
@@ -419,7 +449,7 @@ class StepSolver:
             if best is None or size < best[0]:
                 best = (size, it, resid)
             prev = (A, resid)
-            dA = -_solve(J, resid, f"the step Jacobian at t = {context.t1:.6g} s")
+            dA = -_solve(model, J, resid, f"the step Jacobian at t = {context.t1:.6g} s")
             A = A + dA
             if not np.isfinite(A).all():
                 break
@@ -467,7 +497,7 @@ def initial_state(model: SimulationModel) -> SimulationState:
     unknown, F = model.unknown, res.rows
     if len(unknown):
         Mr = ext.T.T @ res.mass @ ext.T
-        A0 = -_solve(Mr[np.ix_(unknown, unknown)], F[unknown], "the mass matrix on the unknowns at t = 0")
+        A0 = -_solve(model, Mr[np.ix_(unknown, unknown)], F[unknown], "the mass matrix on the unknowns at t = 0")
         a[model.free_v] = A0[: model.n_free]
         ra = A0[model.n_free :].copy()
         F = F + Mr[:, unknown] @ A0

@@ -17,6 +17,7 @@ mass sized by its mass, so a model without meshes is still seen.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -162,13 +163,32 @@ def load_frames(path) -> SceneFrames:
             joints=[(j["name"], np.array(j["axis"])) for j in meta["joints"]],
         )  # fmt: skip
         nb = len(layout.beams)
-        return SceneFrames(
+        frames = SceneFrames(
             layout=layout, t=z["t"], nodes=z["nodes"], pressure=z["pressure"],
             beam_nodes=[z[f"beam_nodes_{i}"] for i in range(nb)], beam_frames=[z[f"beam_frames_{i}"] for i in range(nb)],
             body_poses=z["body_poses"], joint_poses=z["joint_poses"], wake=z["wake"],
         )  # fmt: skip
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile) as exc:
         raise VizError(f"{p}: not a pinflex frames file ({type(exc).__name__}: {exc})") from None
+    _check_frames(p, frames)
+    return frames
+
+
+def _check_frames(path: Path, frames: SceneFrames) -> None:
+    """A frames file whose histories disagree on the number of frames, or whose times are not finite and
+    increasing, is refused by name (a truncated or edited file)."""
+    n = len(frames.t)
+    members = {"nodes": frames.nodes, "pressure": frames.pressure, "body_poses": frames.body_poses,
+               "joint_poses": frames.joint_poses, "wake": frames.wake}  # fmt: skip
+    members.update({f"beam_nodes_{i}": a for i, a in enumerate(frames.beam_nodes)})
+    members.update({f"beam_frames_{i}": a for i, a in enumerate(frames.beam_frames)})
+    if n == 0 or frames.t.ndim != 1 or not np.all(np.isfinite(frames.t)) or np.any(np.diff(frames.t) < 0):
+        raise VizError(f"{path}: not a pinflex frames file (member 't' must be finite, increasing times)")
+    for name, a in members.items():
+        if np.ndim(a) == 0 or len(a) != n:
+            raise VizError(
+                f"{path}: not a pinflex frames file (member {name!r} has {np.shape(a)[:1]} frames, 't' has {n})"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
