@@ -184,6 +184,22 @@ class BilinearChart:
         )
 
 
+def _check_stations_on_beam(planform: Planform, beam: bm.BeamModel, P: np.ndarray, nearest: np.ndarray, n: int):
+    """Refuse a station whose reference point lies beyond an end of the beam: its nearest section would
+    be the end's, and the surface would silently fold back onto the beam."""
+    ends = beam.reference_poses[[0, -1]]
+    outward = np.stack([-ends[0, :3, 0], ends[1, :3, 0]])  # the section x axis leaves the beam at the tip
+    tol = 1e-6 * max(float(beam.s[-1] - beam.s[0]), 1e-9)
+    for j in np.flatnonzero((nearest == 0) | (nearest == n - 1)):  # model construction
+        e = 0 if nearest[j] == 0 else 1
+        beyond = float((P[j] - ends[e, :3, 3]) @ outward[e])
+        if beyond > tol:
+            raise AttachmentError(
+                f"surface {planform.name!r}: station {j} (y = {planform.y[j]:.6g} m) lies {beyond:.6g} m beyond "
+                f"the {'root' if e == 0 else 'tip'} of beam {beam.name!r}: a surface lies along its beam"
+            )
+
+
 def station_chart(planform: Planform, beam: bm.BeamModel, *, samples_per_element: int = 64) -> BilinearChart:
     """Default chart: ``s`` by station, ``upsilon`` along the chord from the reference axis.
 
@@ -198,7 +214,9 @@ def station_chart(planform: Planform, beam: bm.BeamModel, *, samples_per_element
     pts = G[..., :3, 3].reshape(-1, 3)
     s_all = (beam.s[:-1, None] + lam[None, :] * beam.lengths[:, None]).reshape(-1)
     d2 = ((P[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
-    s_st = s_all[np.argmin(d2, axis=1)]
+    nearest = np.argmin(d2, axis=1)
+    s_st = s_all[nearest]
+    _check_stations_on_beam(planform, beam, P, nearest, len(pts))
     c = np.asarray(planform.chord, dtype=float)
     xr = planform.x_ref
     n = planform.n_patches

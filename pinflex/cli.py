@@ -4,14 +4,16 @@ and figures with ``--plot PATH``; the JSON keys named by the issues are a stable
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, InputWarning
 
 
 def _positive_int(text: str) -> int:
@@ -296,8 +298,13 @@ def _output_problem(args: argparse.Namespace) -> str | None:
     """Why ``--out`` or ``--html`` cannot be written (checked before the run starts), or None."""
     import os
 
+    from .sim.model import MAX_STEPS
+
     if args.dt > args.t_end:
         return f"--dt ({args.dt} s) is larger than --t-end ({args.t_end} s): the run would take no step"
+    if args.t_end / args.dt > MAX_STEPS:
+        return (f"--t-end {args.t_end} s over --dt {args.dt} s is {args.t_end / args.dt:.3g} steps, above the limit "
+                f"of {MAX_STEPS:.0e}")  # fmt: skip
     if args.out:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -321,6 +328,27 @@ def _output_problem(args: argparse.Namespace) -> str | None:
     return None
 
 
+@contextlib.contextmanager
+def _printed_warnings(prefix: str, bar=None):
+    """Print each :class:`pinflex.errors.InputWarning` at once on stderr as ``prefix: warning: ...`` (above
+    the progress bar), every time it is issued."""
+    shown_before = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, InputWarning):
+            return shown_before(message, category, filename, lineno, file, line)
+        text = f"{prefix}: warning: {message}"
+        if bar is not None:
+            bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", InputWarning)
+        warnings.showwarning = show
+        yield
+
+
 _SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal's number, as shells report it
 
 
@@ -340,32 +368,42 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except InputError as exc:  # a model file, system or options that cannot run, named
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
+    with _sigterm_raises(), viz.MeshcatScene() if args.view else contextlib.nullcontext() as scene:
+        if scene is not None:
+            print(f"pinflex simulate: live view at {scene.url}, on this machine only", file=sys.stderr)
+        try:
+            return _run_and_report(args, spec.name, system, opts, scene)
+        except _Terminated:  # after the run (during it, SIGTERM ends the run at a step boundary)
+            return _SIGNAL_EXIT["SIGTERM"]
+
+
+def _run_and_report(args: argparse.Namespace, name: str, system, opts, scene) -> int:
+    """Run ``system`` with a progress bar (and the live ``scene``), report, and return the exit status."""
     from tqdm import tqdm
 
+    from . import sim, viz
+
     n_steps = int(round(opts.t_end / opts.dt))
-    scene = None
-    if args.view:
-        scene = viz.MeshcatScene()
-        print(f"pinflex simulate: live view at {scene.url}", file=sys.stderr)
     every = args.record_every or max(1, n_steps // 400)
     recorder = None
     if args.out or args.html or scene is not None:
         recorder = viz.FrameRecorder(
             system, every=every, on_frame=None if scene is None else (lambda rec, k: scene.show(rec.last_frame(), 0))
         )
-    bar = tqdm(total=n_steps, unit="step", desc=spec.name, file=sys.stderr, leave=True)
+    bar = tqdm(total=n_steps, unit="step", desc=name, file=sys.stderr, leave=True)
 
     def progress(k, n):
         bar.update(k - bar.n)
 
     try:
-        res = sim.simulate(system, opts, out=args.out, progress=progress, observer=recorder)
+        with _printed_warnings("pinflex simulate", bar):
+            res = sim.simulate(system, opts, out=args.out, progress=progress, observer=recorder)
     except InputError as exc:
         bar.close()
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
     bar.close()
-    _report_run(args, spec.name, system, res, recorder)
+    _report_run(args, name, system, res, recorder)
     s = res.summary
     if s.get("interrupted") in _SIGNAL_EXIT:
         return _SIGNAL_EXIT[s["interrupted"]]
@@ -421,19 +459,47 @@ def _cmd_view(args: argparse.Namespace) -> int:
         path = viz.export_html(frames, args.html, title=f"{target.name} (pinflex)")
         print(f"pinflex view: {frames.n_frames} frames -> {path} ({path.stat().st_size / 1e6:.1f} MB, plays offline)")
         return 0
-    scene = viz.MeshcatScene()
-    print(f"pinflex view: {frames.n_frames} frames at {scene.url} (Ctrl-C to stop)", file=sys.stderr)
-    try:
-        if frames.n_frames == 1:
-            scene.show(frames, 0)
-            if args.loops is None:
-                while True:
-                    time.sleep(1.0)
-        else:
-            scene.replay(frames, speed=args.speed, loops=args.loops)
-    except KeyboardInterrupt:
-        pass
+    with _sigterm_raises(), viz.MeshcatScene() as scene:
+        print(f"pinflex view: {frames.n_frames} frames at {scene.url}, on this machine only (Ctrl-C to stop)",
+              file=sys.stderr)  # fmt: skip
+        try:
+            if frames.n_frames == 1:
+                scene.show(frames, 0)
+                if args.loops is None:
+                    while True:
+                        time.sleep(1.0)
+            else:
+                scene.replay(frames, speed=args.speed, loops=args.loops)
+        except KeyboardInterrupt:
+            pass
+        except _Terminated:
+            return _SIGNAL_EXIT["SIGTERM"]
     return 0
+
+
+class _Terminated(Exception):
+    """SIGTERM received while the viewer serves (raised by :func:`_sigterm_raises`)."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """While the block runs (in the main thread), SIGTERM raises :class:`_Terminated`, so that ``finally``
+    blocks (the viewer's server) run; the previous handler comes back after."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_terminated(signum, frame):
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def _cmd_bench_lie(args: argparse.Namespace) -> int:

@@ -12,11 +12,15 @@ Every error pinflex raises on purpose derives from :class:`PinflexError`. Two fa
 
 The layer modules define their own classes under these (``pinflex.io.ModelFileError``,
 ``pinflex.aero.uvlm.AeroDivergenceError``, ...), so ``except pinflex.PinflexError`` catches them all.
+
+:class:`InputWarning` is input that is legitimate but suspect (a flight speed beyond the incompressible
+vortex lattice, a prescribed motion shorter than a few steps): the run goes on, the warning is issued
+through :mod:`warnings` and listed under ``warnings`` in ``summary.json``.
 """
 
 from __future__ import annotations
 
-__all__ = ["PinflexError", "InputError", "NumericalFailure"]
+__all__ = ["PinflexError", "InputError", "NumericalFailure", "InputWarning"]
 
 
 class PinflexError(Exception):
@@ -30,3 +34,7 @@ class InputError(PinflexError, ValueError):
 class NumericalFailure(PinflexError, ArithmeticError):
     """A correctly declared computation whose numbers failed: no convergence, a singular step, a chart
     leaving its domain, a non-finite state. A run stops on it with a diagnosis and keeps its results."""
+
+
+class InputWarning(UserWarning):
+    """Input that can run but whose answer is suspect; its message names the element, the value and why."""

@@ -40,7 +40,19 @@ from . import attachment as at
 from . import beam as bm
 from .errors import InputError
 from .planform import Camber, Planform, PlanformError, Spacing
-from .spec import BeamSpec, FlightSpec, JointLaw, JointLawKind, ModelSpec, RootKind, RouteKind, SurfaceSpec
+from .spec import (
+    LIMITS,
+    BeamSpec,
+    FlightSpec,
+    JointLaw,
+    JointLawKind,
+    ModelLimits,
+    ModelSpec,
+    RootKind,
+    RouteKind,
+    SurfaceSpec,
+)
+from .urdf import UrdfTreeError, check_tree
 
 __all__ = [
     "NAMESPACE",
@@ -63,6 +75,28 @@ _LENGTH = {"m": 1.0, "mm": 1e-3}
 _ANGLE = {"rad": 1.0, "deg": np.pi / 180.0}
 _LIMIT = 1e15  # no physical input of a model file comes near this; larger values would overflow squares
 _KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
+_SINGLE = ("units", "root", "flight")  # at most one each: a second would silently replace the first
+_CHILDREN = {"beam": {"point", "reduction"}, "surface": {"station"}}
+_ENGINEERING = {"E", "G", "nu", "A", "Iy", "Iz", "J", "rho", "ky", "kz"}
+_STIFFNESS = {"EA", "GAy", "GAz", "GJ", "EIy", "EIz", "m", "Ixx", "Iyy", "Izz"}
+_ATTRIBUTES = {
+    "units": {"length", "angle"},
+    "root": {"type"},
+    "section": {"name"} | _ENGINEERING | _STIFFNESS,
+    "beam": {"name", "link", "section", "elements", "up"},
+    "point": {"xyz"},
+    "reduction": {"route", "retained", "condensed"},
+    "surface": {"name", "beam", "link", "chordwise", "spanwise", "x_ref", "sweep", "dihedral", "origin"},
+    "station": {"y", "chord", "twist", "camber"},
+    "joint": {"name", "law", "from", "to", "start", "duration", "stiffness", "damping", "rest"},
+    "flight": {"velocity", "density", "gravity"},
+}
+_LAW_ATTRIBUTES = {  # what each law reads besides name and law; anything else would be ignored
+    JointLawKind.PRESCRIBED: {"from", "to", "start", "duration"},
+    JointLawKind.LOCKED: {"from"},
+    JointLawKind.FREE: {"from"},
+    JointLawKind.SPRING_DAMPER: {"from", "stiffness", "damping", "rest"},
+}
 
 
 class ModelFileError(InputError):
@@ -74,6 +108,9 @@ class _Ctx:
         self.path = path
         self.length = 1.0
         self.angle = 1.0
+        self.limits: ModelLimits = LIMITS
+        self.elements = 0  # beam elements and bound panels so far, against the model's limits
+        self.panels = 0
 
     def fail(self, el, msg: str):
         tag = el.tag.replace(_NS, "pinflex:") if el is not None else "file"
@@ -132,8 +169,15 @@ def load_model(path: str | Path) -> ModelSpec:
         Naming the file, the element and the value.
     """
     p = Path(path)
+    limit = LIMITS.file_bytes
     try:
-        text = p.read_text(encoding="utf-8")
+        if not p.is_file():
+            raise ModelFileError(f"{p}: not a regular file")
+        with open(p, "rb") as f:
+            data = f.read(limit + 1)  # never more: a device or a growing file cannot fill the memory
+        if len(data) > limit:
+            raise ModelFileError(f"{p}: larger than the model-file limit of {limit} bytes")
+        text = data.decode("utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{p}: cannot read the model file: {exc}") from None
     return loads_model(text, str(p))
@@ -145,6 +189,8 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
     from defusedxml import DefusedXmlException
 
     ctx = _Ctx(path)
+    if len(text) > LIMITS.file_bytes:
+        raise ModelFileError(f"{path}: larger than the model-file limit of {LIMITS.file_bytes} bytes")
     try:
         root = det.fromstring(text)
     except DefusedXmlException as exc:
@@ -154,26 +200,12 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
     if root.tag != "robot":
         ctx.fail(root, f"the root element must be <robot>, got <{root.tag}>")
     name = root.get("name") or Path(path).stem
-    links = set()
-    for el in root.findall("link"):
-        ln = ctx.text(el, "name", required=True)
-        if ln in links:
-            ctx.fail(el, "duplicate link name")
-        links.add(ln)
-    joints = {}
-    for el in root.findall("joint"):
-        jn = ctx.text(el, "name", required=True)
-        jt = ctx.text(el, "type", required=True)
-        for side in ("parent", "child"):
-            s = el.find(side)
-            if s is None or s.get("link") is None:
-                ctx.fail(el, f"missing <{side} link=...>")
-            if s.get("link") not in links:
-                ctx.fail(el, f"{side} link {s.get('link')!r} is not a <link> of the file")
-        joints[jn] = jt
-    for el in root:
-        if isinstance(el.tag, str) and el.tag.startswith(_NS) and el.tag[len(_NS) :] not in _KNOWN:
-            ctx.fail(el, f"unknown pinflex element (known: {', '.join(sorted(_KNOWN))})")
+    try:
+        tree = check_tree(root, path)
+    except UrdfTreeError as exc:
+        raise ModelFileError(str(exc)) from None
+    links, joints = set(tree.links), tree.joint_types
+    _check_pinflex_elements(ctx, root)
     pf = lambda tag: root.findall(_NS + tag)  # noqa: E731
     for el in pf("units"):
         ln, an = el.get("length", "m"), el.get("angle", "rad")
@@ -225,6 +257,46 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
                      surfaces=surfaces, joint_laws=laws, flight=flight)  # fmt: skip
 
 
+def _near_namespace(uri: str) -> bool:
+    """Whether a foreign namespace URI looks like a mistyped pinflex schema (a file that would run rigid)."""
+    import difflib
+
+    return "pinflex" in uri.lower() or difflib.SequenceMatcher(None, uri, NAMESPACE).ratio() >= 0.8
+
+
+def _check_pinflex_elements(ctx: _Ctx, root) -> None:
+    """Refuse pinflex content that would be ignored: a near-miss namespace, an unknown or misplaced
+    element, an attribute no element reads, a second ``units``, ``root`` or ``flight``."""
+    parent_of = {c: el for el in root.iter() for c in el}
+    counts = dict.fromkeys(_SINGLE, 0)
+    for el in root.iter():
+        if not isinstance(el.tag, str) or not el.tag.startswith("{"):
+            parent = parent_of.get(el)
+            if parent is not None and isinstance(parent.tag, str) and parent.tag.startswith(_NS):
+                ctx.fail(el, f"a child of <{parent.tag.replace(_NS, 'pinflex:')}> outside the pinflex namespace")
+            continue
+        uri, local = el.tag[1:].split("}", 1)
+        if uri != NAMESPACE:
+            if _near_namespace(uri):
+                ctx.fail(el, f"namespace {uri!r} is not the pinflex schema {NAMESPACE!r}: nothing in it would be read")
+            continue
+        parent = parent_of.get(el)
+        place = "robot" if parent is root else parent.tag.replace(_NS, "") if parent is not None else None
+        allowed = _KNOWN if place == "robot" else _CHILDREN.get(place, set())
+        if local not in allowed:
+            named = f" name={parent.get('name')!r}" if place != "robot" and parent.get("name") else ""
+            where = "<robot>" if place == "robot" else f"<{parent.tag.replace(_NS, 'pinflex:')}{named}>"
+            known = ", ".join(sorted(allowed)) or "none"
+            ctx.fail(el, f"unknown pinflex element in {where} (known there: {known})")
+        extra = sorted(a for a in el.attrib if not a.startswith("{") and a not in _ATTRIBUTES[local])
+        if extra:
+            ctx.fail(el, f"unknown attribute {extra[0]!r} (known: {', '.join(sorted(_ATTRIBUTES[local]))})")
+        if local in counts:
+            counts[local] += 1
+            if counts[local] > 1:
+                ctx.fail(el, f"a second <pinflex:{local}> (one per file)")
+
+
 def _pinocchio_tree(ctx: _Ctx, text: str, root_type: RootKind):
     import pinocchio as pin
 
@@ -252,6 +324,13 @@ def _pinocchio_tree(ctx: _Ctx, text: str, root_type: RootKind):
 
 def _section(ctx: _Ctx, el) -> bm.Section:
     L = ctx.length
+    given = set(el.attrib) - {"name"}
+    if "E" in given and given & _STIFFNESS:
+        ctx.fail(
+            el, f"attribute {sorted(given & _STIFFNESS)[0]!r} of the stiffness form in an engineering-form section (E=)"
+        )
+    if "E" not in given and given & _ENGINEERING:
+        ctx.fail(el, f"attribute {sorted(given & _ENGINEERING)[0]!r} of the engineering form without 'E'")
     try:
         if el.get("E") is not None:
             kw = {k: ctx.number(el, k, required=True, positive=True, scale=s)
@@ -303,11 +382,22 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
     sec = ctx.text(el, "section", required=True)
     if sec not in sections:
         ctx.fail(el, f"unknown section {sec!r}")
+    lim = ctx.limits
     n = ctx.number(el, "elements", required=True, positive=True, integer=True)
     up = ctx.vector(el, "up", 3, np.array([0.0, 0.0, 1.0]))
-    pts = [ctx.vector(p, "xyz", 3, required=True, scale=ctx.length) for p in el.findall(_NS + "point")]
-    if len(pts) < 2:
-        ctx.fail(el, f"needs at least two <pinflex:point xyz=...> on its reference axis, got {len(pts)}")
+    points = el.findall(_NS + "point")
+    if len(points) > lim.points_per_beam:
+        ctx.fail(el, f"{len(points)} <pinflex:point>, above the limit of {lim.points_per_beam}")
+    if len(points) < 2:
+        ctx.fail(el, f"needs at least two <pinflex:point xyz=...> on its reference axis, got {len(points)}")
+    n_total = n * (len(points) - 1)
+    if n_total > lim.elements_per_beam:
+        ctx.fail(el, f"elements={n} on {len(points) - 1} segments: {n_total} elements, above the limit of "
+                     f"{lim.elements_per_beam} per beam")  # fmt: skip
+    ctx.elements += n_total
+    if ctx.elements > lim.elements:
+        ctx.fail(el, f"{ctx.elements} beam elements in the model so far, above the limit of {lim.elements}")
+    pts = [ctx.vector(p, "xyz", 3, required=True, scale=ctx.length) for p in points]
     poses = _frames_along(ctx, el, np.array(pts), up, n)
     try:
         model = bm.beam_from_poses(name, poses, sections[sec])
@@ -323,6 +413,13 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
             ctx.fail(red, f"route must be one of {', '.join(k.value for k in RouteKind)}, got {text_!r}")
         retained = ctx.number(red, "retained", 3, positive=True, integer=True)
         condensed = ctx.number(red, "condensed", None, positive=True, integer=True)
+        free = 6 * n_total  # the root node is clamped
+        if retained > min(lim.retained, free):
+            why = f"the limit of {lim.retained}" if free > lim.retained else f"the beam's {free} free coordinates"
+            ctx.fail(red, f"retained={retained} is above {why}")
+        if condensed is not None and condensed > free - retained:
+            ctx.fail(red, f"condensed={condensed} is above the {free - retained} free coordinates the retained "
+                          f"modes leave")  # fmt: skip
     return BeamSpec(name=name, link=link, model=model, route=route, retained=retained, condensed=condensed)
 
 
@@ -336,11 +433,21 @@ def _surface(ctx: _Ctx, el, beams, links) -> SurfaceSpec:
         ctx.fail(el, "missing attribute 'beam'")
     if beam not in beams:
         ctx.fail(el, f"unknown beam {beam!r}")
+    lim = ctx.limits
     nu = ctx.number(el, "chordwise", required=True, positive=True, integer=True)
     nv = ctx.number(el, "spanwise", required=True, positive=True, integer=True)
+    if nu > lim.chordwise:
+        ctx.fail(el, f"chordwise={nu} is above the limit of {lim.chordwise} panels per patch")
+    if nv > lim.spanwise:
+        ctx.fail(el, f"spanwise={nv} is above the limit of {lim.spanwise} panels per patch")
     stations = el.findall(_NS + "station")
+    if len(stations) > lim.stations_per_surface:
+        ctx.fail(el, f"{len(stations)} <pinflex:station>, above the limit of {lim.stations_per_surface}")
     if len(stations) < 2:
         ctx.fail(el, f"needs at least two <pinflex:station>, got {len(stations)}")
+    ctx.panels += nu * nv * (len(stations) - 1)
+    if ctx.panels > lim.panels:
+        ctx.fail(el, f"{ctx.panels} panels in the model so far, above the limit of {lim.panels}")
     L, A = ctx.length, ctx.angle
     y = [ctx.number(s, "y", required=True, scale=L) for s in stations]
     chord = [ctx.number(s, "chord", required=True, positive=True, scale=L) for s in stations]
@@ -394,6 +501,10 @@ def _joint_law(ctx: _Ctx, el, joints) -> JointLaw:
         kind = JointLawKind(kind_s)
     except ValueError:
         ctx.fail(el, f"law must be one of {', '.join(k.value for k in JointLawKind)}, got {kind_s!r}")
+    unread = sorted(set(el.attrib) - {"name", "law"} - _LAW_ATTRIBUTES[kind])
+    if unread:
+        ctx.fail(el, f"attribute {unread[0]!r} has no meaning for law {kind.value!r} (it reads "
+                     f"{', '.join(sorted(_LAW_ATTRIBUTES[kind]))})")  # fmt: skip
     A = ctx.angle
     start_angle = ctx.number(el, "from", 0.0, scale=A)
     return JointLaw(

@@ -194,6 +194,11 @@ def reduction_bases(
             candidates = [i for i in range(nx) if z[i] > y[i] and z[i] > 1e-6 * np.abs(V[:, i]).max()]
         else:
             candidates = list(range(nx))
+        if retained_modes > len(candidates):
+            raise ReductionError(
+                f"beam {model.name!r}: retained={retained_modes} modes asked, the beam has "
+                f"{len(candidates)} {'thickness-bending ' if thickness_bending else ''}modes"
+            )
         idx = candidates[:retained_modes]
     else:
         idx = list(retained_modes)
@@ -203,9 +208,10 @@ def reduction_bases(
     m = len(idx)
     if condensed is None:
         condensed = m * (m + 1) // 2 + m * (m + 1) * (m + 2) // 6
-    elif condensed < 1:
+    elif not 1 <= condensed <= nx - m:
         raise ReductionError(
-            f"beam {model.name!r}: the number of condensed directions must be positive, got {condensed}"
+            f"beam {model.name!r}: condensed={condensed} directions asked, between 1 and the {nx - m} free "
+            "coordinates the retained modes leave"
         )
     freqs = np.sqrt(np.maximum(w2[idx], 0.0)) / (2 * np.pi)
     # K-orthogonal projector onto the complement of Phi

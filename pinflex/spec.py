@@ -28,6 +28,8 @@ __all__ = [
     "SurfaceSpec",
     "FlightSpec",
     "ModelSpec",
+    "ModelLimits",
+    "LIMITS",
 ]
 
 
@@ -157,3 +159,48 @@ class ModelSpec:
     surfaces: dict
     joint_laws: dict
     flight: FlightSpec = field(default_factory=FlightSpec)
+
+
+@dataclass(frozen=True)
+class ModelLimits:
+    """The stated size limits of a model, checked before anything is allocated (docs/design.md section 4).
+
+    Each bounds what a run on a workstation can hold and do in reasonable time; a model file above one
+    is an :class:`pinflex.io.ModelFileError` naming the element, the value and the limit.
+
+    Attributes
+    ----------
+    file_bytes : int
+        A model file's size.
+    links, joints : int
+        URDF ``<link>`` and ``<joint>`` elements (Pinocchio's URDF builder recurses once per joint).
+    tree_depth : int
+        Joints on the longest path from the root link.
+    elements_per_beam, elements : int
+        Beam elements of one beam (``elements`` times its segments) and of the whole model.
+    points_per_beam, stations_per_surface : int
+        ``<pinflex:point>`` of a beam and ``<pinflex:station>`` of a surface.
+    retained : int
+        Retained modes of a reduced route (its cubic manifold has ``m (m+1) (m+2) / 6`` directions);
+        also at most the beam's free coordinates, ``6 * elements``.
+    chordwise, spanwise : int
+        Panels per patch in each direction.
+    panels : int
+        Bound vortex rings of the whole model (the influence matrix is dense: ``panels**2`` doubles).
+    """
+
+    file_bytes: int = 8 * 2**20
+    links: int = 257
+    joints: int = 256
+    tree_depth: int = 256
+    elements_per_beam: int = 500
+    elements: int = 2000
+    points_per_beam: int = 256
+    stations_per_surface: int = 256
+    retained: int = 24
+    chordwise: int = 64
+    spanwise: int = 1024
+    panels: int = 8192
+
+
+LIMITS = ModelLimits()

@@ -24,6 +24,7 @@ ORDER = [
     "spec",
     "assembly",
     "sim",
+    "urdf",
     "io",
     "viz",
     "verify",

@@ -63,6 +63,7 @@ work (eq:mechanical_energy_rate). Results are appended to ``history.csv`` as the
 
 from ..routes import ElasticCoordinates, expand_all
 from .model import (
+    MAX_STEPS,
     SimulationError,
     SimulationModel,
     SimulationOptions,
@@ -72,6 +73,7 @@ from .model import (
     elastic_coordinates,
     initial_coordinates,
     initial_tree,
+    input_warnings,
 )
 from .run import SUMMARY_KEYS, EnergyLedger, HistoryWriter, SimulationResult, collect, empty_result, simulate, summary
 from .solver import (
@@ -107,6 +109,8 @@ from .state import (
 )
 
 __all__ = [
+    "MAX_STEPS",
+    "input_warnings",
     "SimulationOptions",
     "SimulationResult",
     "SimulationError",

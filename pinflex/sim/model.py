@@ -5,6 +5,7 @@ See :mod:`pinflex.sim` for the coupled step it describes.
 
 from __future__ import annotations
 
+import warnings as _warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,8 +16,9 @@ from .. import reduction as rd
 from .. import routes
 from ..aero import lattice as la
 from ..aero import uvlm as uv
-from ..errors import InputError
+from ..errors import InputError, InputWarning
 from ..routes import ElasticCoordinates, expand_all
+from ..spec import JointLawKind
 
 __all__ = [
     "SimulationError",
@@ -28,7 +30,15 @@ __all__ = [
     "apply_driven",
     "initial_tree",
     "initial_coordinates",
+    "input_warnings",
+    "MAX_STEPS",
+    "MACH_LIMIT",
+    "MOTION_STEPS",
 ]
+
+
+MAX_STEPS = 10**7
+"""The most steps a run may ask for (``t_end / dt``): about a day of wall time at the shipped models' pace."""
 
 
 class SimulationError(InputError):
@@ -149,6 +159,9 @@ class SimulationModel:
     round_off : float
         The elastic forces' round-off floor (N): a strain of 100 ulp times the largest stiffness.
     n_steps : int
+    warnings : tuple of str
+        What :func:`input_warnings` found suspect in the system and options (also issued as
+        :class:`pinflex.errors.InputWarning` by :func:`build_model`).
     """
 
     system: asm.System
@@ -179,6 +192,7 @@ class SimulationModel:
     tips: tuple
     round_off: float
     n_steps: int
+    warnings: tuple = ()
 
     @property
     def tree(self):
@@ -212,6 +226,10 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
         raise SimulationError(f"dt and t_end must be finite, got {o.dt}, {o.t_end}")
     if o.dt > o.t_end:
         raise SimulationError(f"dt ({o.dt} s) must not exceed t_end ({o.t_end} s): the run would take no step")
+    if o.t_end / o.dt > MAX_STEPS:
+        raise SimulationError(
+            f"t_end / dt = {o.t_end / o.dt:.3g} steps, above the limit of {MAX_STEPS:.0e} (t_end {o.t_end} s, dt {o.dt} s)"
+        )
     model, spec = system.tree, system.spec
     try:
         roles = asm.joint_roles(system)
@@ -249,8 +267,42 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
         # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
         round_off=100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0]),
         n_steps=int(round(o.t_end / o.dt)),
+        warnings=input_warnings(system, o),
     )  # fmt: skip
+    for w in partial["warnings"]:
+        _warnings.warn(w, InputWarning, stacklevel=2)
     return SimulationModel(**partial, **_aerodynamics(system, o, comps, roles, roffs))
+
+
+SEA_LEVEL_SOUND_SPEED = 340.29  # m/s, ISA at sea level
+MACH_LIMIT = 0.3  # the vortex lattice is incompressible; above this its loads are off by more than ~5 %
+MOTION_STEPS = 4  # a prescribed motion over fewer steps is an impulse the time step cannot resolve
+
+
+def input_warnings(system: asm.System, options: SimulationOptions) -> tuple[str, ...]:
+    """What can run but is suspect: a flight Mach number above :data:`MACH_LIMIT` with aerodynamics on
+    (at the sea-level speed of sound), a prescribed motion shorter than :data:`MOTION_STEPS` steps, or one
+    that starts after ``t_end``. Each message names the file, the element and the value."""
+    spec, o = system.spec, options
+    found = []
+    speed = float(np.linalg.norm(spec.flight.velocity))
+    if o.aero and spec.surfaces and speed / SEA_LEVEL_SOUND_SPEED > MACH_LIMIT:
+        found.append(
+            f"{spec.path}: <pinflex:flight>: {speed:.6g} m/s is Mach {speed / SEA_LEVEL_SOUND_SPEED:.3g} at "
+            f"sea level; the vortex lattice is incompressible, its loads are not valid above Mach {MACH_LIMIT}"
+        )
+    for law in spec.joint_laws.values():
+        if law.kind is not JointLawKind.PRESCRIBED or law.end_angle == law.start_angle:
+            continue
+        where = f"{spec.path}: <pinflex:joint name={law.joint!r}>"
+        if law.duration < MOTION_STEPS * o.dt:
+            found.append(
+                f"{where}: a motion of {np.rad2deg(law.end_angle - law.start_angle):.6g} deg in {law.duration:.6g} s, "
+                f"under {MOTION_STEPS} steps of dt = {o.dt:.6g} s: the step cannot resolve it (an impulse)"
+            )
+        if law.start >= o.t_end:
+            found.append(f"{where}: the motion starts at {law.start:.6g} s, not before t_end = {o.t_end:.6g} s")
+    return tuple(found)
 
 
 def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:

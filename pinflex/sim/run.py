@@ -90,6 +90,7 @@ SUMMARY_KEYS: dict[str, str] = {
     "coupling_steps_estimated": "steps accepted on the estimate (see the module notes)",
     "coupling": "the coupling scheme, in words",
     "interrupted": "the signal that ended the run at a step boundary ('SIGINT', 'SIGTERM'), or null",
+    "warnings": "what the input has that can run but is suspect (Mach above 0.3, a motion under a few steps), in words",
 }
 """The keys of ``summary.json`` (and :attr:`SimulationResult.summary`) with their units: a contract
 for scripts (keys are added, never renamed or dropped)."""
@@ -209,6 +210,7 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "coupling_steps_estimated": estimated,
         "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
         "interrupted": None,
+        "warnings": list(model.warnings),
     }
 
 

@@ -12,9 +12,36 @@ import time
 import numpy as np
 
 from .scene import SceneFrames, SceneLayout
+from .server import LoopbackServer
 from .style import align_y, camera_view, legend_png, meshcat_pose, pressure_colors, pressure_range
 
 __all__ = ["MeshcatScene"]
+
+
+def _loopback_visualizer(timeout_s: float = 10.0):
+    """A meshcat visualizer on a :class:`LoopbackServer` (both on 127.0.0.1), whose requests give up after
+    ``timeout_s`` instead of waiting forever on a server that is gone."""
+    import contextlib
+    import io
+
+    import meshcat
+    import zmq
+    from meshcat.visualizer import ViewerWindow
+
+    server = LoopbackServer()
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its address; the caller does
+            window = ViewerWindow(zmq_url=server.zmq_url, start_server=False, server_args=[])
+        for opt, value in (
+            (zmq.RCVTIMEO, int(1000 * timeout_s)),
+            (zmq.SNDTIMEO, int(1000 * timeout_s)),
+            (zmq.LINGER, 0),
+        ):
+            window.zmq_socket.setsockopt(opt, value)
+    except BaseException:
+        server.close()
+        raise
+    return meshcat.Visualizer(window=window), server
 
 
 class MeshcatScene:
@@ -23,14 +50,14 @@ class MeshcatScene:
     Parameters
     ----------
     vis : meshcat.Visualizer, optional
-        Default: a new local server on 127.0.0.1 (its address is :attr:`url`).
+        Default: a new :class:`pinflex.viz.server.LoopbackServer` on 127.0.0.1 (its address is :attr:`url`),
+        stopped by :meth:`close` (or on leaving a ``with`` block).
     """
 
     def __init__(self, vis=None):
+        self.server = None
         if vis is None:
-            import meshcat
-
-            vis = meshcat.Visualizer(zmq_url=None)
+            vis, self.server = _loopback_visualizer()
         self.vis = vis
         self._drawn = False
         self._legend_range = None
@@ -56,6 +83,17 @@ class MeshcatScene:
         H[:3, :3] = np.column_stack([ex, n, np.cross(ex, n)])
         H[:3, 3] = target + 0.45 * size * np.cross(ex, n) - 0.2 * size * ex
         self.vis["pinflex"]["legend"].set_transform(H)
+
+    def close(self) -> None:
+        """Stop the viewer's server (when this scene started it); safe to call twice."""
+        if self.server is not None:
+            self.server.close()
+
+    def __enter__(self) -> MeshcatScene:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def url(self) -> str:
