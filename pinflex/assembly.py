@@ -60,6 +60,7 @@ __all__ = [
     "system_inertial_terms",
     "kinetic_energy",
     "gravity_forces",
+    "gravity_wrench",
 ]
 
 
@@ -1141,3 +1142,39 @@ def gravity_forces(system: System, data, q, xs, gravity) -> np.ndarray:
         out[off : off + n] = fx[1:].reshape(-1)
         off += n
     return out
+
+
+def gravity_wrench(system: System, data, q, xs, gravity, point) -> tuple[np.ndarray, np.ndarray]:
+    """The resultant of gravity on the whole system and its moment about ``point (3,)`` (world; N, N m).
+
+    The tree's links carry ``m g`` at their centres of mass (Pinocchio's inertias at ``q``); a component's
+    sections at the quadrature points of :func:`gravity_forces` carry ``m g w`` at their mass centres.
+    The virtual work of a rigid rotation ``delta theta`` of everything about ``point`` is
+    ``delta theta . moment``: the gravity share of a clamped root's reaction.
+    """
+    import pinocchio as pin
+
+    q, _ = _check(system, q)
+    g = np.asarray(gravity, dtype=float)
+    p0 = np.asarray(point, dtype=float)
+    model = system.model
+    pin.forwardKinematics(model, data, q)
+    force, moment = np.zeros(3), np.zeros(3)
+    for j in range(1, model.njoints):  # one small sum per link, not a hot path
+        m = model.inertias[j].mass
+        c = data.oMi[j].act(model.inertias[j].lever)
+        force += m * g
+        moment += np.cross(c - p0, m * g)
+    B = root_poses(system, data, q)
+    for k, (comp, x) in enumerate(zip(system.components, _split(system, xs))):
+        x = np.concatenate([np.zeros((1, 6)), x])
+        beam = system.spec.beams[comp.name].model
+        G, _, w = _sections(beam, x)
+        m = beam.mass[:, 0, 0]
+        centre = lie.unskew(beam.mass[:, 3:, :3]) / np.where(m > 0, m, 1.0)[:, None]
+        H = B[k] @ G  # (E, g, 4, 4)
+        X = np.einsum("egij,ej->egi", H[..., :3, :3], centre) + H[..., :3, 3]
+        mw = m[:, None] * w  # (E, g)
+        force += mw.sum() * g
+        moment += np.cross((mw[..., None] * (X - p0)).sum((0, 1)), g)
+    return force, moment

@@ -283,6 +283,25 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+def _number_type(accept, what: str):
+    """An argparse type: a float for which ``accept(value)`` holds, else ``must be {what}``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not (np.isfinite(value) and accept(value)):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_speed = _number_type(lambda v: v > 0, "a positive, finite speed in m/s")
+_finite_degrees = _number_type(lambda v: abs(v) < 90, "an angle in degrees between -90 and 90")
+
+
 def _at_least_one(text: str) -> int:
     """An argparse type: an integer of at least 1."""
     try:
@@ -502,6 +521,58 @@ def _sigterm_raises():
         signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
+def _joint_angle(text: str) -> tuple[str, float]:
+    """An argparse type: ``JOINT=DEG``."""
+    name, sep, value = text.partition("=")
+    try:
+        angle = float(value)
+    except ValueError:
+        angle = float("nan")
+    if not sep or not name or not np.isfinite(angle):
+        raise argparse.ArgumentTypeError(f"must be JOINT=DEG with a finite angle in degrees, got {text!r}")
+    return name, np.deg2rad(angle)
+
+
+def _cmd_static(args: argparse.Namespace) -> int:
+    from . import assembly, io, viz
+    from .sim import static
+
+    try:
+        spec = io.load_model(args.model)
+        system = assembly.build_system(spec)
+        V = np.asarray(spec.flight.velocity, dtype=float)
+        if args.alpha is not None:
+            V = np.linalg.norm(V) * np.array([np.cos(np.deg2rad(args.alpha)), 0.0, np.sin(np.deg2rad(args.alpha))])
+        if args.velocity is not None:
+            direction = V / np.linalg.norm(V) if np.any(V) else np.array([1.0, 0.0, 0.0])
+            V = args.velocity * direction
+        opts = static.StaticOptions(
+            aero=static.StaticAero(args.aero), gravity=not args.no_gravity, full_order=args.full_order,
+            angles=dict(args.angle or []), velocity=tuple(V.tolist()),
+        )  # fmt: skip
+        with _printed_warnings("pinflex static"):
+            result = static.static_equilibrium(system, opts)
+    except InputError as exc:
+        print(f"pinflex static: {exc}", file=sys.stderr)
+        return 2
+    except static.StaticEquilibriumError as exc:
+        print(f"pinflex static: {exc}", file=sys.stderr)
+        return 1
+    s = result.summary()
+    _write_json(s, args.json)
+    if args.plot:
+        viz.plot_static(result, args.plot)
+    tip = s["wing_tip_displacement_m"]
+    print(
+        f"pinflex static {s['model']} ({s['aero']}, q = {s['dynamic_pressure_Pa']:.4g} Pa): lift {s['lift_N']:.4g} N "
+        f"(CL {s['CL']:.4f}), wing tip [{tip[0]:.4f}, {tip[1]:.4f}, {tip[2]:.4f}] m, tip twist "
+        f"{s['tip_twist_deg']:.3f} deg, root bending {s['root_bending_moment_Nm']:.4g} N m; "
+        + "".join(f"{k} {v:.4g} N m; " for k, v in s["hinge_moments_Nm"].items())
+        + f"{s['iterations']} Newton iterations, residual {s['residual']:.1e}"
+    )
+    return 0
+
+
 def _cmd_bench_lie(args: argparse.Namespace) -> int:
     from .bench import LieBenchOptions, bench_lie
 
@@ -542,6 +613,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--full-order", action="store_true", help="ignore the reduction routes: every beam in nodal coordinates"
     )
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("static", help="static aeroelastic equilibrium (steady air loads on the deformed surface)")
+    p.add_argument("model", help="model file")
+    p.add_argument("--angle", type=_joint_angle, action="append", metavar="JOINT=DEG",
+                   help="hold a joint at this angle (repeatable); others at their law's start or own equilibrium")  # fmt: skip
+    p.add_argument(
+        "--velocity", type=_positive_speed, metavar="V", help="air speed (m/s) along the model's flight direction"
+    )
+    p.add_argument("--alpha", type=_finite_degrees, metavar="DEG", help="flow incidence: the air at (cos, 0, sin) DEG")
+    p.add_argument(
+        "--aero", choices=["uvlm", "strip", "none"], default="uvlm", help="steady aerodynamics (default uvlm)"
+    )
+    p.add_argument("--no-gravity", action="store_true", help="ignore the model file's gravity")
+    p.add_argument("--full-order", action="store_true", help="every component on its nodal coordinates")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write front and top views (PNG)")
+    p.set_defaults(func=_cmd_static)
 
     p = sub.add_parser("view", help="meshcat view on 127.0.0.1 of a results folder (replay) or a model file")
     p.add_argument("target", metavar="MODEL-or-RESULTS", help="a results folder of `pinflex simulate --out` or a model")

@@ -414,8 +414,9 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         retained = ctx.number(red, "retained", 3, positive=True, integer=True)
         condensed = ctx.number(red, "condensed", None, positive=True, integer=True)
         free = 6 * n_total  # the root node is clamped
-        if retained > min(lim.retained, free):
-            why = f"the limit of {lim.retained}" if free > lim.retained else f"the beam's {free} free coordinates"
+        cap = {RouteKind.H2: lim.retained_quadratic, RouteKind.H2_H3: lim.retained_cubic}.get(route, lim.retained)
+        if retained > min(cap, free):
+            why = f"the limit of {cap} for route {route.value}" if free > cap else f"the beam's {free} free coordinates"
             ctx.fail(red, f"retained={retained} is above {why}")
         if condensed is not None and condensed > free - retained:
             ctx.fail(red, f"condensed={condensed} is above the {free - retained} free coordinates the retained "

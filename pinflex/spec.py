@@ -180,9 +180,11 @@ class ModelLimits:
         Beam elements of one beam (``elements`` times its segments) and of the whole model.
     points_per_beam, stations_per_surface : int
         ``<pinflex:point>`` of a beam and ``<pinflex:station>`` of a surface.
-    retained : int
-        Retained modes of a reduced route (its cubic manifold has ``m (m+1) (m+2) / 6`` directions);
-        also at most the beam's free coordinates, ``6 * elements``.
+    retained, retained_quadratic, retained_cubic : int
+        Retained modes of a ``linear``, ``H2`` and ``H2+H3`` route: building the static manifold costs a
+        static solve per quadratic (``m (m+1) / 2``) and cubic (``m (m+1) (m+2) / 6``) direction and
+        polynomial cards in ``m`` variables, minutes above these; also at most the beam's free
+        coordinates, ``6 * elements``.
     chordwise, spanwise : int
         Panels per patch in each direction.
     panels : int
@@ -198,6 +200,8 @@ class ModelLimits:
     points_per_beam: int = 256
     stations_per_surface: int = 256
     retained: int = 24
+    retained_quadratic: int = 6
+    retained_cubic: int = 4
     chordwise: int = 64
     spanwise: int = 1024
     panels: int = 8192

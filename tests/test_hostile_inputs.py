@@ -183,7 +183,9 @@ SIZE_CASES = [
     ("panels", 'chordwise="4" spanwise="6"', 'chordwise="64" spanwise="1000"',
      "<pinflex:surface name='wing1'>: 64000 panels in the model so far, above the limit of 8192"),
     ("retained", 'retained="3"', 'retained="1000"',
-     "<pinflex:reduction>: retained=1000 is above the limit of 24"),
+     "<pinflex:reduction>: retained=1000 is above the limit of 6 for route H2"),
+    ("retained of a cubic route", 'route="H2" retained="3"', 'route="H2+H3" retained="8"',
+     "<pinflex:reduction>: retained=8 is above the limit of 4 for route H2+H3"),
     ("retained above the free coordinates", 'elements="6">', 'elements="1">',
      "<pinflex:reduction>: retained=3 is above the beam's 6 free coordinates"),
     ("condensed", 'retained="3"', 'retained="3" condensed="40"',
@@ -204,11 +206,11 @@ def test_size_limits_are_named_errors_before_anything_is_allocated(label, old, n
 
 
 def test_retained_above_the_beams_bending_modes_is_an_error_not_a_cut():
-    text = _edit(WING, 'elements="6">', 'elements="2">')  # 12 free coordinates, fewer thickness-bending modes
-    text = _edit(text, 'retained="3"', 'retained="10"')
+    text = _edit(WING, 'elements="6">', 'elements="1">')  # 6 free coordinates, fewer thickness-bending modes
+    text = _edit(text, 'retained="3"', 'retained="5"')
     spec = io.loads_model(text, "few.urdf")
     with pytest.raises(
-        InputError, match=r"beam 'spar1': retained=10 modes asked, the beam has \d thickness-bending modes"
+        InputError, match=r"beam 'spar1': retained=5 modes asked, the beam has \d thickness-bending modes"
     ):
         sim.build_model(asm.build_system(spec), sim.SimulationOptions(t_end=0.01))
 

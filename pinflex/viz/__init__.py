@@ -33,7 +33,7 @@ from __future__ import annotations
 
 from .html import export_html, html_document
 from .live import MeshcatScene
-from .plots import write_plots
+from .plots import plot_static, write_plots
 from .scene import (
     BodyVisual,
     FrameRecorder,
@@ -63,4 +63,5 @@ __all__ = [
     "reference_frames",
     "scene_layout",
     "write_plots",
+    "plot_static",
 ]

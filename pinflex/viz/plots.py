@@ -10,7 +10,7 @@ import numpy as np
 from .. import assembly as asm
 from .scene import VizError
 
-__all__ = ["write_plots"]
+__all__ = ["write_plots", "plot_static"]
 
 
 def write_plots(result, system: asm.System, outdir) -> list[Path]:
@@ -67,3 +67,35 @@ def write_plots(result, system: asm.System, outdir) -> list[Path]:
     figure("generalized_forces.png", "generalized force (N, N m)", [(n, Q[:, c]) for n, c in zip(names, cols)],
            "aerodynamic generalized forces")  # fmt: skip
     return paths
+
+
+def plot_static(result, path) -> Path:
+    """Front and top views of a static equilibrium (:class:`pinflex.sim.static.StaticResult`): every
+    component's nodes deformed (solid) and undeformed at the same joint angles (dashed), as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    deformed, undeformed = result.node_positions()
+    s = result.summary()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for (i, j, label), ax in zip(((1, 2, "front view: y, z (m)"), (1, 0, "top view: y, x (m)")), axes):
+        for k, (Pd, Pu) in enumerate(zip(deformed, undeformed)):
+            line = ax.plot(Pd[:, i], Pd[:, j], "-o", ms=2, label=result.problem.model.comps[k].name)[0]
+            ax.plot(Pu[:, i], Pu[:, j], "--", color=line.get_color(), lw=0.8)
+        ax.set_title(label)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(
+        f"{s['model']}: {s['aero']} at q = {s['dynamic_pressure_Pa']:.4g} Pa, lift {s['lift_N']:.4g} N, "
+        f"root bending {s['root_bending_moment_Nm']:.4g} N m",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

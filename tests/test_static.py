@@ -1,0 +1,174 @@
+"""Static aeroelastic equilibrium and strip theory against closed forms and independent sums.
+
+References: the twist of a uniform clamped wing under strip theory and its divergence pressure
+(Bisplinghoff, Ashley and Halfman, Aeroelasticity, sec. 8-2: ``theta = alpha_r (tan(lam L) sin(lam y)
++ cos(lam y) - 1)``, ``lam^2 = q c e a / GJ``, ``q_D = pi^2 GJ / (4 L^2 c e a)``); ``q S a alpha`` for a
+rigid flat wing; the thin-airfoil zero-lift angle of a NACA mean line by quadrature; hinge and root
+moments as direct sums of the panel forces about the hinge (no pullback, no Pinocchio).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pinflex import assembly as asm
+from pinflex import cli, io
+from pinflex.aero import strip as sp
+from pinflex.aero import uvlm as uv
+from pinflex.planform import Camber
+from pinflex.sim import static as st
+
+ROOT = Path(__file__).resolve().parents[1]
+WING = ROOT / "models" / "folding_wing.urdf"
+
+# the closed-form wing: uniform, straight, clamped; elastic axis e behind the quarter chord
+L, C, E, A, GJ, N = 1.0, 0.2, 0.02, 2.0 * np.pi, 100.0, 40
+X_REF = 0.25 + E / C
+STRIP_WING = f"""<robot name="strip_wing" xmlns:pinflex="https://pinflex.dev/schema/1">
+  <link name="root"/><link name="wing"/>
+  <joint name="clamp" type="fixed"><parent link="root"/><child link="wing"/></joint>
+  <pinflex:section name="s" EA="1e8" GAy="1e8" GAz="1e8" GJ="{GJ}" EIy="1e4" EIz="1e5" m="0"/>
+  <pinflex:beam name="spar" link="wing" section="s" elements="{N}">
+    <pinflex:point xyz="{X_REF * C} 0 0"/><pinflex:point xyz="{X_REF * C} {L} 0"/>
+  </pinflex:beam>
+  <pinflex:surface name="w" beam="spar" chordwise="1" spanwise="{N}" x_ref="{X_REF}">
+    <pinflex:station y="0" chord="{C}"/><pinflex:station y="{L}" chord="{C}"/>
+  </pinflex:surface>
+  <pinflex:flight velocity="20 0 0" density="1.225"/>
+</robot>"""
+Q_D = np.pi**2 * GJ / (4 * L**2 * C * E * A)
+
+
+@pytest.fixture(scope="module")
+def strip_wing():
+    return asm.build_system(io.loads_model(STRIP_WING, "strip_wing.urdf"))
+
+
+def _flow(q: float, alpha: float) -> tuple:
+    V = np.sqrt(2 * q / 1.225)
+    return (V * np.cos(alpha), 0.0, V * np.sin(alpha))
+
+
+def test_strip_twist_of_a_clamped_wing_matches_the_closed_form(strip_wing):
+    alpha, q = np.deg2rad(0.5), 0.5 * Q_D
+    res = st.static_equilibrium(strip_wing, st.StaticOptions(aero=st.StaticAero.STRIP, full_order=True,
+                                                              velocity=_flow(q, alpha)))  # fmt: skip
+    y = strip_wing.spec.beams["spar"].model.s[1:]
+    lam = np.sqrt(q * C * E * A / GJ)
+    exact = alpha * (np.tan(lam * L) * np.sin(lam * y) + np.cos(lam * y) - 1)
+    twist = res.evaluation.extended.x[0][:, 3]  # small: the nodal rotation about the section x (span) axis
+    assert np.abs(twist - exact).max() <= 0.01 * np.abs(exact).max()
+    assert res.summary()["tip_twist_deg"] == pytest.approx(np.rad2deg(exact[-1]), rel=0.01)
+    # twice the rigid wing's twist at q_D / 2: the amplification 1 / cos(lam L) - 1 at the tip
+    assert exact[-1] / alpha == pytest.approx(1 / np.cos(lam * L) - 1, rel=1e-12)
+
+
+def test_strip_divergence_pressure_matches_the_closed_form(strip_wing):
+    q = st.divergence_pressure(strip_wing, st.StaticOptions(aero=st.StaticAero.STRIP, full_order=True))
+    assert q == pytest.approx(Q_D, rel=0.01)
+    # past divergence there is no stable equilibrium: a named failure, not a deformed answer
+    with pytest.raises(st.StaticEquilibriumError, match=r"past divergence"):
+        st.static_equilibrium(strip_wing, st.StaticOptions(aero=st.StaticAero.STRIP, full_order=True,
+                                                           velocity=_flow(1.2 * Q_D, np.deg2rad(0.5))))  # fmt: skip
+
+
+def test_strip_lift_of_a_rigid_flat_wing_is_q_s_a_alpha():
+    spec = io.load_model(WING)
+    att = spec.surfaces["wing1"].attachment
+    model = sp.strip_model([att])
+    alpha, speed, rho = 0.05, 20.0, 1.225
+    V = speed * np.array([np.cos(alpha), 0.0, np.sin(alpha)])
+    loads = sp.strip_loads(model, V, rho, [uv.SurfaceState(x=np.zeros((att.beam.n_nodes, 6)), B=np.eye(4))])
+    S = 0.3 * 0.6
+    lift_dir = np.array([-np.sin(alpha), 0.0, np.cos(alpha)])
+    assert loads.total_force == pytest.approx(0.5 * rho * speed**2 * S * 2 * np.pi * alpha * lift_dir, rel=1e-12)
+    assert np.allclose(loads.alpha, alpha, rtol=1e-12)
+    # the resultant acts at the quarter chord: its moment about the quarter-chord line has no y part
+    ac = np.array([0.075, 0.0, 0.0])
+    assert abs((loads.total_moment - np.cross(ac, loads.total_force))[1]) < 1e-12
+
+
+def test_zero_lift_angle_of_a_naca_mean_line_by_independent_quadrature():
+    from scipy.integrate import quad
+
+    m, p = 0.02, 0.4  # NACA 2412
+
+    def slope(x):
+        return 2 * m / p**2 * (p - x) if x < p else 2 * m / (1 - p) ** 2 * (p - x)
+
+    th_p = np.arccos(1 - 2 * p)
+    integrand = lambda th: slope(0.5 * (1 - np.cos(th))) * (np.cos(th) - 1)  # noqa: E731
+    ref = -(quad(integrand, 0, th_p)[0] + quad(integrand, th_p, np.pi)[0]) / np.pi
+    assert sp.zero_lift_angle(Camber("2412")) == pytest.approx(ref, rel=1e-6)
+    assert np.rad2deg(ref) == pytest.approx(-2.08, abs=0.01)  # the tabulated thin-airfoil value
+    assert sp.zero_lift_angle(Camber("0012")) == 0.0
+
+
+def test_gravity_wrench_against_the_generalized_gravity_of_a_free_root():
+    spec = io.load_model(ROOT / "models" / "folding_wing_free.urdf")
+    system = asm.build_system(spec)
+    import pinocchio as pin
+
+    rng = np.random.default_rng(3)
+    q = pin.randomConfiguration(system.model, -np.ones(system.model.nq), np.ones(system.model.nq))
+    xs = [0.02 * rng.standard_normal((c.n_nodes - 1, 6)) for c in (spec.beams[k].model for k in spec.beams)]
+    g = np.array([0.0, 0.0, -9.81])
+    data = system.data()
+    Q = asm.gravity_forces(system, data, q, xs, g)
+    pin.forwardKinematics(system.model, data, q)
+    H = data.oMi[1]  # the free flyer: its generalized force is the wrench in its body frame
+    F, M = asm.gravity_wrench(system, data, q, xs, g, H.translation)
+    assert Q[:3] == pytest.approx(H.rotation.T @ F, rel=1e-9, abs=1e-9)
+    assert Q[3:6] == pytest.approx(H.rotation.T @ M, rel=1e-9, abs=1e-9)
+    mass = sum(system.model.inertias[j].mass for j in range(1, system.model.njoints)) + sum(
+        float(b.model.mass[:, 0, 0] @ b.model.lengths) for b in spec.beams.values()
+    )
+    assert np.linalg.norm(F) == pytest.approx(9.81 * mass, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def folded():
+    system = asm.build_system(io.load_model(WING))
+    V = 20.0 * np.array([np.cos(np.deg2rad(5)), 0.0, np.sin(np.deg2rad(5))])
+    opts = st.StaticOptions(velocity=tuple(V), angles={"fold1": np.deg2rad(30), "fold2": np.deg2rad(30)})
+    return st.static_equilibrium(system, opts)
+
+
+def test_hinge_and_root_moments_are_the_moments_of_the_panel_forces(folded):
+    ev, model = folded.evaluation, folded.problem.model
+    s = folded.summary()
+    loads = ev.loads
+    surface = loads.lattice.pressure.surface
+    X = loads.geometry.X_P
+    import pinocchio as pin
+
+    tree = model.system.model  # the extended tree: each hinge on its parent beam's deformed tip
+    data = tree.createData()
+    pin.forwardKinematics(tree, data, ev.extended.q_ext)
+    for joint, outboard in (("fold1", (1, 2)), ("fold2", (2,))):
+        H = data.oMi[tree.getJointId(joint)]
+        axis = H.rotation @ np.array([1.0, 0.0, 0.0])
+        on = np.isin(surface, outboard)
+        moment = np.cross(X[on] - H.translation, loads.forces[on]).sum(0) @ axis
+        assert s["hinge_moments_Nm"][joint] == pytest.approx(-moment, rel=1e-9)  # the actuator holds the air's moment
+    assert s["angles_deg"] == pytest.approx({"fold1": 30.0, "fold2": 30.0})
+    assert s["lift_N"] > 0 and 0.1 < s["CL"] < 2 * np.pi * np.deg2rad(5)
+    assert s["root_bending_moment_Nm"] > 0 and s["wing_tip_displacement_m"][2] > 0
+
+
+def test_static_command_writes_every_key_and_names_its_failures(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert cli.main(["static", str(WING), "--alpha", "5", "--angle", "fold1=60", "--angle", "fold2=60",
+                     "--json", str(out), "--plot", str(tmp_path / "s.png")]) == 0  # fmt: skip
+    s = json.loads(out.read_text())
+    assert set(st.STATIC_KEYS) <= set(s) and s["residual"] <= 1e-8 and (tmp_path / "s.png").stat().st_size > 1e4
+    assert "pinflex static folding_wing (uvlm, q = 245 Pa): lift" in capsys.readouterr().out
+    assert cli.main(["static", str(WING), "--angle", "fold9=3"]) == 2
+    assert "--angle fold9: no 1-DoF joint of that name" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["static", str(WING), "--angle", "fold1"])
+    assert exc.value.code == 2 and "must be JOINT=DEG" in capsys.readouterr().err
