@@ -272,3 +272,22 @@ def test_an_iterate_out_of_range_is_a_numerical_failure(wing, bad, which):
     with pytest.raises(sim.DivergedIterateError, match=r"t = 0\.005 s: an iterate of the step") as exc:
         sim.residual(model, state, A)
     assert isinstance(exc.value, errors.NumericalFailure) and not isinstance(exc.value, errors.InputError)
+
+
+def test_the_wing_tip_displacement_is_the_outermost_tip_in_the_root_frame(tmp_path, wing):
+    # one component on a fixed root at the world: the wing tip's displacement is the component's own
+    cantilever = asm.build_system(io.load_model(ROOT / "models" / "cantilever.urdf"))
+    released = {"strip": np.array([0.05, 0.0, 0.0])}  # released from a deflected state
+    opts = sim.SimulationOptions(t_end=0.05, aero=False, initial_coordinates=released)
+    res = sim.simulate(cantilever, opts, out=str(tmp_path))
+    norms = np.linalg.norm(np.array(res.wing_tip_displacement), axis=1)
+    assert norms == pytest.approx(np.array(res.tip_deflection), rel=1e-12, abs=1e-15) and norms.max() > 1e-4
+    assert np.linalg.norm(res.summary["wing_tip_displacement_m"]) == pytest.approx(res.summary["max_tip_deflection_m"])
+    # the folding wing: the outboard segment's tip, moved also by the inboard segments' deformation
+    model = sim.build_model(wing, sim.SimulationOptions())
+    assert model.outermost == 2
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert header[-3:] == ["wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m"] and len(rows[-1].split(",")) == len(
+        header
+    )

@@ -159,6 +159,11 @@ class SimulationModel:
     round_off : float
         The elastic forces' round-off floor (N): a strain of 100 ulp times the largest stiffness.
     n_steps : int
+    outermost : int or None
+        The component whose tip lies farthest from the root at the initial joint angles, undeformed
+        (its tip is the wing tip of ``wing_tip_displacement_m``); None without components.
+    rigid_data : pinocchio.Data
+        A second Data of the extended tree, for the undeformed configuration at the current angles.
     warnings : tuple of str
         What :func:`input_warnings` found suspect in the system and options (also issued as
         :class:`pinflex.errors.InputWarning` by :func:`build_model`).
@@ -193,6 +198,8 @@ class SimulationModel:
     round_off: float
     n_steps: int
     warnings: tuple = ()
+    outermost: int | None = None
+    rigid_data: object = None
 
     @property
     def tree(self):
@@ -268,10 +275,23 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
         round_off=100 * np.finfo(float).eps * max([float(np.abs(ec.beam.stiffness).max()) for ec in comps] + [1.0]),
         n_steps=int(round(o.t_end / o.dt)),
         warnings=input_warnings(system, o),
+        outermost=_outermost(system, roles, comps),
+        rigid_data=system.data(),
     )  # fmt: skip
     for w in partial["warnings"]:
         _warnings.warn(w, InputWarning, stacklevel=2)
     return SimulationModel(**partial, **_aerodynamics(system, o, comps, roles, roffs))
+
+
+def _outermost(system: asm.System, roles, comps) -> int | None:
+    """The component whose undeformed tip lies farthest from the root at the initial joint angles."""
+    if not comps:
+        return None
+    q, v, _ = initial_tree(system.tree, roles)
+    zeros = [np.zeros((ec.n_nodal // 6, 6)) for ec in comps]
+    q_e = asm.extended_state(system, q, v, zeros, zeros, maps=False)[0]
+    B = asm.root_poses(system, system.data(), q_e)
+    return int(np.argmax([np.linalg.norm((B[k] @ ec.beam.reference_poses[-1])[:3, 3]) for k, ec in enumerate(comps)]))
 
 
 SEA_LEVEL_SOUND_SPEED = 340.29  # m/s, ISA at sea level

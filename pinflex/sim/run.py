@@ -63,6 +63,8 @@ class SimulationResult:
     """Aerodynamic generalized forces ``(nv + nr,)`` per step on ``(v, r_dot)`` (N, N m)."""
     work_external: list = field(default_factory=list)
     """Work of the caller's joint torques and generalized loads (:func:`step`) since ``t = 0`` (J)."""
+    wing_tip_displacement: list = field(default_factory=list)
+    """The outermost section's displacement ``(3,)`` in the model's root frame per step (m)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -76,7 +78,8 @@ SUMMARY_KEYS: dict[str, str] = {
     "dt": "time step (s)",
     "wall_s": "wall time of the whole simulate() call, set-up included (s)",
     "realtime_factor": "simulated time over wall time",
-    "max_tip_deflection_m": "largest displacement of a component's tip from its undeformed position on its root (m)",
+    "max_tip_deflection_m": "largest elastic tip displacement of a component in its own root frame, over the components and the run (m)",
+    "wing_tip_displacement_m": "the outermost section's displacement [x, y, z] in the model's root frame at its largest over the run (m)",
     "energy_residual_rel": "largest |E - E_0 - W| over the run, relative to the largest energy or work",
     "joint_torque_peak_Nm": "per 1-DoF joint, the largest |actuator or spring-damper torque| (N m)",
     "stopped_because": "'t_end reached', or why the run stopped early",
@@ -111,13 +114,14 @@ class HistoryWriter:
             qcols += [f"q_{tree.names[j]}"] if nq_j == 1 else [f"q_{tree.names[j]}_{i}" for i in range(nq_j)]
         self._csv.writerow(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
                             "work_actuators_J", "work_gravity_J", "work_joints_J",
-                            *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J"])  # fmt: skip
+                            *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J",
+                            "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m"])  # fmt: skip
 
     def __call__(self, rec: StepRecord) -> None:
         W, tree = rec.works, self.model.tree
         torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
         row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
-               *torques, W.external]  # fmt: skip
+               *torques, W.external, *rec.wing_tip_displacement]  # fmt: skip
         self._csv.writerow([f"{v_:.10g}" for v_ in row])
         self._file.flush()
 
@@ -148,6 +152,7 @@ def collect(result: SimulationResult, rec: StepRecord) -> None:
     result.work_external.append(W.external)
     result.joint_torques.append(rec.torques)
     result.tip_deflection.append(rec.tip_deflection)
+    result.wing_tip_displacement.append(np.asarray(rec.wing_tip_displacement, dtype=float))
 
 
 class EnergyLedger:
@@ -191,6 +196,7 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "wall_s": wall,
         "realtime_factor": (float(t[-1]) / wall) if t and wall > 0 else 0.0,
         "max_tip_deflection_m": float(np.max(result.tip_deflection)) if result.tip_deflection else 0.0,
+        "wing_tip_displacement_m": _peak(result.wing_tip_displacement),
         "energy_residual_rel": energy.relative,
         "joint_torque_peak_Nm": {
             r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof
@@ -212,6 +218,13 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "interrupted": None,
         "warnings": list(model.warnings),
     }
+
+
+def _peak(vectors: list) -> list:
+    """The vector of largest norm (``[0, 0, 0]`` for none)."""
+    if not vectors:
+        return [0.0, 0.0, 0.0]
+    return np.asarray(vectors[int(np.argmax([np.linalg.norm(v_) for v_ in vectors]))], dtype=float).tolist()
 
 
 def simulate(

@@ -475,12 +475,20 @@ def _record(model: SimulationModel, it: Iterate, t: float, works: WorkLedger, ta
     for k, tip0 in enumerate(model.tips):
         tip = tip0 @ lie.exp(ext.x[k][-1])  # the tip node's pose G_N = G_N^0 Exp(x_N)
         defl = max(defl, float(np.linalg.norm((B[k] @ tip)[:3, 3] - (B[k] @ tip0)[:3, 3])))
+    wing_tip = np.zeros(3)
+    k = model.outermost
+    if k is not None:
+        zeros = [np.zeros_like(x_) for x_ in ext.x]
+        q_rigid = asm.extended_state(model.system, it.q, it.v, zeros, zeros, maps=False)[0]
+        B_rigid = asm.root_poses(model.system, model.rigid_data, q_rigid)[k]
+        tip0 = model.tips[k]
+        wing_tip = (B[k] @ tip0 @ lie.exp(ext.x[k][-1]))[:3, 3] - (B_rigid @ tip0)[:3, 3]
     return StepRecord(
         t=t, q=it.q.copy(), v=it.v.copy(), r=it.r.copy(), r_dot=it.r_dot.copy(), kinetic=kinetic,
         strain=res.strain_energy, works=works, torques=tau.copy(), tip_deflection=defl,
         aero_force=np.zeros(3) if loads is None else np.array(loads.total_force), generalized_aero=np.array(res.aero),
         evaluations=evaluations, estimated=estimated, extended=ext, root_poses=B, loads=loads,
-        wake=None if it.uvlm is None else it.uvlm.wake,
+        wake=None if it.uvlm is None else it.uvlm.wake, wing_tip_displacement=wing_tip,
     )  # fmt: skip
 
 

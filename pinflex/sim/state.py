@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -200,7 +200,11 @@ class StepRecord:
     torques : ndarray (nv,)
         As :meth:`Residual.torques`.
     tip_deflection : float
-        The largest displacement of a component's tip from its undeformed position on its root (m).
+        The largest elastic tip displacement of a component in its own root frame: ``|G_N - G_N^0|`` of
+        its tip node on its root (m).
+    wing_tip_displacement : ndarray (3,)
+        The outermost section's displacement in the model's root frame (the world for a fixed root) from
+        where it would be with every component undeformed at the same joint angles (m).
     aero_force : ndarray (3,)
         World resultant of the panel forces (N).
     generalized_aero : ndarray (nv + nr,)
@@ -233,6 +237,7 @@ class StepRecord:
     root_poses: np.ndarray
     loads: object = None
     wake: object = None
+    wing_tip_displacement: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def snapshot(self) -> StepSnapshot:
         """The :class:`StepSnapshot` an observer of :func:`simulate` sees (nodal states with their root node)."""
