@@ -315,8 +315,6 @@ def _at_least_one(text: str) -> int:
 
 def _output_problem(args: argparse.Namespace) -> str | None:
     """Why ``--out`` or ``--html`` cannot be written (checked before the run starts), or None."""
-    import os
-
     from .sim.model import MAX_STEPS
 
     if args.dt > args.t_end:
@@ -324,6 +322,15 @@ def _output_problem(args: argparse.Namespace) -> str | None:
     if args.t_end / args.dt > MAX_STEPS:
         return (f"--t-end {args.t_end} s over --dt {args.dt} s is {args.t_end / args.dt:.3g} steps, above the limit "
                 f"of {MAX_STEPS:.0e}")  # fmt: skip
+    try:
+        return _path_problem(args)
+    except OSError as exc:  # a name too long, a loop of links, a device
+        return f"an output path cannot be used ({exc.strerror or exc}: {exc.filename})"
+
+
+def _path_problem(args: argparse.Namespace) -> str | None:
+    import os
+
     if args.out:
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -344,6 +351,13 @@ def _output_problem(args: argparse.Namespace) -> str | None:
             return f"--html {args.html}: cannot create its folder ({exc.strerror or exc})"
         if not os.access(html.parent, os.W_OK | os.X_OK) or (html.exists() and not os.access(html, os.W_OK)):
             return f"--html {args.html}: cannot be written"
+        if html.exists() and html.is_file() and not html.suffix.lower() in (".html", ".htm"):
+            return f"--html {args.html}: exists and is not an HTML file (it would be overwritten)"
+        taken = [Path(args.model)] + (
+            [Path(args.out) / n for n in ("summary.json", "history.csv", "frames.npz")] if args.out else []
+        )
+        if any(html.resolve() == t.resolve() for t in taken):
+            return f"--html {args.html}: is an input or another result of the run"
     return None
 
 
@@ -405,10 +419,16 @@ def _run_and_report(args: argparse.Namespace, name: str, system, opts, scene) ->
     n_steps = int(round(opts.t_end / opts.dt))
     every = args.record_every or max(1, n_steps // 400)
     recorder = None
-    if args.out or args.html or scene is not None:
-        recorder = viz.FrameRecorder(
-            system, every=every, on_frame=None if scene is None else (lambda rec, k: scene.show(rec.last_frame(), 0))
-        )
+    try:
+        if args.out or args.html or scene is not None:
+            recorder = viz.FrameRecorder(
+                system,
+                every=every,
+                on_frame=None if scene is None else (lambda rec, k: scene.show(rec.last_frame(), 0)),
+            )
+    except InputError as exc:
+        print(f"pinflex simulate: {exc}", file=sys.stderr)
+        return 2
     bar = tqdm(total=n_steps, unit="step", desc=name, file=sys.stderr, leave=True)
 
     def progress(k, n):
@@ -422,7 +442,11 @@ def _run_and_report(args: argparse.Namespace, name: str, system, opts, scene) ->
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
     bar.close()
-    _report_run(args, name, system, res, recorder)
+    try:
+        _report_run(args, name, system, res, recorder)
+    except OSError as exc:
+        print(f"pinflex simulate: cannot write the results ({exc.strerror or exc}: {exc.filename})", file=sys.stderr)
+        return 2
     s = res.summary
     if s.get("interrupted") in _SIGNAL_EXIT:
         return _SIGNAL_EXIT[s["interrupted"]]
@@ -459,10 +483,15 @@ def _report_run(args: argparse.Namespace, name: str, system, res, recorder) -> N
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from . import assembly, io, sim, viz
+    from . import assembly, io, viz
 
     target = Path(args.target)
-    if not target.exists():
+    try:
+        exists = target.exists()
+    except OSError as exc:
+        print(f"pinflex view: {args.target}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    if not exists:
         print(f"pinflex view: {target}: no such results folder or model file", file=sys.stderr)
         return 2
     try:
@@ -471,11 +500,20 @@ def _cmd_view(args: argparse.Namespace) -> int:
         else:
             system = assembly.build_system(io.load_model(str(target)))
             frames = viz.reference_frames(system)
-    except (io.ModelFileError, assembly.AssemblyError, sim.SimulationError, viz.VizError) as exc:
+    except InputError as exc:
         print(f"pinflex view: {exc}", file=sys.stderr)
         return 2
     if args.html:
-        path = viz.export_html(frames, args.html, title=f"{target.name} (pinflex)")
+        html = Path(args.html)
+        inputs = [target, target / "frames.npz"] if target.is_dir() else [target]
+        try:
+            if html.is_dir() or any(html.resolve() == p.resolve() for p in inputs):
+                print(f"pinflex view: --html {args.html}: is a folder or the input itself", file=sys.stderr)
+                return 2
+            path = viz.export_html(frames, args.html, title=f"{target.name} (pinflex)")
+        except OSError as exc:
+            print(f"pinflex view: --html {args.html}: cannot be written ({exc.strerror or exc})", file=sys.stderr)
+            return 2
         print(f"pinflex view: {frames.n_frames} frames -> {path} ({path.stat().st_size / 1e6:.1f} MB, plays offline)")
         return 0
     with _sigterm_raises(), viz.MeshcatScene() as scene:

@@ -75,6 +75,9 @@ _LENGTH = {"m": 1.0, "mm": 1e-3}
 _ANGLE = {"rad": 1.0, "deg": np.pi / 180.0}
 _LIMIT = 1e15  # no physical input of a model file comes near this; larger values would overflow squares
 _KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
+_FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)", re.ASCII | re.IGNORECASE)
+_INT = re.compile(r"[+-]?\d+", re.ASCII)
+_PREFIX = re.compile(r"""xmlns:pinflex\s*=\s*(["'])(.*?)\1""")
 _SINGLE = ("units", "root", "flight")  # at most one each: a second would silently replace the first
 _CHILDREN = {"beam": {"point", "reduction"}, "surface": {"station"}}
 _ENGINEERING = {"E", "G", "nu", "A", "Iy", "Iz", "J", "rho", "ky", "kz"}
@@ -132,10 +135,9 @@ class _Ctx:
         v = self.text(el, attr, None, required)
         if v is None:
             return default
-        try:
-            x = int(v) if integer else float(v)
-        except ValueError:
+        if not (_INT if integer else _FLOAT).fullmatch(v.strip()):
             self.fail(el, f"attribute {attr!r} must be a{'n integer' if integer else ' number'}, got {v!r}")
+        x = int(v) if integer else float(v)
         if not np.isfinite(x) or abs(x) > _LIMIT:
             self.fail(el, f"attribute {attr!r} must be finite and below {_LIMIT:.0e} in magnitude, got {v!r}")
         if positive and not x > 0:
@@ -151,10 +153,9 @@ class _Ctx:
         parts = v.split()
         if (n is not None and len(parts) != n) or not parts:
             self.fail(el, f"attribute {attr!r} needs {n} numbers, got {v!r}")
-        try:
-            x = np.array([float(p) for p in parts])
-        except ValueError:
+        if not all(_FLOAT.fullmatch(p) for p in parts):
             self.fail(el, f"attribute {attr!r} must be numbers, got {v!r}")
+        x = np.array([float(p) for p in parts])
         if not np.all(np.isfinite(x)) or np.abs(x).max() > _LIMIT:
             self.fail(el, f"attribute {attr!r} must be finite and below {_LIMIT:.0e} in magnitude, got {v!r}")
         return x * scale
@@ -191,6 +192,12 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
     ctx = _Ctx(path)
     if len(text) > LIMITS.file_bytes:
         raise ModelFileError(f"{path}: larger than the model-file limit of {LIMITS.file_bytes} bytes")
+    for m in _PREFIX.finditer(text):
+        if m.group(2) != NAMESPACE:
+            raise ModelFileError(
+                f"{path}: the prefix 'pinflex' is bound to {m.group(2)!r}, not the pinflex schema {NAMESPACE!r}: "
+                "nothing under it would be read"
+            )
     try:
         root = det.fromstring(text)
     except DefusedXmlException as exc:
@@ -233,6 +240,9 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
         spec = _beam(ctx, el, links, sections)
         if spec.name in beams:
             ctx.fail(el, "duplicate beam name")
+        other = [b.name for b in beams.values() if b.link == spec.link]
+        if other:
+            ctx.fail(el, f"link {spec.link!r} already carries beam {other[0]!r} (one beam per link)")
         beams[spec.name] = spec
     surfaces = {}
     for el in pf("surface"):
@@ -269,12 +279,28 @@ def _check_pinflex_elements(ctx: _Ctx, root) -> None:
     element, an attribute no element reads, a second ``units``, ``root`` or ``flight``."""
     parent_of = {c: el for el in root.iter() for c in el}
     counts = dict.fromkeys(_SINGLE, 0)
+    counts_in = {}
     for el in root.iter():
         if not isinstance(el.tag, str) or not el.tag.startswith("{"):
             parent = parent_of.get(el)
             if parent is not None and isinstance(parent.tag, str) and parent.tag.startswith(_NS):
                 ctx.fail(el, f"a child of <{parent.tag.replace(_NS, 'pinflex:')}> outside the pinflex namespace")
+            if parent is root and el.tag in _KNOWN - {"joint"}:
+                ctx.fail(el, f"<{el.tag}> without the pinflex namespace is not read: write <pinflex:{el.tag}>")
             continue
+        if el.tag.startswith(_NS) and (el.text or "").strip():
+            ctx.fail(el, f"text content {el.text.strip()[:40]!r} is not read (values go in attributes)")
+        if el.tag.startswith(_NS):
+            ns_attrs = [a for a in el.attrib if a.startswith(_NS)]
+            if ns_attrs:
+                ctx.fail(
+                    el, f"attribute {ns_attrs[0].replace(_NS, 'pinflex:')!r} is not read: write it without a prefix"
+                )
+            if el.tag == _NS + "reduction":
+                key = id(parent_of.get(el))
+                counts_in[key] = counts_in.get(key, 0) + 1
+                if counts_in[key] > 1:
+                    ctx.fail(el, "a second <pinflex:reduction> in the same beam")
         uri, local = el.tag[1:].split("}", 1)
         if uri != NAMESPACE:
             if _near_namespace(uri):
@@ -337,6 +363,8 @@ def _section(ctx: _Ctx, el) -> bm.Section:
                   for k, s in (("E", 1.0), ("A", L**2), ("Iy", L**4), ("Iz", L**4), ("J", L**4))}  # fmt: skip
             G = ctx.number(el, "G", None, positive=True)
             nu = ctx.number(el, "nu", None, positive=True)
+            if G is not None and nu is not None:
+                ctx.fail(el, "give the shear modulus 'G' or the Poisson ratio 'nu', not both")
             if G is None and nu is None:
                 ctx.fail(el, "needs the shear modulus 'G' or the Poisson ratio 'nu'")
             shear = {k: ctx.number(el, k, 5.0 / 6.0, positive=True) for k in ("ky", "kz")}
@@ -418,6 +446,8 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         if retained > min(cap, free):
             why = f"the limit of {cap} for route {route.value}" if free > cap else f"the beam's {free} free coordinates"
             ctx.fail(red, f"retained={retained} is above {why}")
+        if condensed is not None and route in (RouteKind.FULL, RouteKind.LINEAR):
+            ctx.fail(red, f"condensed={condensed} is not read by route {route.value} (only H2 and H2+H3 condense)")
         if condensed is not None and condensed > free - retained:
             ctx.fail(red, f"condensed={condensed} is above the {free - retained} free coordinates the retained "
                           f"modes leave")  # fmt: skip
@@ -427,6 +457,8 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
 def _surface(ctx: _Ctx, el, beams, links) -> SurfaceSpec:
     name = ctx.text(el, "name", required=True)
     beam = el.get("beam")
+    if beam is not None and el.get("link") is not None:
+        ctx.fail(el, "a surface is attached to its beam: 'link' is not read beside 'beam'")
     if beam is None:
         link = el.get("link")
         if link is not None:

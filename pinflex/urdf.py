@@ -112,6 +112,8 @@ def _named(path: str, robot, kind: str, limit: int) -> list:
         name = el.get("name")
         if not name:
             raise UrdfTreeError(f"{_where(path, kind, None)}: missing attribute 'name'")
+        if not name.isprintable() or name != name.strip():
+            raise UrdfTreeError(f"{_where(path, kind, name)}: a name with a control character or outer spaces")
         if name in seen:
             raise UrdfTreeError(f"{_where(path, kind, name)}: duplicate {kind} name")
         seen.add(name)
@@ -146,6 +148,10 @@ def _joints(path: str, robot, links: list, limits: ModelLimits) -> tuple[dict, d
             if link not in known:
                 raise UrdfTreeError(f"{_where(path, 'joint', name)}: {side} link {link!r} is not a <link> of the file")
             pair.append(link)
+        if el.find("mimic") is not None:
+            raise UrdfTreeError(
+                f"{_where(path, 'joint', name)}: <mimic> joints are not supported (give each joint its law)"
+            )
         if pair[0] == pair[1]:
             raise UrdfTreeError(f"{_where(path, 'joint', name)}: joins link {pair[0]!r} to itself")
         if jt in _AXIS_TYPES and el.find("axis") is not None:

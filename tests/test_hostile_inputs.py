@@ -237,7 +237,11 @@ def test_a_near_miss_namespace_is_an_error_not_a_rigid_run(uri):
     text = _edit(WING, 'xmlns:pinflex="https://pinflex.dev/schema/1"', f'xmlns:pinflex="{uri}"')
     with pytest.raises(io.ModelFileError) as err:
         io.loads_model(text, "ns.urdf")
-    assert f"namespace {uri!r} is not the pinflex schema 'https://pinflex.dev/schema/1'" in str(err.value)
+    assert f"{uri!r}" in str(err.value) and "not the pinflex schema 'https://pinflex.dev/schema/1'" in str(err.value)
+    # the same URI on an element under another prefix
+    other_prefix = _edit(WING, "</robot>", f'<x:beam xmlns:x="{uri}" name="b"/></robot>')
+    with pytest.raises(io.ModelFileError, match=r"<.*beam name='b'>: namespace .* is not the pinflex schema"):
+        io.loads_model(other_prefix, "ns.urdf")
     # another tool's namespace (a Gazebo tag) is not pinflex's business
     other = _edit(WING, "</robot>", '<gz:plugin xmlns:gz="http://gazebosim.org/schema" name="x"/></robot>')
     assert io.loads_model(other, "ns.urdf").beams
@@ -261,6 +265,34 @@ IGNORED_CASES = [
      "<pinflex:joint name='fold2'>: attribute 'stiffness' has no meaning for law 'prescribed' (it reads duration, from, start, to)"),
     ("two section forms", 'rho="2700"/>', 'rho="2700" EA="1e6"/>',
      "<pinflex:section name='spar'>: attribute 'EA' of the stiffness form in an engineering-form section (E=)"),
+    ("prefix bound elsewhere", 'xmlns:pinflex="https://pinflex.dev/schema/1"', 'xmlns:pinflex="urn:example:other-tool"',
+     "the prefix 'pinflex' is bound to 'urn:example:other-tool', not the pinflex schema"),
+    ("unprefixed element", "</robot>", '<flight velocity="30 0 0"/></robot>',
+     "<flight>: <flight> without the pinflex namespace is not read: write <pinflex:flight>"),
+    ("prefixed attribute", 'density="1.225"', 'density="1.225" pinflex:density="100"',
+     "<pinflex:flight>: attribute 'pinflex:density' is not read: write it without a prefix"),
+    ("text content", '<pinflex:point xyz="0.075 0 0"/>', '<pinflex:point xyz="0.075 0 0">2 0 0</pinflex:point>',
+     "<pinflex:point>: text content '2 0 0' is not read (values go in attributes)"),
+    ("G and nu", 'G="26e9"', 'G="26e9" nu="0.3"',
+     "<pinflex:section name='spar'>: give the shear modulus 'G' or the Poisson ratio 'nu', not both"),
+    ("second reduction", '<pinflex:reduction route="H2" retained="3"/>',
+     '<pinflex:reduction route="H2" retained="3"/><pinflex:reduction route="linear" retained="2"/>',
+     "<pinflex:reduction>: a second <pinflex:reduction> in the same beam"),
+    ("surface with link and beam", 'beam="spar1" chordwise', 'beam="spar1" link="segment3" chordwise',
+     "<pinflex:surface name='wing1'>: a surface is attached to its beam: 'link' is not read beside 'beam'"),
+    ("condensed on a linear route", 'route="H2" retained="3"', 'route="linear" retained="3" condensed="5"',
+     "<pinflex:reduction>: condensed=5 is not read by route linear"),
+    ("two beams on a link", 'name="spar2" link="segment2"', 'name="spar2" link="segment1"',
+     "<pinflex:beam name='spar2'>: link 'segment1' already carries beam 'spar1' (one beam per link)"),
+    ("underscored digits", 'elements="6">', 'elements="6_0">',
+     "<pinflex:beam name='spar1'>: attribute 'elements' must be an integer, got '6_0'"),
+    ("non-ASCII digits", 'to="60" start="0" duration="1"/>\n  <pinflex:joint name="fold2"',
+     'to="\u0666\u0660" start="0" duration="1"/>\n  <pinflex:joint name="fold2"',
+     "<pinflex:joint name='fold1'>: attribute 'to' must be a number"),
+    ("mimic joint", '<joint name="fold2" type="revolute">', '<joint name="fold2" type="revolute"><mimic joint="fold1"/>',
+     "<joint name='fold2'>: <mimic> joints are not supported"),
+    ("control character in a name", '<joint name="fold2" type="revolute">', '<joint name="fold&#10;2" type="revolute">',
+     "<joint name='fold\\n2'>: a name with a control character or outer spaces"),
     ("station beyond the beam", '<pinflex:station y="0.6" chord="0.3"/>', '<pinflex:station y="1.0" chord="0.3"/>',
      "<pinflex:surface name='wing1'>: surface 'wing1': station 1 (y = 1 m) lies 0.4 m beyond the tip of beam 'spar1'"),
 ]  # fmt: skip
@@ -385,3 +417,48 @@ def test_random_command_line_values_exit_cleanly(tmp_path_factory, capsys, dt, t
     assert code == 0, err
     s = _strict_json(out / "summary.json")
     assert s["steps"] == int(round(float(t_end) / float(dt))) and np.isfinite(s["max_tip_deflection_m"])
+
+
+def test_output_paths_that_would_overwrite_or_cannot_exist_exit_2(tmp_path, capsys):
+    out = tmp_path / "out"
+    for flags, message in (
+        (["--out", str(out), "--html", str(out / "summary.json")], "is an input or another result of the run"),
+        (["--html", str(WING_FILE)], "exists and is not an HTML file"),
+        (["--out", str(tmp_path / ("a" * 300))], "an output path cannot be used (File name too long"),
+    ):
+        assert cli.main(["simulate", str(WING_FILE), "--t-end", "0.01", *flags]) == 2, flags
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert WING_FILE.read_text() == WING  # the model was not overwritten
+
+
+def test_a_subnormal_step_with_aerodynamics_runs_or_stops_by_name(tmp_path):
+    run = _pinflex(
+        "simulate", str(WING_FILE), "--dt", "1e-300", "--t-end", "3e-300", "--out", str(tmp_path), "--no-plots"
+    )
+    assert run.returncode in (0, 1) and "Traceback" not in run.stderr, run.stderr
+    assert _strict_json(tmp_path / "summary.json")["steps"] in (0, 1, 2, 3)
+
+
+@pytest.mark.parametrize(
+    "member, value, message",
+    [
+        ("nodes", lambda a: np.full_like(a, np.nan), "member 'nodes' must hold finite numbers"),
+        ("t", lambda a: a.astype(bool), "member 't' must hold finite numbers"),
+        ("triangles", lambda a: a + 10**9, "triangle indices outside the"),
+        ("beam_frames_0", lambda a: a[:, :, 0, 0], "member 'beam_frames_0' has shape"),
+        ("wake", lambda a: a.reshape(-1), "member 'wake'"),
+    ],
+)
+def test_frames_files_with_edited_members_are_refused_by_name(tmp_path, capsys, member, value, message):
+    out = tmp_path / "run"
+    assert cli.main(["simulate", str(WING_FILE), "--t-end", "0.01", "--out", str(out), "--no-plots"]) == 0
+    with np.load(out / "frames.npz", allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    members[member] = value(members[member])
+    np.savez(out / "frames.npz", **members)
+    capsys.readouterr()
+    assert cli.main(["view", str(out), "--html", str(tmp_path / "a.html")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err, err
+    assert not (tmp_path / "a.html").exists()

@@ -110,6 +110,11 @@ def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tupl
             out.append(routes.component_coordinates(c.name, spec.model, kind, spec.retained, spec.condensed))
         except rd.ReductionError as exc:
             raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {exc}") from exc
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:  # the beam's own matrices refuse
+            raise SimulationError(
+                f"{system.spec.path}: beam {c.name!r}: route {kind.value} cannot be built from this beam "
+                f"({type(exc).__name__}: {exc}); a reduced route needs a beam with mass and well-conditioned stiffness"
+            ) from exc
     return tuple(out)
 
 
@@ -347,7 +352,10 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     rows = o.wake_rows
     if rows is None:
         chord = max(float(np.max(s.attachment.planform.chord)) for s in surf)
-        rows = int(np.ceil(20 * chord / (np.linalg.norm(flight.velocity) * o.dt)))
+        rows = 20 * chord / (np.linalg.norm(flight.velocity) * o.dt)
+        rows = (
+            int(np.ceil(rows)) if rows <= o.t_end / o.dt + 1 else int(np.ceil(o.t_end / o.dt)) + 1
+        )  # no more than the run sheds
     out.update(lattice=lat, wake_rows=rows, uvlm_options=uv.UVLMOptions(dt=o.dt, max_wake_rows=rows))
     return out
 

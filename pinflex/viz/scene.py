@@ -168,7 +168,7 @@ def load_frames(path) -> SceneFrames:
             beam_nodes=[z[f"beam_nodes_{i}"] for i in range(nb)], beam_frames=[z[f"beam_frames_{i}"] for i in range(nb)],
             body_poses=z["body_poses"], joint_poses=z["joint_poses"], wake=z["wake"],
         )  # fmt: skip
-    except (KeyError, ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile) as exc:
+    except (KeyError, ValueError, OSError, EOFError, TypeError, RecursionError, zipfile.BadZipFile) as exc:
         raise VizError(f"{p}: not a pinflex frames file ({type(exc).__name__}: {exc})") from None
     _check_frames(p, frames)
     return frames
@@ -182,8 +182,41 @@ def _check_frames(path: Path, frames: SceneFrames) -> None:
                "joint_poses": frames.joint_poses, "wake": frames.wake}  # fmt: skip
     members.update({f"beam_nodes_{i}": a for i, a in enumerate(frames.beam_nodes)})
     members.update({f"beam_frames_{i}": a for i, a in enumerate(frames.beam_frames)})
-    if n == 0 or frames.t.ndim != 1 or not np.all(np.isfinite(frames.t)) or np.any(np.diff(frames.t) < 0):
+    arrays = dict(members, t=frames.t, triangles=frames.layout.triangles, wake_segments=frames.layout.wake_segments)
+    for name, a in arrays.items():
+        if (
+            not isinstance(a, np.ndarray)
+            or a.dtype.kind not in "fiu"
+            or (a.dtype.kind == "f" and not np.isfinite(a).all())
+        ):
+            raise VizError(f"{path}: not a pinflex frames file (member {name!r} must hold finite numbers)")
+    if n == 0 or frames.t.ndim != 1 or np.any(np.diff(frames.t) < 0):
         raise VizError(f"{path}: not a pinflex frames file (member 't' must be finite, increasing times)")
+    L = frames.layout
+    counts = [L.n_nodes, L.n_rings, *L.beam_nodes]
+    if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts):
+        raise VizError(f"{path}: not a pinflex frames file (node and ring counts must be integers, got {counts[:4]})")
+    for name, axis in L.joints:
+        if axis.dtype.kind not in "fiu" or axis.shape != (3,) or not np.isfinite(axis).all():
+            raise VizError(f"{path}: not a pinflex frames file (joint {name!r} has the axis {axis.tolist()!r})")
+    expected = {"nodes": (L.n_nodes, 3), "body_poses": (len(L.bodies), 4, 4), "joint_poses": (len(L.joints), 4, 4)}
+    expected.update({f"beam_nodes_{i}": (m, 3) for i, m in enumerate(L.beam_nodes)})
+    expected.update({f"beam_frames_{i}": (m, 3, 3) for i, m in enumerate(L.beam_nodes)})
+    for name, shape in expected.items():
+        a = members[name]
+        if a.shape[1:] != tuple(shape):
+            raise VizError(
+                f"{path}: not a pinflex frames file (member {name!r} has shape {a.shape}, expected (n, *{shape}))"
+            )
+    if L.triangles.size and (L.triangles.min() < 0 or L.triangles.max() >= L.n_nodes):
+        raise VizError(f"{path}: not a pinflex frames file (triangle indices outside the {L.n_nodes} nodes)")
+    if frames.wake.ndim != 4 or frames.wake.shape[3] != 3:
+        raise VizError(f"{path}: not a pinflex frames file (member 'wake' has shape {frames.wake.shape})")
+    for b in L.bodies:
+        if np.shape(b.placement) != (4, 4):
+            raise VizError(
+                f"{path}: not a pinflex frames file (body {b.name!r} has a placement of shape {np.shape(b.placement)})"
+            )
     for name, a in members.items():
         if np.ndim(a) == 0 or len(a) != n:
             raise VizError(
