@@ -462,3 +462,17 @@ def test_frames_files_with_edited_members_are_refused_by_name(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err, err
     assert not (tmp_path / "a.html").exists()
+
+
+def test_urdf_content_pinflex_does_not_apply_and_a_cut_end_are_warned_of():
+    text = _edit(WING, 'to="60" start="0" duration="1"/>\n  <pinflex:joint name="fold2"',
+                 'to="120" start="0" duration="1"/>\n  <pinflex:joint name="fold2"')  # fmt: skip
+    text = _edit(text, '<axis xyz="1 0 0"/>', '<axis xyz="1 0 0"/><dynamics damping="3"/>')
+    system = asm.build_system(io.loads_model(text, "x.urdf"))
+    assert sim.input_warnings(system, sim.SimulationOptions(t_end=0.0149, dt=0.01)) == (
+        "x.urdf: <joint name='fold1'>: the law reaches 120 deg, outside its URDF <limit> [-91.6732, 91.6732] deg, "
+        "which pinflex does not enforce",
+        "x.urdf: <joint name='fold1'>: URDF <dynamics damping= friction=> is not applied (give the joint a "
+        "spring_damper law)",
+        "t_end = 0.0149 s is not a whole number of steps of dt = 0.01 s: the run ends at 0.01 s",
+    )

@@ -327,7 +327,44 @@ def input_warnings(system: asm.System, options: SimulationOptions) -> tuple[str,
             )
         if law.start >= o.t_end:
             found.append(f"{where}: the motion starts at {law.start:.6g} s, not before t_end = {o.t_end:.6g} s")
+    found += _urdf_warnings(system)
+    steps = o.t_end / o.dt
+    if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0):
+        found.append(
+            f"t_end = {o.t_end:.6g} s is not a whole number of steps of dt = {o.dt:.6g} s: the run ends at "
+            f"{round(steps) * o.dt:.6g} s"
+        )
     return tuple(found)
+
+
+def _urdf_warnings(system: asm.System) -> list:
+    """URDF content pinflex does not apply: a prescribed or initial angle outside the joint's ``<limit>``, and
+    ``<dynamics damping= friction=>`` (joint damping is a ``spring_damper`` law)."""
+    spec, tree = system.spec, system.tree
+    out = []
+    for law in spec.joint_laws.values():
+        j = tree.getJointId(law.joint)
+        if tree.joints[j].nq != 1:
+            continue
+        lo, hi = (
+            float(tree.lowerPositionLimit[tree.joints[j].idx_q]),
+            float(tree.upperPositionLimit[tree.joints[j].idx_q]),
+        )
+        angles = [law.start_angle, law.end_angle] if law.kind is JointLawKind.PRESCRIBED else [law.start_angle]
+        bad = [a_ for a_ in angles if not lo - 1e-12 <= a_ <= hi + 1e-12]
+        if bad and np.isfinite([lo, hi]).all() and hi > lo:
+            out.append(
+                f"{spec.path}: <joint name={law.joint!r}>: the law reaches {np.rad2deg(bad[0]):.6g} deg, outside its "
+                f"URDF <limit> [{np.rad2deg(lo):.6g}, {np.rad2deg(hi):.6g}] deg, which pinflex does not enforce"
+            )
+    for j in range(1, tree.njoints):
+        sl = slice(tree.joints[j].idx_v, tree.joints[j].idx_v + tree.joints[j].nv)
+        if np.any(tree.damping[sl] != 0) or np.any(tree.friction[sl] != 0):
+            out.append(
+                f"{spec.path}: <joint name={tree.names[j]!r}>: URDF <dynamics damping= friction=> is not applied "
+                "(give the joint a spring_damper law)"
+            )
+    return out
 
 
 def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
