@@ -195,8 +195,8 @@ class ModelLimits:
     links: int = 257
     joints: int = 256
     tree_depth: int = 256
-    elements_per_beam: int = 500
-    elements: int = 2000
+    elements_per_beam: int = 200
+    elements: int = 800
     points_per_beam: int = 256
     stations_per_surface: int = 256
     retained: int = 24
@@ -204,7 +204,7 @@ class ModelLimits:
     retained_cubic: int = 4
     chordwise: int = 64
     spanwise: int = 1024
-    panels: int = 8192
+    panels: int = 2048
 
 
 LIMITS = ModelLimits()

@@ -177,11 +177,11 @@ def _peak_mib(fn) -> float:
 
 SIZE_CASES = [
     ("elements", 'elements="6"', 'elements="1000000"',
-     "<pinflex:beam name='spar1'>: elements=1000000 on 1 segments: 1000000 elements, above the limit of 500 per beam"),
+     "<pinflex:beam name='spar1'>: elements=1000000 on 1 segments: 1000000 elements, above the limit of 200 per beam"),
     ("chordwise", 'chordwise="4"', 'chordwise="100000"',
      "<pinflex:surface name='wing1'>: chordwise=100000 is above the limit of 64 panels per patch"),
     ("panels", 'chordwise="4" spanwise="6"', 'chordwise="64" spanwise="1000"',
-     "<pinflex:surface name='wing1'>: 64000 panels in the model so far, above the limit of 8192"),
+     "<pinflex:surface name='wing1'>: 64000 panels in the model so far, above the limit of 2048"),
     ("retained", 'retained="3"', 'retained="1000"',
      "<pinflex:reduction>: retained=1000 is above the limit of 6 for route H2"),
     ("retained of a cubic route", 'route="H2" retained="3"', 'route="H2+H3" retained="8"',
