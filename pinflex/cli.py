@@ -322,9 +322,17 @@ def _output_problem(args: argparse.Namespace) -> str | None:
     if args.t_end / args.dt > MAX_STEPS:
         return (f"--t-end {args.t_end} s over --dt {args.dt} s is {args.t_end / args.dt:.3g} steps, above the limit "
                 f"of {MAX_STEPS:.0e}")  # fmt: skip
+    for flag, value in (("--out", args.out), ("--html", args.html)):
+        try:
+            if value and Path(value).is_symlink() and not Path(value).exists():
+                return f"{flag} {value}: a symbolic link to nothing"
+            if value:
+                Path(value).exists()
+        except OSError as exc:  # a name too long, a loop of links
+            return f"{flag} {value[:80]}{'...' if len(value) > 80 else ''}: cannot be used ({exc.strerror or exc})"
     try:
         return _path_problem(args)
-    except OSError as exc:  # a name too long, a loop of links, a device
+    except OSError as exc:  # a device, a race
         return f"an output path cannot be used ({exc.strerror or exc}: {exc.filename})"
 
 

@@ -77,6 +77,7 @@ _LIMIT = 1e15  # no physical input of a model file comes near this; larger value
 _KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
 _FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)", re.ASCII | re.IGNORECASE)
 _INT = re.compile(r"[+-]?\d+", re.ASCII)
+_NAME = re.compile(r"""\b(?:name|link|joint|beam|section)\s*=\s*(["'])(.*?)\1""", re.DOTALL)
 _PREFIX = re.compile(r"""xmlns:pinflex\s*=\s*(["'])(.*?)\1""")
 _SINGLE = ("units", "root", "flight")  # at most one each: a second would silently replace the first
 _CHILDREN = {"beam": {"point", "reduction"}, "surface": {"station"}}
@@ -192,6 +193,9 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
     ctx = _Ctx(path)
     if len(text) > LIMITS.file_bytes:
         raise ModelFileError(f"{path}: larger than the model-file limit of {LIMITS.file_bytes} bytes")
+    for m in _NAME.finditer(text):  # XML turns these into spaces, Pinocchio's reader keeps them: names would differ
+        if any(ch in m.group(2) for ch in "\t\n\r"):
+            raise ModelFileError(f"{path}: the name {m.group(2)!r} holds a tab or a line break")
     for m in _PREFIX.finditer(text):
         if m.group(2) != NAMESPACE:
             raise ModelFileError(
@@ -446,6 +450,8 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         if retained > min(cap, free):
             why = f"the limit of {cap} for route {route.value}" if free > cap else f"the beam's {free} free coordinates"
             ctx.fail(red, f"retained={retained} is above {why}")
+        if route is RouteKind.FULL and red.get("retained") is not None:
+            ctx.fail(red, "retained is not read by route full (every nodal coordinate is kept)")
         if condensed is not None and route in (RouteKind.FULL, RouteKind.LINEAR):
             ctx.fail(red, f"condensed={condensed} is not read by route {route.value} (only H2 and H2+H3 condense)")
         if condensed is not None and condensed > free - retained:

@@ -199,7 +199,7 @@ class ModelLimits:
     elements: int = 800
     points_per_beam: int = 256
     stations_per_surface: int = 256
-    retained: int = 24
+    retained: int = 8
     retained_quadratic: int = 6
     retained_cubic: int = 4
     chordwise: int = 64

@@ -291,6 +291,10 @@ IGNORED_CASES = [
      "<pinflex:joint name='fold1'>: attribute 'to' must be a number"),
     ("mimic joint", '<joint name="fold2" type="revolute">', '<joint name="fold2" type="revolute"><mimic joint="fold1"/>',
      "<joint name='fold2'>: <mimic> joints are not supported"),
+    ("line feed in a name", '<joint name="fold2" type="revolute">', '<joint name="fold\n2" type="revolute">',
+     "the name 'fold\\n2' holds a tab or a line break"),
+    ("retained on a full route", 'route="H2" retained="3"', 'route="full" retained="3"',
+     "<pinflex:reduction>: retained is not read by route full"),
     ("control character in a name", '<joint name="fold2" type="revolute">', '<joint name="fold&#10;2" type="revolute">',
      "<joint name='fold\\n2'>: a name with a control character or outer spaces"),
     ("station beyond the beam", '<pinflex:station y="0.6" chord="0.3"/>', '<pinflex:station y="1.0" chord="0.3"/>',
@@ -421,10 +425,12 @@ def test_random_command_line_values_exit_cleanly(tmp_path_factory, capsys, dt, t
 
 def test_output_paths_that_would_overwrite_or_cannot_exist_exit_2(tmp_path, capsys):
     out = tmp_path / "out"
+    (tmp_path / "dangling.html").symlink_to(tmp_path / "nowhere" / "a.html")
     for flags, message in (
         (["--out", str(out), "--html", str(out / "summary.json")], "is an input or another result of the run"),
         (["--html", str(WING_FILE)], "exists and is not an HTML file"),
-        (["--out", str(tmp_path / ("a" * 300))], "an output path cannot be used (File name too long"),
+        (["--out", str(tmp_path / ("a" * 300))], ": cannot be used (File name too long)"),
+        (["--html", str(tmp_path / "dangling.html")], "a symbolic link to nothing"),
     ):
         assert cli.main(["simulate", str(WING_FILE), "--t-end", "0.01", *flags]) == 2, flags
         err = capsys.readouterr().err
@@ -476,3 +482,24 @@ def test_urdf_content_pinflex_does_not_apply_and_a_cut_end_are_warned_of():
         "spring_damper law)",
         "t_end = 0.0149 s is not a whole number of steps of dt = 0.01 s: the run ends at 0.01 s",
     )
+
+
+def test_a_frames_member_whose_header_claims_a_huge_array_is_refused(tmp_path, capsys):
+    import io as _io
+    import zipfile
+
+    out = tmp_path / "run"
+    assert cli.main(["simulate", str(WING_FILE), "--t-end", "0.01", "--out", str(out), "--no-plots"]) == 0
+    path = out / "frames.npz"
+    with zipfile.ZipFile(path) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    fake = _io.BytesIO()
+    np.lib.format.write_array_header_1_0(fake, {"descr": "<f4", "fortran_order": False, "shape": (6, 10**11, 3)})
+    members["nodes.npy"] = fake.getvalue() + bytes(64)
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    capsys.readouterr()
+    assert cli.main(["view", str(out), "--html", str(tmp_path / "a.html")]) == 2
+    err = capsys.readouterr().err
+    assert "not a pinflex frames file" in err and "Traceback" not in err, err

@@ -111,9 +111,10 @@ def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tupl
         except rd.ReductionError as exc:
             raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {exc}") from exc
         except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:  # the beam's own matrices refuse
+            hint = "; a reduced route needs a beam with mass and well-conditioned stiffness" if isinstance(
+                exc, np.linalg.LinAlgError) else ""  # fmt: skip
             raise SimulationError(
-                f"{system.spec.path}: beam {c.name!r}: route {kind.value} cannot be built from this beam "
-                f"({type(exc).__name__}: {exc}); a reduced route needs a beam with mass and well-conditioned stiffness"
+                f"{system.spec.path}: beam {c.name!r}: route {kind.value} cannot be built ({type(exc).__name__}: {exc}){hint}"
             ) from exc
     return tuple(out)
 
@@ -383,7 +384,13 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     parts = expand_all(comps, xs, [np.zeros_like(x) for x in xs], curvature=False)
     q_e = asm.extended_state(system, q, v, [p_[0] for p_ in parts], [p_[1] for p_ in parts], maps=False)[0]
     B0 = asm.root_poses(system, system.data(), q_e)
-    lat = la.build_lattice([s.attachment for s in surf], root_poses=[B0[comp_of[s.beam]] for s in surf])
+    try:
+        lat = la.build_lattice([s.attachment for s in surf], root_poses=[B0[comp_of[s.beam]] for s in surf])
+    except la.LatticeError as exc:
+        names = ", ".join(repr(s.attachment.name) for s in surf)
+        raise SimulationError(
+            f"{spec.path}: the surfaces {names} do not make one lattice: {exc} (surfaces overlap?)"
+        ) from exc
     if not np.any(flight.velocity):
         raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
     rows = o.wake_rows

@@ -168,7 +168,7 @@ def load_frames(path) -> SceneFrames:
             beam_nodes=[z[f"beam_nodes_{i}"] for i in range(nb)], beam_frames=[z[f"beam_frames_{i}"] for i in range(nb)],
             body_poses=z["body_poses"], joint_poses=z["joint_poses"], wake=z["wake"],
         )  # fmt: skip
-    except (KeyError, ValueError, OSError, EOFError, TypeError, RecursionError, zipfile.BadZipFile) as exc:
+    except (KeyError, ValueError, OSError, EOFError, TypeError, RecursionError, MemoryError, zipfile.BadZipFile) as exc:
         raise VizError(f"{p}: not a pinflex frames file ({type(exc).__name__}: {exc})") from None
     _check_frames(p, frames)
     return frames
