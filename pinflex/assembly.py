@@ -30,7 +30,7 @@ from . import lie
 from .errors import InputError
 from .kernels import kernel, se3
 from .kernels.section import PARALLEL_SECTIONS, section_kernel, section_kernel_parallel
-from .spec import JointLaw, JointLawKind, ModelSpec
+from .spec import JointLaw, JointLawKind, ModelSpec, RootKind
 
 __all__ = [
     "AssemblyError",
@@ -234,6 +234,11 @@ def joint_roles(system: System) -> tuple[JointRole, ...]:
         name = model.names[j]
         law = spec.joint_laws.get(name)
         nv = model.joints[j].nv
+        if nv == 6 and not (j == 1 and spec.root is RootKind.FREE):
+            raise AssemblyError(
+                f"{spec.path}: joint {name!r}: a floating joint inside the tree is not supported (only the root "
+                'flies free: <pinflex:root type="free"/>)'
+            )
         if nv == 6:
             if law is not None:
                 raise AssemblyError(f"{spec.path}: joint {name!r}: a free-flying root takes no law")
@@ -414,11 +419,13 @@ def _check(system: System, q, v=None):
     model = system.model
     q = np.asarray(q, dtype=float)
     if q.shape != (model.nq,) or not np.isfinite(q).all():
-        raise AssemblyError(f"{system.spec.path}: configuration must be {model.nq} finite numbers, got shape {q.shape}")
+        what = f"shape {q.shape}" if q.shape != (model.nq,) else "a value that is not finite"
+        raise AssemblyError(f"{system.spec.path}: configuration must be {model.nq} finite numbers, got {what}")
     if v is not None:
         v = np.asarray(v, dtype=float)
         if v.shape != (model.nv,) or not np.isfinite(v).all():
-            raise AssemblyError(f"{system.spec.path}: velocity must be {model.nv} finite numbers, got shape {v.shape}")
+            what = f"shape {v.shape}" if v.shape != (model.nv,) else "a value that is not finite"
+            raise AssemblyError(f"{system.spec.path}: velocity must be {model.nv} finite numbers, got {what}")
     return q, v
 
 

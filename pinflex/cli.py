@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import sys
 import time
 import warnings
@@ -302,6 +303,17 @@ _positive_speed = _number_type(lambda v: v > 0, "a positive, finite speed in m/s
 _finite_degrees = _number_type(lambda v: abs(v) < 90, "an angle in degrees between -90 and 90")
 
 
+def _non_negative_int(text: str) -> int:
+    """An argparse type: an integer of at least 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {text!r}")
+    return value
+
+
 def _at_least_one(text: str) -> int:
     """An argparse type: an integer of at least 1."""
     try:
@@ -583,9 +595,22 @@ def _cmd_static(args: argparse.Namespace) -> int:
     from . import assembly, io, viz
     from .sim import static
 
+    names = [name for name, _ in args.angle or []]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        print(f"pinflex static: --angle {twice[0]}: given twice", file=sys.stderr)
+        return 2
+    for flag, value in (("--json", args.json), ("--plot", args.plot)):
+        parent = Path(value).parent if value else None
+        if value and (Path(value).is_dir() or (parent.exists() and not os.access(parent, os.W_OK | os.X_OK))):
+            print(f"pinflex static: {flag} {value}: is a folder or cannot be written", file=sys.stderr)
+            return 2
     try:
         spec = io.load_model(args.model)
         system = assembly.build_system(spec)
+        if args.alpha is not None and not spec.surfaces:
+            print(f"pinflex static: --alpha: {args.model} has no lifting surface", file=sys.stderr)
+            return 2
         V = np.asarray(spec.flight.velocity, dtype=float)
         if args.alpha is not None:
             V = np.linalg.norm(V) * np.array([np.cos(np.deg2rad(args.alpha)), 0.0, np.sin(np.deg2rad(args.alpha))])
@@ -736,7 +761,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = verify.add_parser("attachment", help="attachment identities, duality, derivatives and site errors (Sec. 5)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--cases", type=_positive_int, default=64, help="random cases per configuration and chart")
-    p.add_argument("--seed", type=int, default=20261212)
+    p.add_argument("--seed", type=_non_negative_int, default=20261212)
     p.set_defaults(func=_cmd_verify_attachment)
 
     p = verify.add_parser("aero", help="vortex lattice against lifting-surface theory, Wagner and Theodorsen (Sec. 6)")
@@ -780,7 +805,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except OSError as exc:  # an output file that cannot be written after the work is done
+        print(f"pinflex: cannot write {exc.filename or 'an output'}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -503,3 +503,32 @@ def test_a_frames_member_whose_header_claims_a_huge_array_is_refused(tmp_path, c
     assert cli.main(["view", str(out), "--html", str(tmp_path / "a.html")]) == 2
     err = capsys.readouterr().err
     assert "not a pinflex frames file" in err and "Traceback" not in err, err
+
+
+def test_static_verify_and_floating_cases_of_a_second_suite(tmp_path, capsys):
+    cases = [
+        (["static", str(WING_FILE), "--angle", "fold1=10", "--angle", "fold1=20"], "--angle fold1: given twice"),
+        (["static", str(WING_FILE), "--json", str(tmp_path)], f"--json {tmp_path}: is a folder or cannot be written"),
+        (["static", str(WING_FILE), "--plot", str(tmp_path)], f"--plot {tmp_path}: is a folder or cannot be written"),
+        (["static", str(CANTILEVER), "--alpha", "5"], "--alpha: "),
+    ]
+    for argv, message in cases:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["verify", "attachment", "--cases", "1", "--seed", "-5"])
+    assert exc.value.code == 2 and "argument --seed: must be at least 0" in capsys.readouterr().err
+    # an interior floating joint would fly a segment off its wing: refused
+    text = _edit(WING, '<joint name="fold2" type="revolute">', '<joint name="fold2" type="floating">')
+    text = text.replace('<pinflex:joint name="fold2" law="prescribed" from="0" to="60" start="0" duration="1"/>', "")
+    with pytest.raises(InputError, match=r"joint 'fold2': a floating joint inside the tree is not supported"):
+        sim.build_model(asm.build_system(io.loads_model(text, "f.urdf")), sim.SimulationOptions(t_end=0.01))
+    # a speed that is zero in effect, and a spring resting beyond the joint's limit
+    slow = asm.build_system(io.loads_model(_edit(WING, 'velocity="20 0 0"', 'velocity="1e-300 0 0"'), "s.urdf"))
+    with pytest.raises(sim.SimulationError, match=r"the flight velocity is zero \(or below 1e-6 m/s\)"):
+        sim.build_model(slow, sim.SimulationOptions(t_end=0.01))
+    spring = _edit(WING, 'law="prescribed" from="0" to="60" start="0" duration="1"/>\n  <pinflex:flight',
+                   'law="spring_damper" stiffness="5" rest="1e6"/>\n  <pinflex:flight')  # fmt: skip
+    warned = sim.input_warnings(asm.build_system(io.loads_model(spring, "r.urdf")), sim.SimulationOptions())
+    assert any("<joint name='fold2'>: the law reaches 1e+06 deg, outside its URDF <limit>" in w for w in warned)

@@ -352,6 +352,8 @@ def _urdf_warnings(system: asm.System) -> list:
             float(tree.upperPositionLimit[tree.joints[j].idx_q]),
         )
         angles = [law.start_angle, law.end_angle] if law.kind is JointLawKind.PRESCRIBED else [law.start_angle]
+        if law.kind is JointLawKind.SPRING_DAMPER:
+            angles.append(law.rest)
         bad = [a_ for a_ in angles if not lo - 1e-12 <= a_ <= hi + 1e-12]
         if bad and np.isfinite([lo, hi]).all() and hi > lo:
             out.append(
@@ -391,8 +393,10 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
         raise SimulationError(
             f"{spec.path}: the surfaces {names} do not make one lattice: {exc} (surfaces overlap?)"
         ) from exc
-    if not np.any(flight.velocity):
-        raise SimulationError(f"{spec.path}: aerodynamics on but the flight velocity is zero")
+    if not np.linalg.norm(flight.velocity) > 1e-6:
+        raise SimulationError(
+            f"{spec.path}: aerodynamics on but the flight velocity is zero (or below 1e-6 m/s): {list(flight.velocity)}"
+        )
     rows = o.wake_rows
     if rows is None:
         chord = max(float(np.max(s.attachment.planform.chord)) for s in surf)

@@ -168,7 +168,19 @@ def static_problem(system: asm.System, options: StaticOptions = StaticOptions())
             raise SimulationError(f"{spec.path}: --angle {name}: no 1-DoF joint of that name")
         if not np.isfinite(angle):
             raise SimulationError(f"{spec.path}: --angle {name}: the angle must be finite, got {angle}")
-        asm.set_joint_angle(tree, q0, tree.getJointId(name), float(angle))
+        j = tree.getJointId(name)
+        lo, hi = (
+            float(tree.lowerPositionLimit[tree.joints[j].idx_q]),
+            float(tree.upperPositionLimit[tree.joints[j].idx_q]),
+        )
+        if tree.joints[j].nq == 1 and np.isfinite([lo, hi]).all() and hi > lo and not lo <= angle <= hi:
+            warnings.warn(
+                f"{spec.path}: --angle {name}: {np.rad2deg(angle):.6g} deg is outside the joint's URDF <limit> "
+                f"[{np.rad2deg(lo):.6g}, {np.rad2deg(hi):.6g}] deg",
+                InputWarning,
+                stacklevel=2,
+            )
+        asm.set_joint_angle(tree, q0, j, float(angle))
         held.add(name)
     unknown_v = [tree.joints[r_.joint].idx_v for r_ in model.roles if not r_.driven and r_.name not in held]
     velocity = spec.flight.velocity if options.velocity is None else np.asarray(options.velocity, dtype=float)
