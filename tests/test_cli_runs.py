@@ -89,14 +89,15 @@ def test_a_run_that_fails_at_once_writes_valid_json_and_exits_1(tmp_path, monkey
     assert "no animation: the run recorded no instant" in err and "Traceback" not in err
 
 
-def test_history_csv_quotes_names_with_commas_and_line_breaks(tmp_path):
-    text = WING.read_text().replace('name="fold1"', 'name="fold,1\nleft"')
+def test_history_csv_quotes_names_with_commas_and_quotes(tmp_path):
+    # (a line break in a name is refused when the model is read: XML and Pinocchio would read it differently)
+    text = WING.read_text().replace('name="fold1"', 'name="fold,1 &quot;left&quot;"')
     system = asm.build_system(io.loads_model(text, str(tmp_path / "odd.urdf")))
     sim.simulate(system, sim.SimulationOptions(t_end=0.01), out=str(tmp_path))
     with open(tmp_path / "history.csv", newline="") as fh:
         rows = list(csv.reader(fh))
     header = rows[0]
-    assert "q_fold,1\nleft" in header and "torque_fold,1\nleft_Nm" in header
+    assert 'q_fold,1 "left"' in header and 'torque_fold,1 "left"_Nm' in header
     assert len(rows) == 4 and all(len(r) == len(header) for r in rows)  # the header and t = 0, 0.005, 0.01
     assert float(rows[-1][header.index("t")]) == pytest.approx(0.01)
 
