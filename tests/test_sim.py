@@ -381,3 +381,39 @@ def test_blas_runs_single_threaded_inside_a_run_only():
         sim.simulate(system, sim.SimulationOptions(t_end=0.01), observer=lambda snap: seen.append(blas_threads()))
         assert blas_threads() == before
     assert seen and all(s == [1] * len(before) for s in seen)
+
+
+def test_full_order_runs_at_incidence_with_the_air_in_its_step_jacobian():
+    # the locked folding wing with the air at 0.5 degrees: at full order a segment's light torsion takes
+    # most of its inertia from the air (rho pi b^4 / 8 = 2.4e-4 kg m against the spar's 5.5e-5), so a
+    # step Jacobian of the structure alone overshoots it about five times and the step stalled ("structure
+    # did not converge" at step 38 before); the carried air part of the exact Jacobian fixes that
+    spec = io.load_model(MODELS / "folding_wing.urdf")
+    spec.joint_laws.clear()  # locked at zero
+    alpha = np.deg2rad(0.5)
+    speed = float(np.linalg.norm(spec.flight.velocity))
+    flight = dataclasses.replace(spec.flight, velocity=speed * np.array([np.cos(alpha), 0.0, np.sin(alpha)]))
+    spec = dataclasses.replace(spec, flight=flight)
+    system = asm.build_system(spec)
+    runs = {fo: sim.simulate(system, sim.SimulationOptions(t_end=0.5, full_order=fo)) for fo in (False, True)}
+    full, route = runs[True], runs[False]
+    assert full.summary["stopped_because"] == "t_end reached" and len(full.t) == 101
+    assert full.summary["energy_residual_rel"] < 1e-4
+    assert full.summary["coupling_iterations_mean"] < 15  # the exact Jacobian (108 evaluations) formed once
+    # the tip creeps up (the plunge is overdamped by the air: rho U a c / 2 = 23 N s/m^2 against a
+    # critical 2 m omega = 6.5); the H2 route with three flap modes per segment runs 12% high (three
+    # modes carry 87% of a segment's tip-rotation compliance under the outboard segments' moment)
+    assert 5e-3 < full.tip_deflection[-1] < 0.1
+    assert full.tip_deflection[-1] == pytest.approx(route.tip_deflection[-1], rel=0.15)
+    # the lift lies between zero and the rigid wing's steady lift at 0.5 degrees (the upward plunge lowers
+    # the incidence); the steady lift of the flat wing is the lifting-surface value verified in test_aero
+    from pinflex.aero import uvlm as uv
+
+    model = sim.build_model(system, sim.SimulationOptions(t_end=0.5))
+    ext = sim.initial_state(model).extended  # the undeformed wing, straight
+    kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
+    steady = uv.solve_steady(model.lattice, model.flight, sim.surface_states(model, ext, kin))
+    lift_dir = np.array([-np.sin(alpha), 0.0, np.cos(alpha)])
+    lift_steady = float(np.asarray(steady.total_force) @ lift_dir)
+    lift_end = float(np.asarray(full.aero_force[-1]) @ lift_dir)
+    assert lift_steady > 0 and 0.3 * lift_steady < lift_end < lift_steady

@@ -233,9 +233,9 @@ def test_a_diverging_step_stops_the_run_with_its_results(wing, monkeypatch, tmp_
     real = solver._predictor
     calls = []
 
-    def wild(history):
+    def wild(history, nodal=None):
         calls.append(1)
-        A = real(history)
+        A = real(history, nodal)
         return A + 1e200 if len(calls) == 4 else A  # the fourth step starts from an absurd guess
 
     monkeypatch.setattr(solver, "_predictor", wild)

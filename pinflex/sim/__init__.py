@@ -27,13 +27,21 @@ step (strong, implicit): the unknown accelerations solve the structure's equatio
 of the UVLM advanced to ``t_{n+1}`` on the same iterate, so every evaluation of the residual is one
 UVLM step (restarted from the wake at ``t_n``, with the circulation history that keeps its
 ``dGamma/dt`` second order) and one evaluation of the structure. The iteration is quasi-Newton
-on a carried step Jacobian: the exact one by forward differences (the structure's tangent
-``T^T M T + dt c/2 + dt^2/4 K`` for large systems), formed at the first step and renewed after a
-step that needed more than three evaluations or after the second step in a row that needed three. Each step starts from it with its leading term, the
-reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
+on a carried step Jacobian: the exact one by forward differences, formed at the first step and
+renewed after a step that needed more than three evaluations or after the second step in a row
+that needed three. Above 24 unknowns (full order) it is the structure's tangent
+``T^T M T + dt c/2 + dt^2/4 K`` taken at every step plus the air's part of the exact Jacobian
+(its apparent mass, damping and stiffness), formed at the first step and renewed only where a
+step stalls: a full-order segment's light torsion takes most of its inertia from the air, so the
+structure's tangent alone overshoots it about five times and the step does not converge at
+incidence. The predictor extrapolates the accelerations quadratically; a full-order nodal
+coordinate whose quadratic extrapolation missed twice as much as a lower degree takes that
+degree (the axial and torsional modes a step does not resolve alternate from step to step).
+Each step starts from the carried Jacobian with its leading term, the reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
 folding wing's inertia moves with the fold angles), and Broyden's rank-one updates correct it
 within the step. Where an iterate does not halve the residual, the step returns to its best iterate with the
-structure's own tangent, then with the exact Jacobian by forward differences. The step is second
+structure's own tangent (plus the carried air part), then with the exact Jacobian by forward
+differences, formed again (up to three times a step) where the last one halved the residual. The step is second
 order and implicit in the coupling, which keeps it stable where the air's apparent mass is a
 sizeable part of a light structure's (a loosely coupled step diverges there).
 

@@ -33,6 +33,7 @@ _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is t
 _VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
 _MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
 _CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
+_EXACT_RENEWALS = 3  # exact Jacobians one step may form (each where the last one halved the residual)
 __all__ = [
     "StepConvergenceError",
     "SingularStepError",
@@ -341,13 +342,14 @@ class StepSolver:
         self.contractions: list[float] = []
         self.estimated_since = 0
         self.estimated_total = 0
+        self.aero_part = None
 
     def copy(self) -> StepSolver:
         """An independent solver with the same carried state (to step one state along two branches)."""
         new = StepSolver()
         new.__dict__.update(self.__dict__)
         new.contractions = list(self.contractions)
-        for name in ("jacobian", "jacobian_mass"):
+        for name in ("jacobian", "jacobian_mass", "aero_part"):
             if getattr(self, name) is not None:
                 setattr(new, name, getattr(self, name).copy())
         return new
@@ -355,19 +357,34 @@ class StepSolver:
     def _form(self, model, state, context, it, resid, floor) -> tuple[np.ndarray, bool, bool, int]:
         """A new carried Jacobian at ``it``: ``(J, exact, structural, evaluations spent)``."""
         n = len(model.unknown)
-        if n <= _EXACT_UNKNOWNS:
+        if n <= _EXACT_UNKNOWNS or model.lattice is not None:
             self.jacobian, exact, structural, spent = (
                 exact_jacobian(model, state, context, it, resid, floor),
                 True,
                 False,
                 n,
             )
+            self._keep_aero_part(model, it)
         else:
             self.jacobian, exact, structural, spent = structural_jacobian(model, it), False, True, 0
         self.jacobian_exact, self.jacobian_mass = exact, reduced_mass(model, it)
         self.contractions.clear()  # measured on the Jacobian just replaced
         self.refresh = False
         return self.jacobian.copy(), exact, structural, spent
+
+    def _keep_aero_part(self, model, it: Iterate) -> None:
+        """Above ``_EXACT_UNKNOWNS`` unknowns with a lattice, keep the air's part of the exact Jacobian just
+        formed at ``it``, ``J - J_s`` (its apparent mass, damping and stiffness); the structure's part is
+        then taken fresh at every step (:meth:`_tangent`)."""
+        if len(model.unknown) > _EXACT_UNKNOWNS and model.lattice is not None:
+            self.aero_part = self.jacobian - structural_jacobian(model, it)
+
+    def _tangent(self, model, it: Iterate) -> np.ndarray:
+        """The structure's tangent at ``it`` plus the carried part of the air where there is one: the step
+        Jacobian of a large system (a full-order beam's light torsion takes most of its inertia from the
+        air, so the structure's tangent alone overshoots it several times)."""
+        Js = structural_jacobian(model, it)
+        return Js if self.aero_part is None else Js + self.aero_part
 
     def _estimate_allowed(self, model, it: Iterate, size: float, limit: float) -> bool:
         """Whether the first correction may be accepted unevaluated (the module notes, "Acceptance")."""
@@ -404,7 +421,7 @@ class StepSolver:
         """
         o, unknown = model.options, model.unknown
         best, prev, refreshed, exact, resid, scale, count, its = None, None, False, False, None, 1.0, 0, 0
-        J, first, fresh = None, None, False
+        J, first, fresh, exact_size, exacts = None, None, False, np.inf, 0
         for _ in range(o.max_iterations):
             it = evaluate(model, state, A, context)
             count, its = count + 1, its + 1
@@ -426,22 +443,35 @@ class StepSolver:
             if J is None:
                 # a large system keeps a carried exact Jacobian: the stall path below renews it
                 n = len(unknown)
-                if self.jacobian is None or (self.refresh and (n <= _EXACT_UNKNOWNS or not self.jacobian_exact)):
+                if self.jacobian is None or (
+                    self.refresh and self.aero_part is None and (n <= _EXACT_UNKNOWNS or not self.jacobian_exact)
+                ):
                     J, exact, refreshed, spent = self._form(model, state, context, it, resid, floor)
                     count, fresh = count + spent, True  # formed here: no measure of the carried one
+                    exact_size, exacts = (size, 1) if exact else (exact_size, exacts)
+                elif self.aero_part is not None:  # the structure's tangent here and the carried air's part
+                    J = self._tangent(model, it)
                 else:  # the carried Jacobian with the reduced mass of this iterate in place of its own
                     J = self.jacobian + (reduced_mass(model, it) - self.jacobian_mass)
             elif best is not None and size > 0.5 * best[0]:
                 size, it, resid = best
                 A = it.accelerations
                 if not refreshed:
-                    J, refreshed = structural_jacobian(model, it), True
-                elif not exact:
-                    J, exact = exact_jacobian(model, state, context, it, resid, floor), True
+                    J, refreshed = self._tangent(model, it), True
+                elif exacts < _EXACT_RENEWALS and (not exact or size < 0.5 * exact_size):
+                    # the exact Jacobian, again where the last one brought the residual down by half
+                    J, exact, exact_size, exacts = (
+                        exact_jacobian(model, state, context, it, resid, floor),
+                        True,
+                        size,
+                        exacts + 1,
+                    )
                     count += len(unknown)
                 else:
                     break
                 self.jacobian, self.jacobian_exact, self.jacobian_mass = J.copy(), exact, reduced_mass(model, it)
+                if exact:
+                    self._keep_aero_part(model, it)
                 self.contractions.clear()
             else:  # Broyden's rank-one correction from the last step taken
                 dA, dr = A - prev[0], resid - prev[1]
@@ -519,13 +549,43 @@ def initial_state(model: SimulationModel) -> SimulationState:
     )  # fmt: skip
 
 
-def _predictor(history: tuple) -> np.ndarray:
-    """The accelerations extrapolated from the last instants (exact for a quadratic history)."""
-    if len(history) == 1:
-        return history[-1]
-    if len(history) == 2:
-        return 2 * history[-1] - history[-2]
-    return 3 * history[-1] - 3 * history[-2] + history[-3]
+_EXTRAPOLATIONS = ((1.0,), (2.0, -1.0), (3.0, -3.0, 1.0))  # constant, linear, quadratic (last instant first)
+
+
+def _extrapolated(history: tuple, order: int) -> np.ndarray:
+    """The accelerations after ``history`` extrapolated with the polynomial of degree ``order``."""
+    return sum(c * history[-1 - k] for k, c in enumerate(_EXTRAPOLATIONS[order]))
+
+
+def _nodal_unknowns(model: SimulationModel) -> np.ndarray:
+    """``(len(model.unknown),)`` bool: the unknowns that are nodal coordinates of a full-order component."""
+    mask = np.zeros(len(model.unknown), dtype=bool)
+    for k, ec in enumerate(model.comps):
+        if ec.route is None:
+            mask[model.n_free + model.r_offsets[k] : model.n_free + model.r_offsets[k + 1]] = True
+    return mask
+
+
+def _predictor(history: tuple, nodal: np.ndarray | None = None) -> np.ndarray:
+    """The accelerations extrapolated from the last instants: quadratic (exact for a quadratic history).
+
+    A full-order component's nodal coordinate (``nodal``) whose quadratic extrapolation would have
+    missed its last accepted acceleration by more than twice the best lower degree's miss, and by
+    more than 1% of the largest acceleration, takes that lower degree: the stiff modes the step does
+    not resolve (a full-order beam's axial and torsional ones) alternate from step to step, which
+    the quadratic overshoots sevenfold and the constant by twice. A route's coordinates are the
+    modes it resolves.
+    """
+    n = len(history)
+    if n <= 3 or nodal is None or not nodal.any():
+        return _extrapolated(history, min(n, 3) - 1)
+    past, last = history[:-1], history[-1]
+    errors = np.abs(np.stack([_extrapolated(past, p) for p in range(3)]) - last)  # (3, n)
+    lower = np.argmin(errors[:2], axis=0)
+    index = np.arange(len(last))
+    switch = nodal & (errors[2] > 2.0 * errors[lower, index]) & (errors[2] > 0.01 * np.abs(last).max())
+    order = np.where(switch, lower, 2)
+    return np.stack([_extrapolated(history, p) for p in range(3)])[order, index]
 
 
 def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.ndarray) -> WorkLedger:
@@ -595,7 +655,9 @@ def step(
         # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
         solver.refresh = True
         solver.contractions.clear()
-    it, count, failure, estimated = solver.solve(model, state, context, _predictor(state.history).copy())
+    it, count, failure, estimated = solver.solve(
+        model, state, context, _predictor(state.history, _nodal_unknowns(model)).copy()
+    )
     if failure:
         raise StepConvergenceError(
             f"structure did not converge at step {state.n + 1} (t = {context.t1:.6g} s): {failure}",
@@ -613,6 +675,6 @@ def step(
     new = SimulationState(
         t=context.t1, n=state.n + 1, q=it.q, v=it.v, a=it.a, r=it.r, r_dot=it.r_dot, r_ddot=it.r_ddot,
         extended=it.extended, wake_restart=wake, uvlm_steps=uvlm_steps,
-        history=(state.history + (it.accelerations,))[-3:], residual=it.residual, record=record, solver=solver,
+        history=(state.history + (it.accelerations,))[-4:], residual=it.residual, record=record, solver=solver,
     )  # fmt: skip
     return new, record

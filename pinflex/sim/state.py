@@ -266,7 +266,7 @@ class SimulationState:
     uvlm_steps : int
         UVLM steps taken (its ``dGamma/dt`` is second order from the third on).
     history : tuple of ndarray
-        The unknown accelerations of the last (up to three) instants, for the step's predictor.
+        The unknown accelerations of the last (up to four) instants, for the step's predictor.
     residual : Residual
         The equations at this state (its loads enter the next step's work).
     record : StepRecord
