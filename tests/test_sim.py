@@ -296,14 +296,16 @@ def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
 def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_solution():
     """The README's main job. Evaluating every accepted iterate, the carried Jacobian with each step's
     reduced mass keeps a step near two evaluations (2.6 when the Jacobian keeps the reduced mass of
-    the state it was formed at); accepting the first correction where the measured contraction
-    allows it brings that to about 1.4. Both stay on the solution converged to 1e-9."""
+    the state it was formed at); accepting the first correction where twice the measured contraction
+    allows it brings that to about 1.6 with the audits. Both stay on the solution converged to 1e-9."""
     system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
     ref = sim.simulate(system, sim.SimulationOptions(tolerance=1e-9, accept_estimated=False))
     plain = sim.simulate(system, sim.SimulationOptions(accept_estimated=False))
     est = sim.simulate(system, sim.SimulationOptions())
     assert plain.summary["coupling_iterations_mean"] < 2.4 and plain.summary["coupling_steps_estimated"] == 0
-    assert est.summary["coupling_iterations_mean"] < 1.45 and est.summary["coupling_steps_estimated"] > 150
+    assert est.summary["coupling_iterations_mean"] < 1.7 and est.summary["coupling_steps_estimated"] > 110
+    assert est.summary["coupling_steps_audited"] >= est.summary["coupling_steps_estimated"] // 8
+    assert est.summary["coupling_residual_audited_max"] <= est.summary["coupling_tolerance"] == 1e-6
 
     def deviation(res, name):
         a, b = np.array(getattr(res, name)), np.array(getattr(ref, name))

@@ -291,3 +291,53 @@ def test_the_wing_tip_displacement_is_the_outermost_tip_in_the_root_frame(tmp_pa
     assert header[-3:] == ["wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m"] and len(rows[-1].split(",")) == len(
         header
     )
+
+
+def _run_with_sudden_load(model, at_step: int, load: float, steps: int):
+    """Step ``model`` with a generalized load ``load`` (N) on the first elastic coordinate from ``at_step`` on."""
+    state, records = sim.initial_state(model), []
+    Q = np.zeros(model.nv + model.nr)
+    Q[model.nv] = load
+    for n in range(steps):
+        prev = state
+        state, rec = sim.step(model, state, external_loads=Q if n + 1 >= at_step else None)
+        records.append((prev, state, rec))
+    return records
+
+
+def test_the_audit_catches_a_sudden_load_the_contraction_has_not_seen(wing, monkeypatch):
+    # an estimate made over-optimistic on purpose (no safety factor, no floor): the sudden load's step is
+    # accepted on it with a residual far above the tolerance; the audit, due at the first step after an
+    # input change, evaluates the true residual, stops the estimation for the rest of the run and solves
+    # that step on, so every accepted step satisfies its equations
+    from pinflex.sim import solver
+
+    monkeypatch.setattr(solver, "_CONTRACTION_SAFETY", 1e-6)
+    monkeypatch.setattr(solver, "_MIN_CONTRACTION", 1e-12)
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.3))
+    at = 30
+    records = _run_with_sudden_load(model, at, 0.5, 40)
+    last = records[-1][1].solver
+    assert last.estimation_stopped_at == pytest.approx(at * model.options.dt)
+    assert last.audited_total >= 1 and last.audited_max > 10 * model.options.tolerance
+    assert not any(rec.estimated for _, _, rec in records[at - 1 :])  # none on the estimate from there on
+    prev, state, rec = records[at - 1]  # the step of the sudden load: solved to the tolerance after all
+    Q = np.zeros(model.nv + model.nr)
+    Q[model.nv] = 0.5
+    res = sim.residual(model, prev, state.history[-1], external_loads=Q)
+    assert np.abs(res.rows[model.unknown]).max() <= model.options.tolerance * res.scale(model.unknown)
+
+
+def test_the_audit_is_due_at_the_first_estimated_step_after_an_input_change(wing):
+    # with the shipped rule, a small load switched on (one the estimate accepts) is audited at its own step
+    # (one more evaluation), the audit holds and the estimation goes on
+    model = sim.build_model(wing, sim.SimulationOptions(t_end=0.3))
+    at = 30
+    records = _run_with_sudden_load(model, at, 1e-6, 45)
+    audits = [s.solver.audited_total for _, s, _ in records]
+    prev, state, rec = records[at - 1]
+    assert rec.estimated and rec.evaluations == 2 and audits[at - 1] == audits[at - 2] + 1
+    assert not records[at - 2][1].solver.change_pending and not state.solver.change_pending
+    assert state.solver.estimation_stopped_at is None and state.solver.audited_max <= model.options.tolerance
+    # a periodic audit too: one in every eight steps accepted on the estimate
+    assert audits[-1] >= 1 + records[-1][1].solver.estimated_total // 8

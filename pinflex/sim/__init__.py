@@ -47,20 +47,29 @@ sizeable part of a light structure's (a loosely coupled step diverges there).
 
 Acceptance. A step ends where an evaluated iterate meets the tolerance, or, after its first
 evaluation, on the estimate of simplified Newton methods (Hairer and Wanner's stopping rule with the
-contraction carried between steps): the first correction ``dA = -J^-1 F`` is accepted without a new
-evaluation where ``theta |F| <= tol``, with ``theta`` the largest residual ratio after / before the
-first correction measured on the last five steps that evaluated it from the carried Jacobian (at
-least ``1e-4``, so a first residual above 1e4 tolerances is always evaluated; a measuring step at
-least every ninth; the measurements are dropped when the Jacobian is renewed, and it is renewed
-when the UVLM's ``dGamma/dt`` turns second order at the third step). The correction moves the
-velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the UVLM step is solved
-again with the new surface rates on the iterate's positions and wake
+contraction carried between steps, with a safety factor): the first correction ``dA = -J^-1 F`` is
+accepted without a new evaluation where ``2 theta |F| <= tol``, with ``theta`` the largest residual
+ratio after / before the first correction measured on the last five steps that evaluated it from
+the carried Jacobian (at least ``1e-4``, so a first residual above 5e3 tolerances is always
+evaluated; a measuring step at least every ninth; the measurements are dropped when the Jacobian is
+renewed, and it is renewed when the UVLM's ``dGamma/dt`` turns second order at the third step). The
+correction moves the velocities by ``dt/2 dA`` and the positions only by ``dt^2/4 dA``, so the UVLM
+step is solved again with the new surface rates on the iterate's positions and wake
 (:func:`pinflex.aero.uvlm.resolve_rates`: its circulation and wake carry on to the next step);
 the strain energy and the joint springs are evaluated at the new state, and the actuator torques
-take the inertial and aerodynamic parts of the change. A step of the default run takes 1.3
-evaluations on average (2.17 when every accepted iterate is evaluated; 169 of its 200 steps are
-accepted on the estimate), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6
-in the torques; the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs.
+take the inertial and aerodynamic parts of the change. Audit: the true residual is evaluated at
+the accepted accelerations (the run unchanged) at one in eight of the steps accepted on the
+estimate, and always at the first one after the driven accelerations or the caller's loads left
+their quadratic extrapolation (a motion starting or stopping, a load switched on) before a
+measured contraction saw it; where an audited residual exceeds the tolerance, that step is solved
+on and no step is accepted on the estimate for the rest of the run
+(``summary.json``: ``coupling_steps_audited``, ``coupling_residual_audited_max``,
+``coupling_estimation_stopped_at_s``). Without the safety factor the default run's audit found a
+step at 1.006 tolerances. A step of the default run takes 1.6 evaluations on average, audits
+included (2.17 when every accepted iterate is evaluated; 129 of its 200 steps are accepted on the
+estimate, 17 of them audited, the largest at 0.71 of the tolerance), on the solution converged to
+1e-9 to 5e-7 in the coordinates and 1e-6 in the torques; the free-flying wing and the HALE wing stay
+within 3e-7 and 4e-9 of theirs.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);

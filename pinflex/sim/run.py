@@ -91,6 +91,10 @@ SUMMARY_KEYS: dict[str, str] = {
     "joints": "per joint, 'driven', 'spring_damper' or 'free'",
     "coupling_iterations_mean": "residual evaluations per step, on average",
     "coupling_steps_estimated": "steps accepted on the estimate (see the module notes)",
+    "coupling_steps_audited": "steps accepted on the estimate whose true residual was evaluated as well",
+    "coupling_residual_audited_max": "the largest audited residual over its step's force scale (dimensionless; against coupling_tolerance)",
+    "coupling_tolerance": "the step's tolerance on the residual over its force scale",
+    "coupling_estimation_stopped_at_s": "the time of the step whose audit exceeded the tolerance, after which no step was accepted on the estimate, or null",
     "coupling": "the coupling scheme, in words",
     "interrupted": "the signal that ended the run at a step boundary ('SIGINT', 'SIGTERM'), or null",
     "warnings": "what the input has that can run but is suspect (Mach above 0.3, a motion under a few steps), in words",
@@ -184,7 +188,7 @@ class EnergyLedger:
 
 
 def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, evaluations, estimated: int,
-            wall: float, energy: EnergyLedger) -> dict:  # fmt: skip
+            wall: float, energy: EnergyLedger, solver=None) -> dict:  # fmt: skip
     """The run's summary (:data:`SUMMARY_KEYS`) from its histories and its energy ledger."""
     torques = np.array(result.joint_torques)
     tree, t = model.tree, result.t
@@ -214,7 +218,11 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         },
         "coupling_iterations_mean": float(np.mean(evaluations)) if evaluations else 0.0,
         "coupling_steps_estimated": estimated,
-        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on the measured contraction); Newmark average acceleration on the group",
+        "coupling_steps_audited": solver.audited_total if solver is not None else 0,
+        "coupling_residual_audited_max": solver.audited_max if solver is not None else 0.0,
+        "coupling_tolerance": model.options.tolerance,
+        "coupling_estimation_stopped_at_s": solver.estimation_stopped_at if solver is not None else None,
+        "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on twice the measured contraction and audited); Newmark average acceleration on the group",
         "interrupted": None,
         "warnings": list(model.warnings),
     }
@@ -356,7 +364,8 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
             writer.close()
     estimated = state.solver.estimated_total if state is not None else 0
     result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
-                             wall=time.perf_counter() - wall0, energy=ledger)  # fmt: skip
+                             wall=time.perf_counter() - wall0, energy=ledger,
+                             solver=state.solver if state is not None else None)  # fmt: skip
     result.summary["interrupted"] = signals.received
     if outdir:
         write_summary(outdir / "summary.json", result.summary)

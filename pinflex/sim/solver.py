@@ -34,6 +34,9 @@ _VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this man
 _MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
 _CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
 _EXACT_RENEWALS = 3  # exact Jacobians one step may form (each where the last one halved the residual)
+_CONTRACTION_SAFETY = 2.0  # the estimate takes this many times the largest measured contraction
+_AUDIT_EVERY = 8  # every this many steps accepted on the estimate, the true residual is evaluated too
+_INPUT_JUMP = 1e-3  # a driven acceleration or load off its quadratic extrapolation by this part is a change
 __all__ = [
     "StepConvergenceError",
     "SingularStepError",
@@ -331,6 +334,21 @@ class StepSolver:
         Residual after / before the first correction on the last steps that measured it.
     estimated_since, estimated_total : int
         Steps accepted on the estimate since the last measured one, and in all.
+    aero_part : ndarray (n_unknown, n_unknown) or None
+        Above ``_EXACT_UNKNOWNS`` unknowns with a lattice, the air's part of the last exact Jacobian.
+    audited_total : int
+        Steps accepted on the estimate whose true residual was evaluated as well (:func:`step`).
+    audited_max : float
+        The largest audited residual over its step's force scale (dimensionless; the tolerance is
+        ``options.tolerance``).
+    estimation_stopped_at : float or None
+        The time (s) of the step whose audit exceeded the tolerance; no step is accepted on the
+        estimate after it.
+    change_pending : bool
+        The driven motion or the caller's loads changed in a way the measured contractions have not
+        seen: the next step accepted on the estimate is audited.
+    inputs : tuple of ndarray
+        The last (up to three) steps' driven accelerations and loads, to detect such a change.
     """
 
     def __init__(self):
@@ -343,6 +361,11 @@ class StepSolver:
         self.estimated_since = 0
         self.estimated_total = 0
         self.aero_part = None
+        self.audited_total = 0
+        self.audited_max = 0.0
+        self.estimation_stopped_at = None
+        self.change_pending = False
+        self.inputs: tuple = ()
 
     def copy(self) -> StepSolver:
         """An independent solver with the same carried state (to step one state along two branches)."""
@@ -392,8 +415,9 @@ class StepSolver:
             model.options.accept_estimated
             and self.contractions
             and (it.uvlm is None or it.uvlm.last_step is not None)  # a step the UVLM can solve again
+            and self.estimation_stopped_at is None
             and self.estimated_since < _VERIFY_EVERY
-            and max(max(self.contractions), _MIN_CONTRACTION) * size <= limit
+            and _CONTRACTION_SAFETY * max(max(self.contractions), _MIN_CONTRACTION) * size <= limit
         )
 
     def solve(self, model: SimulationModel, state: SimulationState, context: StepContext, A: np.ndarray):
@@ -436,6 +460,7 @@ class StepSolver:
                 self.contractions.append(size / first)
                 del self.contractions[:-_CONTRACTION_MEMORY]
                 self.estimated_since = 0
+                self.change_pending = False  # the contraction has now seen the change
             if size <= limit:
                 self.refresh = its > 3 or (its == 3 and self.slow)  # the Jacobian lags: renew it
                 self.slow = its >= 3
@@ -588,6 +613,49 @@ def _predictor(history: tuple, nodal: np.ndarray | None = None) -> np.ndarray:
     return np.stack([_extrapolated(history, p) for p in range(3)])[order, index]
 
 
+def _step_inputs(model: SimulationModel, context: StepContext) -> tuple[np.ndarray, np.ndarray]:
+    """The step's driven accelerations and the caller's loads (zero without any)."""
+    loads = np.zeros(model.nv + model.nr) if context.external is None else np.asarray(context.external, dtype=float)
+    return np.array([m[4] for m in context.motion], dtype=float), loads
+
+
+def _note_input_change(model: SimulationModel, solver: StepSolver, context: StepContext) -> None:
+    """Flag ``solver.change_pending`` where the step's driven accelerations or loads leave their quadratic
+    extrapolation by more than ``_INPUT_JUMP`` of their own size: the start or end of a prescribed
+    motion, a load switched on."""
+    u = _step_inputs(model, context)
+    past = solver.inputs
+    if len(past) == 3:
+        for k in range(2):
+            h = np.stack([p[k] for p in past] + [u[k]])
+            if h.size and np.abs(h[3] - (3 * h[2] - 3 * h[1] + h[0])).max() > _INPUT_JUMP * np.abs(h).max():
+                solver.change_pending = True
+    solver.inputs = (past + (u,))[-3:]
+
+
+def _audit(model, state, context: StepContext, solver: StepSolver, it: Iterate, count: int):
+    """Evaluate the true residual at a step accepted on the estimate, without changing the step where it
+    holds: ``(it, count, failure, estimated)`` as :meth:`StepSolver.solve` returns them.
+
+    Where the audited residual exceeds the tolerance, no step is accepted on the estimate for the rest of
+    the run, and this one is solved on from the accelerations it had accepted.
+    """
+    check = evaluate(model, state, it.accelerations, context)
+    unknown = model.unknown
+    resid = check.residual.rows[unknown]
+    scale = check.residual.scale(unknown)
+    floor = model.round_off * max(1.0, float(np.abs(check.extended.T).max()))
+    size = float(np.abs(resid).max())
+    solver.audited_total += 1
+    solver.audited_max = max(solver.audited_max, size / scale)
+    solver.change_pending = False
+    if size <= max(model.options.tolerance * scale, floor):
+        return it, count + 1, None, True
+    solver.estimation_stopped_at = context.t1
+    it, more, failure, estimated = solver.solve(model, state, context, it.accelerations.copy())
+    return it, count + 1 + more, failure, estimated
+
+
 def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.ndarray) -> WorkLedger:
     """The work ledger after the step from ``state`` to ``it`` (trapezoidal in time)."""
     import pinocchio as pin
@@ -655,9 +723,12 @@ def step(
         # the step Jacobian grows by 3/2, so it is renewed and its contraction measured anew
         solver.refresh = True
         solver.contractions.clear()
+    _note_input_change(model, solver, context)
     it, count, failure, estimated = solver.solve(
         model, state, context, _predictor(state.history, _nodal_unknowns(model)).copy()
     )
+    if estimated and (solver.change_pending or solver.estimated_total % _AUDIT_EVERY == 1):
+        it, count, failure, estimated = _audit(model, state, context, solver, it, count)
     if failure:
         raise StepConvergenceError(
             f"structure did not converge at step {state.n + 1} (t = {context.t1:.6g} s): {failure}",
