@@ -21,8 +21,10 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
 ``<pinflex:joint name= law="prescribed|locked|free|spring_damper" [from= to= start= duration= stiffness= damping= rest=]/>``
     A joint's morphing law: a prescribed fold-angle history (smooth step from ``from`` to ``to``
     over ``duration`` starting at ``start``), locked, free, or a spring-damper.
-``<pinflex:flight velocity="vx vy vz" [density= gravity="gx gy gz"]/>``
-    The flight condition (air velocity in the world frame, m/s; kg/m^3; m/s^2).
+``<pinflex:flight velocity="vx vy vz" [density= gravity="gx gy gz" symmetry="none|xz"]/>``
+    The flight condition (air velocity in the world frame, m/s; kg/m^3; m/s^2); ``symmetry="xz"``
+    makes the plane ``y = 0`` of the world frame a mirror for the aerodynamics (a half model on a
+    wind-tunnel wall, or one half of a symmetric aircraft: :mod:`pinflex.aero.lattice`).
 
 The file is parsed with :mod:`defusedxml` (no DTDs, no entity expansion, no external
 references). Every mistake is a :class:`ModelFileError` naming the file, the element and the
@@ -51,6 +53,7 @@ from .spec import (
     RootKind,
     RouteKind,
     SurfaceSpec,
+    SymmetryPlane,
 )
 from .urdf import UrdfTreeError, check_tree
 
@@ -65,6 +68,7 @@ __all__ = [
     "RouteKind",
     "SurfaceSpec",
     "FlightSpec",
+    "SymmetryPlane",
     "load_model",
     "loads_model",
 ]
@@ -93,7 +97,7 @@ _ATTRIBUTES = {
     "surface": {"name", "beam", "link", "chordwise", "spanwise", "x_ref", "sweep", "dihedral", "origin"},
     "station": {"y", "chord", "twist", "camber"},
     "joint": {"name", "law", "from", "to", "start", "duration", "stiffness", "damping", "rest"},
-    "flight": {"velocity", "density", "gravity"},
+    "flight": {"velocity", "density", "gravity", "symmetry"},
 }
 _LAW_ATTRIBUTES = {  # what each law reads besides name and law; anything else would be ignored
     JointLawKind.PRESCRIBED: {"from", "to", "start", "duration"},
@@ -266,9 +270,19 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
             velocity=ctx.vector(el, "velocity", 3, np.zeros(3)),
             density=ctx.number(el, "density", 1.225, positive=True),
             gravity=ctx.vector(el, "gravity", 3, np.zeros(3)),
+            symmetry=_symmetry(ctx, el),
         )
     return ModelSpec(name=name, path=path, pin_model=pin_model, root=root_type, sections=sections, beams=beams,
                      surfaces=surfaces, joint_laws=laws, flight=flight)  # fmt: skip
+
+
+def _symmetry(ctx: _Ctx, el) -> SymmetryPlane:
+    """The ``symmetry`` attribute of ``<pinflex:flight>``: ``none`` (the default) or ``xz``."""
+    text_ = ctx.text(el, "symmetry", "none")
+    try:
+        return SymmetryPlane(text_)
+    except ValueError:
+        ctx.fail(el, f"symmetry must be 'none' or 'xz' (the mirror plane y = 0), got {text_!r}")
 
 
 def _near_namespace(uri: str) -> bool:

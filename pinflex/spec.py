@@ -17,6 +17,7 @@ import numpy as np
 
 from . import attachment as at
 from . import beam as bm
+from .aero.lattice import SymmetryPlane
 from .reduction import RouteKind
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "BeamSpec",
     "SurfaceSpec",
     "FlightSpec",
+    "SymmetryPlane",
     "ModelSpec",
     "ModelLimits",
     "LIMITS",
@@ -118,11 +120,13 @@ class SurfaceSpec(NamedTuple):
 @dataclass(frozen=True, eq=False)
 class FlightSpec:
     """The flight condition: the air's velocity in the world frame ``(3,)`` (m/s; the air moves, the root
-    does not), its density (kg/m^3) and gravity ``(3,)`` (m/s^2)."""
+    does not), its density (kg/m^3), gravity ``(3,)`` (m/s^2) and the aerodynamic symmetry plane
+    (:class:`pinflex.aero.lattice.SymmetryPlane`; ``XZ``: the plane ``y = 0`` of the world frame a mirror)."""
 
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     density: float = 1.225
     gravity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    symmetry: SymmetryPlane = SymmetryPlane.NONE
 
     def __post_init__(self):
         object.__setattr__(self, "velocity", np.array(self.velocity, dtype=float).reshape(3))

@@ -171,10 +171,13 @@ def test_two_surfaces_sharing_an_edge_form_one_lattice():
     # the same sheet as one 4 m wing: identical circulation (the wings differ only in how they are split)
     pf = Planform("whole", y=(0.0, 4.0), chord=(1.0, 1.0))
     whole = la.build_lattice(at.attach(pf, at.wing_beam(pf, SEC, 2), panels=(4, 12), spacing=sp))
+    F_whole = uv.solve_steady(whole, flight).total_force
+    # the side force is zero by symmetry about y = 2: a sum of in-plane spanwise panel forces cancelling to round-off
     np.testing.assert_allclose(
         uv.solve_steady(lat, flight, [uv.SurfaceState(), uv.SurfaceState()]).total_force,
-        uv.solve_steady(whole, flight).total_force,
+        F_whole,
         rtol=1e-10,
+        atol=1e-12 * np.abs(F_whole).max(),
     )
 
 

@@ -27,10 +27,21 @@ Nodes shared between patches (and between surfaces, e.g. the segments of a foldi
 at a hinge line) are merged at the reference geometry, so the lattice is one connected sheet: a
 shared segment belongs to both of its rings. The nodes are material points of one owning patch
 and follow it when the structure moves.
+
+Symmetry plane (``LatticeOptions.symmetry = SymmetryPlane.XZ``): the plane ``y = 0`` of the lattice's frame (the
+frame of its nodes: the model's root frame) is a mirror, as a wind-tunnel wall under a half model
+or the plane of symmetry of a symmetric aircraft of which one half is modelled. Every influence of
+the UVLM then adds the mirror image of the bound and wake rings (:mod:`pinflex.aero.uvlm`); the
+lattice must lie on ``y >= 0`` (a node below ``-tolerance``, ``merge_tolerance`` of the lattice
+size, is refused, naming the surface). Nodes within the tolerance of the plane are
+``plane_nodes``; a ring whose root side lies on the plane and which has no rootward ring is its
+own rootward neighbour (its mirror image across the plane carries the same potential jump), so
+the spanwise difference of the pressure there is zero as on the full, symmetric lattice.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,11 +50,28 @@ from .. import attachment as at
 from ..errors import InputError
 from ..planform import Spacing
 
-__all__ = ["LatticeError", "LatticeOptions", "MaterialPoints", "Lattice", "build_lattice", "ring_segments"]
+__all__ = [
+    "LatticeError",
+    "LatticeOptions",
+    "SymmetryPlane",
+    "MaterialPoints",
+    "Lattice",
+    "build_lattice",
+    "ring_segments",
+]
 
 
 class LatticeError(InputError):
     """A lattice that cannot be built (names the surface and patch)."""
+
+
+class SymmetryPlane(enum.Enum):
+    """A mirror plane of the lattice's frame (module notes)."""
+
+    NONE = "none"
+    """No mirror: the lattice is all there is."""
+    XZ = "xz"
+    """The plane ``y = 0``: every influence adds the mirror image of the bound and wake rings."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +101,9 @@ class LatticeOptions:
     core_fraction: float = 1e-3
     merge_tolerance: float = 1e-9
     te_offset: float | None = None
+    symmetry: SymmetryPlane = SymmetryPlane.NONE
+    """:attr:`SymmetryPlane.XZ`: the plane ``y = 0`` of the lattice's frame is a symmetry plane (see the module
+    notes); the lattice must lie on ``y >= 0``."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +134,8 @@ class Lattice:
     panel_du, panel_dv : ndarray, shape (R,)
         Parameter size of each panel.
     upstream, rootward : ndarray of int, shape (R,)
-        Neighbouring ring in ``-u`` (same column) and ``-v`` (same row, across patches), ``-1`` if none.
+        Neighbouring ring in ``-u`` (same column) and ``-v`` (same row, across patches), ``-1`` if none;
+        with a symmetry plane, a root ring on the plane is its own rootward neighbour (module notes).
     segments : ndarray of int, shape (S, 2)
         Unique bound segments (node index pairs).
     owner, sign : ndarray, shape (S, 2)
@@ -114,6 +146,14 @@ class Lattice:
         Unique trailing-edge nodes; ``te_segment_nodes (T, 2)`` index into them.
     core : float
         Vortex core radius (m).
+    plane_nodes : ndarray of bool, shape (N,), or None
+        With a symmetry plane: the nodes on it (at the reference); ``None`` without one.
+    plane_tolerance : float
+        How far below the symmetry plane a node may lie (m): ``merge_tolerance`` of the lattice size.
+    site_fraction : ndarray, shape (R,)
+        Spanwise position of each ring's operator site in its panel, as a fraction of the panel's ``dv``
+        from its root side (1/2 for uniform spacing, the mid-angle point for cosine spacing): where the
+        UVLM evaluates the velocity on the ring's spanwise segments for their force.
     """
 
     surfaces: tuple
@@ -138,6 +178,14 @@ class Lattice:
     te_nodes: np.ndarray
     te_segment_nodes: np.ndarray
     core: float
+    plane_nodes: np.ndarray | None = None
+    plane_tolerance: float = 0.0
+    site_fraction: np.ndarray | None = None
+
+    @property
+    def symmetric(self) -> bool:
+        """Whether the lattice has a symmetry plane (its influences add the mirror image)."""
+        return self.options.symmetry is not SymmetryPlane.NONE
 
     @property
     def n_rings(self) -> int:
@@ -203,10 +251,14 @@ def build_lattice(surfaces, options: LatticeOptions = LatticeOptions(), root_pos
         raise LatticeError(
             f"ring_offset must be in [0, 1) and collocation in (0, 1), got {o.ring_offset}, {o.collocation}"
         )
+    if not isinstance(o.symmetry, SymmetryPlane):
+        raise LatticeError(
+            f"symmetry must be a SymmetryPlane ({', '.join(m.name for m in SymmetryPlane)}), got {o.symmetry!r}"
+        )
     pts = {k: [] for k in ("surface", "patch", "u", "v")}
     ops = {k: [] for k in pts}
     prs = {k: [] for k in pts}
-    ring_local, meta, du_all, dv_all = [], [], [], []
+    ring_local, meta, du_all, dv_all, frac_all = [], [], [], [], []
     base = 0
     col_offset = 0
     for si, att in enumerate(surfaces):
@@ -240,6 +292,7 @@ def build_lattice(surfaces, options: LatticeOptions = LatticeOptions(), root_pos
                 d["v"].append(np.broadcast_to(vm[None, :], U0.shape).ravel())
             du_all.append(DU.ravel())
             dv_all.append(DV.ravel())
+            frac_all.append(np.broadcast_to(((v_mid - ve[:-1]) / np.diff(ve))[None, :], U0.shape).ravel())
             base += U.size
             col_offset += nv
         col_offset += 1  # surfaces do not neighbour each other spanwise unless their nodes merge
@@ -276,6 +329,7 @@ def build_lattice(surfaces, options: LatticeOptions = LatticeOptions(), root_pos
     te_segments = rings[te][:, [3, 2]]
     te_nodes, te_idx = np.unique(te_segments.reshape(-1), return_inverse=True)
     Xn = X[keep]
+    plane = None if o.symmetry is SymmetryPlane.NONE else _symmetry_plane(surfaces, nodes, Xn, rings, rootward, tol)
     lengths = np.linalg.norm(Xn[segs[:, 1]] - Xn[segs[:, 0]], axis=1)
     if not np.all(lengths > 0):
         raise LatticeError(f"lattice has a zero-length segment (nodes {segs[np.argmin(lengths)]}): a degenerate panel")
@@ -283,11 +337,34 @@ def build_lattice(surfaces, options: LatticeOptions = LatticeOptions(), root_pos
         surfaces=surfaces, options=o, nodes=nodes, rings=rings,
         ring_surface=meta[:, 0], ring_patch=meta[:, 1], ring_row=meta[:, 2], ring_col=meta[:, 3],
         operator=operator, pressure=pressure,
-        panel_du=np.concatenate(du_all), panel_dv=np.concatenate(dv_all),
+        panel_du=np.concatenate(du_all), panel_dv=np.concatenate(dv_all), site_fraction=np.concatenate(frac_all),
         upstream=upstream, rootward=rootward, segments=segs, owner=owner, sign=sign,
         te_rings=te, te_segments=te_segments, te_nodes=te_nodes, te_segment_nodes=te_idx.reshape(-1, 2),
-        core=float(o.core_fraction * lengths.min()),
+        core=float(o.core_fraction * lengths.min()), plane_nodes=plane, plane_tolerance=float(tol),
     )  # fmt: skip
+
+
+def _symmetry_plane(surfaces, nodes: MaterialPoints, X, rings, rootward, tol) -> np.ndarray:
+    """The nodes on the symmetry plane ``y = 0`` (``|y| <= tol``); sets ``rootward`` of the root rings on
+    the plane to themselves (their mirror image, module notes).
+
+    Raises
+    ------
+    LatticeError
+        A node below ``-tol``: the lattice crosses the plane (the surface and the lowest ``y`` named).
+    """
+    low = np.flatnonzero(X[:, 1] < -tol)
+    if low.size:
+        k = low[np.argmin(X[low, 1])]
+        name = surfaces[int(nodes.surface[k])].name
+        raise LatticeError(
+            f"surface {name!r} crosses the symmetry plane y = 0 (a node at y = {X[k, 1]:.6g} m): with the "
+            "xz symmetry plane the lattice must lie on y >= 0 (model one half, its mirror image is added)"
+        )
+    on = np.abs(X[:, 1]) <= tol
+    mirrored = (rootward < 0) & on[rings[:, 0]] & on[rings[:, 3]]
+    rootward[mirrored] = np.flatnonzero(mirrored)
+    return on
 
 
 def _spacing_midpoints(spacing: Spacing, edges: np.ndarray) -> np.ndarray:

@@ -27,6 +27,15 @@ circulation. The realization (eq:aero_ss1, eq:aero_ss2, discrete form) is theref
 
 with all of ``x`` wake circulation. Balanced truncation (square-root method, eq:balanced_reduction)
 acts on ``x`` only and keeps ``D`` and ``D_bdot`` unchanged (eq:direct_preservation).
+
+Forces. The outputs are the pressure's (``rho pi n dA``); the in-plane Kutta-Joukowski part of the
+nonlinear UVLM's complete force (:class:`pinflex.aero.uvlm.ForceForm`) is ``rho Gamma (u - X_dot) x l``
+projected on the surface, of second order about a zero-lift reference (``Gamma_0 = 0`` and ``U x l``
+normal to a planar wing), so the linear outputs are the complete force's to first order there.
+
+Symmetry plane: with :attr:`pinflex.aero.lattice.LatticeOptions.symmetry` every influence (``A_b``,
+``A_w``, the reference ``u_bar_0``) includes the mirror image of the bound and frozen wake rings,
+as the nonlinear UVLM's, and a root ring on the plane is its own rootward neighbour in ``D_v``.
 """
 
 from __future__ import annotations
@@ -38,16 +47,18 @@ import numpy as np
 import scipy.linalg as sla
 
 from .. import attachment as at
-from .biot_savart import segment_normalwash_matrix
 from .lattice import Lattice, ring_segments
 from .uvlm import (
     AeroError,
     FlightCondition,
+    ForceForm,
+    UVLMOptions,
     Wake,
     bound_aic,
     bound_segments,
-    induced_velocity,
     lattice_geometry,
+    lattice_induced_velocity,
+    normalwash_matrix,
     solve_steady,
     surface_states,
     wake_segments,
@@ -216,9 +227,7 @@ def frozen_wake_aic(lat: Lattice, geom, U: np.ndarray, dt: float, rows: int) -> 
     rings = np.stack([r * Nt + p, r * Nt + q, (r + 1) * Nt + q, (r + 1) * Nt + p], axis=-1).reshape(-1, 4)
     segs, owner, sign = ring_segments(rings, (rows + 1) * Nt)
     flat = nodes.reshape(-1, 3)
-    return segment_normalwash_matrix(
-        geom.X_O, geom.n_O, flat[segs[:, 0]], flat[segs[:, 1]], owner, sign, rows * len(p), lat.core
-    )
+    return normalwash_matrix(lat, geom.X_O, geom.n_O, flat[segs[:, 0]], flat[segs[:, 1]], owner, sign, rows * len(p))
 
 
 def linearize(
@@ -271,7 +280,7 @@ def linearize(
     Sx[:, :nx] = np.eye(nx)
     xdot = (3.0 * Sx - 4.0 * S1 + S2) / (2.0 * dt)
     # pressure operator in the frozen-reference form
-    steady = solve_steady(lat, flight, states)
+    steady = solve_steady(lat, flight, states, UVLMOptions(force=ForceForm.PRESSURE))  # its circulation
     u_bar = reference_u_bar(lat, geom, steady.gamma, U, dt)
     c0 = np.einsum("rai,ri->ra", geom.dual, u_bar - geom.V_P)
     up, root = lat.upstream, lat.rootward
@@ -324,7 +333,7 @@ def reference_u_bar(lat, geom, gamma0, U, dt):
     speed = np.linalg.norm(U)
     row = np.stack([te, te + 1000.0 * U / speed])
     wake = Wake(nodes=row, gamma=gamma0[lat.te_rings][None, :])
-    return U + induced_velocity(geom.X_P, [bound_segments(lat, geom, gamma0), wake_segments(lat, wake)], lat.core)
+    return U + lattice_induced_velocity(lat, geom.X_P, [bound_segments(lat, geom, gamma0), wake_segments(lat, wake)])
 
 
 @numba.njit(cache=True)

@@ -27,9 +27,51 @@ Per time step (``t_n -> t_{n+1}``):
    Katz-Plotkin panel form (unit tangents over panel edge lengths instead of the dual basis, and
    the free stream plus the wake's velocity instead of ``u_bar``): the two agree on a rigid
    planar orthogonal grid;
-5. panel forces ``f = rho pi n dA`` (eq:aero_work), pulled back through the attachment
-   (:func:`pinflex.attachment.pullback_point_forces`) to each component's root, nodal and
-   morphing coordinates.
+5. panel forces (:class:`ForceForm`): by default the complete force, the pressure force
+   ``rho pi n dA`` (eq:aero_work) plus the in-plane part of the Kutta-Joukowski force on the bound
+   vortex segments (below); or the pressure force alone. They act at the pressure sites and are
+   pulled back through the attachment (:func:`pinflex.attachment.pullback_point_forces`) to each
+   component's root, nodal and morphing coordinates.
+
+The complete force (Katz and Plotkin, Sections 12.3 and 13.12; Simpson, Palacios and Murua 2013,
+"Induced-drag calculations in the unsteady vortex lattice method"). A pressure force ``rho pi n dA``
+on a flat panel is normal to it: a flat wing at incidence then has no leading-edge suction, a
+streamwise force ``C_N sin(alpha)`` where potential flow has none in two dimensions (d'Alembert)
+and only the induced drag in three. Each bound segment ``a -> b`` of net strength ``Gamma_s`` (the
+sum of its rings' strengths with their orientation: a leading-edge segment carries its ring's
+strength; a trailing-edge segment the trailing-edge ring's less the first wake row's, zero in a
+steady wake) carries the Kutta-Joukowski force ``F_s = rho Gamma_s (u_s - X_dot_s) x (b - a)``, with
+``u_s`` the free stream plus the velocity induced by all bound and wake vorticity (and the mirror
+image) at the segment's force point (its own segment and any segment on the same line induce
+nothing there) and ``X_dot_s`` its end nodes' velocities interpolated there. The force point is a
+chordwise segment's midpoint, and on a spanwise segment the point at its ring's operator site's
+spanwise fraction (``Lattice.site_fraction``): the mid-angle point of a cosine spacing, where the
+discrete sheet's downwash converges at second order as at the operator sites (at the midpoint the
+induced drag converges at first order in the spanwise panel count, 2 % low at 64 panels). The normal part of the force stays
+the moving-surface Bernoulli pressure, which carries the unsteady ``rho dGamma/dt dA n`` term and
+is verified against Wagner's and Theodorsen's functions and the lifting-surface lift slope; what
+it lacks is the in-plane part, so the complete panel force is
+``f_r = rho pi_r n_r dA_r + sum_s w_rs (I - n_r n_r^T) F_s``: the part of each segment force
+tangent to the panel it is assigned to. Assignment (the segment forces act at the pressure sites,
+where the pullback takes every panel force): a spanwise segment to the ring whose leading segment
+it is (its bound vortex lies on that panel's quarter chord), a trailing-edge segment to its ring,
+a chordwise segment half to each of its two rings (wholly to a lone one), a segment on a symmetry
+plane to none (it cancels with its mirror image). In steady flow the in-plane part of the
+Kutta-Joukowski force is exactly what the pressure integral misses (Katz and Plotkin's induced
+drag and leading-edge suction); in unsteady flow it is Simpson et al.'s in-plane force, which has
+no ``dGamma/dt`` term (that term is normal to the surface). Keeping the verified normal force
+rather than replacing it by the Kutta-Joukowski normal component leaves every pressure result
+unchanged; the two normal forces agree on a rigid planar steady wing. The power of the complete
+force is still ``sum f . X_dot_P`` at the pressure sites, the pulled-back forces' power.
+
+Symmetry plane (:attr:`pinflex.aero.lattice.LatticeOptions.symmetry`): with ``SymmetryPlane.XZ`` the plane
+``y = 0`` of the lattice's frame is a mirror, and every influence -- the bound influence matrix,
+the first wake row's columns of a steady solve, the wake's velocity at the sites, the induced
+velocity of free-wake convection, of the pressure and of the force -- adds the mirror image of
+the bound and wake rings. A reflection ``M = diag(1, -1, 1)`` reverses orientation: the image of a
+segment ``a -> b`` of strength ``Gamma`` runs ``M a -> M b`` with ``-Gamma``, so its velocity at ``x``
+is ``M u(M x)``, ``u`` the velocity of the original segments: the image is evaluated at the
+mirrored targets by the same kernels. The free stream must lie in the plane (no ``y`` component).
 
 Wake truncation: with ``max_wake_rows`` the oldest rows are dropped. The steady VLM is the
 special case of one wake row reaching ``steady_wake_length`` downstream along the free stream.
@@ -60,6 +102,7 @@ __all__ = [
     "FlightCondition",
     "WakeModel",
     "PressureForm",
+    "ForceForm",
     "UVLMOptions",
     "SurfaceState",
     "LatticeGeometry",
@@ -75,7 +118,9 @@ __all__ = [
     "bound_segments",
     "wake_segments",
     "induced_velocity",
+    "lattice_induced_velocity",
     "bound_aic",
+    "normalwash_matrix",
     "AeroDivergenceError",
     "simulate_uvlm",
 ]
@@ -131,6 +176,14 @@ class PressureForm(enum.Enum):
     """Katz and Plotkin's panel form: unit tangents over panel edge lengths (cross-check)."""
 
 
+class ForceForm(enum.Enum):
+    COMPLETE = "complete"
+    """The pressure force plus the in-plane part of the bound segments' Kutta-Joukowski force (module notes):
+    leading-edge suction and induced drag."""
+    PRESSURE = "pressure"
+    """The pressure force ``rho pi n dA`` alone (normal to the panels: no suction, no induced drag)."""
+
+
 @dataclass(frozen=True)
 class UVLMOptions:
     """Time stepping, wake and pressure options.
@@ -145,6 +198,8 @@ class UVLMOptions:
     pressure : PressureForm
     steady_wake_length : float
         Length of the single wake row of a steady solve (m).
+    force : ForceForm
+        The panel forces: complete (default) or the pressure force alone.
     """
 
     dt: float = 0.01
@@ -152,6 +207,7 @@ class UVLMOptions:
     max_wake_rows: int | None = None
     pressure: PressureForm = PressureForm.BERNOULLI
     steady_wake_length: float = 1000.0
+    force: ForceForm = ForceForm.COMPLETE
 
 
 @dataclass(frozen=True)
@@ -191,6 +247,8 @@ class LatticeGeometry:
     point_evaluation: tuple | None = field(default=None, repr=False)
     """``(PointSet, SurfaceEvaluation, scatter)``: every lattice point's evaluation and where it goes
     (reused by :func:`lattice_rates`)."""
+    V_N: np.ndarray | None = None
+    """Velocities of the nodes (m/s), ``(N, 3)``."""
 
 
 def surface_states(lat: Lattice, states) -> list[SurfaceState]:
@@ -234,7 +292,8 @@ _POINT_SETS = 8  # point sets kept per lattice (one per set of morphing paramete
 class _LatticeTables:
     """The UVLM's work arrays of one lattice, built on first use and kept here (not on the lattice): the
     point sets by morphing parameters, the trailing-edge segments' ends and node rings, the bound
-    segments' end points of the last geometry, the segment signs as floats, the pressure sites' order."""
+    segments' end points of the last geometry, the segment signs as floats, the pressure sites' order, the
+    segment forces' shares (:func:`_force_shares`)."""
 
     point_sets: dict = field(default_factory=dict)
     te_segment_ends: tuple | None = None
@@ -242,6 +301,7 @@ class _LatticeTables:
     bound_ends: tuple | None = None
     float_signs: np.ndarray | None = None
     pressure_order: np.ndarray | None = None
+    force_shares: tuple | None = None
 
 
 _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Lattice -> _LatticeTables
@@ -315,7 +375,7 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
 def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V) -> LatticeGeometry:
     """The lattice's arrays from one evaluation ``ev`` of all its points with their velocities ``V``."""
     nodes = ev.X[scatter["N"][2]]
-    out = {}
+    out = {"V_N": V[scatter["N"][2]]}
     for key in ("O", "P"):
         g = scatter[key][2]
         out["X_" + key], out["n_" + key], out["V_" + key] = ev.X[g], ev.normal[g], V[g]
@@ -330,7 +390,7 @@ def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V) -> LatticeGeometry:
 
 
 def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometry:
-    """``geom`` with the site velocities ``V_O, V_P`` of new surface rates (eq:surface_velocity).
+    """``geom`` with the site and node velocities ``V_O, V_P, V_N`` of new surface rates (eq:surface_velocity).
 
     The positions, normals and areas stay those of ``geom``; only the rates of ``states``
     (``x_dot``, ``V_B``, ``alpha_dot``) are used, on the section maps evaluated for ``geom``. With
@@ -350,7 +410,7 @@ def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometr
     xds = [_rates_or_zero(att, st)[1] for att, st in zip(lat.surfaces, states)]
     VBs = [_rates_or_zero(att, st)[2] for att, st in zip(lat.surfaces, states)]
     V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
-    return replace(geom, V_O=V[scatter["O"][2]], V_P=V[scatter["P"][2]])
+    return replace(geom, V_O=V[scatter["O"][2]], V_P=V[scatter["P"][2]], V_N=V[scatter["N"][2]])
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -372,7 +432,7 @@ def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeome
     return LatticeGeometry(
         nodes=c.nodes @ R.T + p, X_O=c.X_O @ R.T + p, n_O=c.n_O @ R.T, V_O=vel(c.X_O),
         X_P=c.X_P @ R.T + p, n_P=c.n_P @ R.T, V_P=vel(c.X_P), dA=c.dA, X_u=c.X_u @ R.T, X_v=c.X_v @ R.T,
-        dual=c.dual @ R.T,
+        dual=c.dual @ R.T, V_N=vel(c.nodes),
     )  # fmt: skip
 
 
@@ -449,11 +509,32 @@ def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
     if wake.rows == 0:
         return np.zeros_like(points)
     span_g, chord_g = _wake_strengths(lat, wake)
-    return rows_velocity_kernel(
-        np.ascontiguousarray(points.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
+    x = _image_targets(lat, points)
+    u = rows_velocity_kernel(
+        np.ascontiguousarray(x.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
         np.ascontiguousarray(chord_g), *_te_segment_ends(lat), float(lat.core) ** 2,
-        min(numba.get_num_threads(), max(len(points), 1)),
+        min(numba.get_num_threads(), max(len(x), 1)),
     ).T  # fmt: skip
+    return _with_image(lat, u, len(points))
+
+
+_MIRROR = np.array([1.0, -1.0, 1.0])
+"""The reflection ``M`` in the symmetry plane ``y = 0`` (a diagonal)."""
+
+
+def _image_targets(lat: Lattice, points: np.ndarray) -> np.ndarray:
+    """``points (n, 3)``, and with a symmetry plane their mirror images after them ``(2 n, 3)``: the image
+    vorticity's velocity at ``x`` is ``M u(M x)`` (module notes), evaluated with the targets."""
+    if not lat.symmetric:
+        return points
+    return np.concatenate([points, points * _MIRROR])
+
+
+def _with_image(lat: Lattice, u: np.ndarray, n: int) -> np.ndarray:
+    """The velocity at the first ``n`` targets of :func:`_image_targets` plus the image's, ``M u(M x)``."""
+    if not lat.symmetric:
+        return u
+    return u[:n] + u[n:] * _MIRROR
 
 
 def _te_segment_ends(lat: Lattice):
@@ -515,18 +596,33 @@ def bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
 
 
-def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray) -> np.ndarray:
-    """Velocity induced by the bound rings of strengths ``gamma (R,)`` at the pressure sites ``X_P``
-    (:func:`_induced` of :func:`bound_segments`); the segments' end points are gathered once per lattice
-    geometry (a geometry with new rates, :func:`lattice_rates`, shares its nodes and them)."""
+def _bound_ends(lat: Lattice, geom: LatticeGeometry):
+    """``(nodes, A, B, midpoints, x_P, x_all)``: the bound segments' ends ``(3, S)`` and force points ``(S, 3)``
+    (their midpoints, a spanwise segment's at its ring's operator site's spanwise fraction: :func:`_force_shares`),
+    and the targets of :func:`_bound_velocity` with their images (:func:`_image_targets`), the pressure
+    sites alone and followed by the force points; gathered once per lattice geometry (a geometry with new
+    rates, :func:`lattice_rates`, shares its nodes, its pressure sites and them)."""
     t = _tables(lat)
     cached = t.bound_ends
     if cached is None or cached[0] is not geom.nodes:
-        ends = tuple(np.ascontiguousarray(geom.nodes[lat.segments[:, k]].T) for k in (0, 1))
-        cached = t.bound_ends = (geom.nodes, *ends)
+        a, b = geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]]
+        mid = a + _force_shares(lat)[4][:, None] * (b - a)
+        x_P = np.ascontiguousarray(_image_targets(lat, geom.X_P))
+        x_all = np.ascontiguousarray(_image_targets(lat, np.concatenate([geom.X_P, mid])))
+        cached = t.bound_ends = (geom.nodes, np.ascontiguousarray(a.T), np.ascontiguousarray(b.T), mid, x_P, x_all)
+    return cached
+
+
+def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray, midpoints: bool = False) -> np.ndarray:
+    """Velocity induced by the bound rings of strengths ``gamma (R,)`` (and their image) at the pressure sites
+    ``X_P``, and with ``midpoints`` also at the bound segments' force points after them, ``(R [+ S], 3)``
+    (the compiled kernel on :func:`bound_segments`, the ends of :func:`_bound_ends`)."""
+    _, A, B, mid, x_P, x_all = _bound_ends(lat, geom)
     g = np.empty(lat.owner.shape[0])
     _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
-    return segment_velocity_kernel(np.ascontiguousarray(geom.X_P), cached[1], cached[2], g, float(lat.core) ** 2)
+    x = x_all if midpoints else x_P
+    n = lat.n_rings + (len(mid) if midpoints else 0)
+    return _with_image(lat, segment_velocity_kernel(x, A, B, g, float(lat.core) ** 2), n)
 
 
 def _float_signs(lat: Lattice) -> np.ndarray:
@@ -578,6 +674,31 @@ def induced_velocity(points, parts, core, single: bool = False) -> np.ndarray:
     return segment_velocity(points, a, b, g, core, single=single)
 
 
+def lattice_induced_velocity(lat: Lattice, points, parts, single: bool = False) -> np.ndarray:
+    """:func:`induced_velocity` of ``parts`` with the lattice's core and, with a symmetry plane, their mirror
+    image (module notes), at ``points (P, 3)``: ``(P, 3)`` (m/s)."""
+    points = np.asarray(points, dtype=float)
+    u = induced_velocity(_image_targets(lat, points), parts, lat.core, single=single)
+    return _with_image(lat, u, len(points))
+
+
+def normalwash_matrix(lat: Lattice, points, normals, seg_start, seg_end, owner, sign, n_columns: int) -> np.ndarray:
+    """:func:`pinflex.aero.biot_savart.segment_normalwash_matrix` with the lattice's core and, with a symmetry
+    plane, the mirror image of the segments: ``n . M u(M x) = (M n) . u(M x)`` added (module notes).
+
+    Returns
+    -------
+    ndarray, shape (P, n_columns)
+        Normal velocity at each point per unit strength of each column's segments and their image (1/m).
+    """
+    P = len(points)
+    if lat.symmetric:
+        points = np.concatenate([points, points * _MIRROR])
+        normals = np.concatenate([normals, normals * _MIRROR])
+    A = segment_normalwash_matrix(points, normals, seg_start, seg_end, owner, sign, n_columns, lat.core)
+    return A if not lat.symmetric else A[:P] + A[P:]
+
+
 def bound_aic(lat: Lattice, geom: LatticeGeometry) -> np.ndarray:
     """The bound rings' aerodynamic influence matrix ``A_b`` (eq:AIC): the normal-wash at each operator
     site ``X_O`` with normal ``n_O`` of each ring at unit strength.
@@ -594,7 +715,7 @@ def bound_aic(lat: Lattice, geom: LatticeGeometry) -> np.ndarray:
         ``A_b[i, r]``: normal velocity at site ``i`` per unit strength of ring ``r`` (1/m).
     """
     a, b = geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]]
-    return segment_normalwash_matrix(geom.X_O, geom.n_O, a, b, lat.owner, lat.sign, lat.n_rings, lat.core)
+    return normalwash_matrix(lat, geom.X_O, geom.n_O, a, b, lat.owner, lat.sign, lat.n_rings)
 
 
 def _first_row_aic(lat: Lattice, geom: LatticeGeometry, row_nodes: np.ndarray) -> np.ndarray:
@@ -604,9 +725,7 @@ def _first_row_aic(lat: Lattice, geom: LatticeGeometry, row_nodes: np.ndarray) -
     segs, owner, sign = ring_segments(rings, row_nodes.shape[0] * row_nodes.shape[1])
     flat = row_nodes.reshape(-1, 3)
     cols = np.where(owner >= 0, lat.te_rings[np.maximum(owner, 0) % T], -1)
-    return segment_normalwash_matrix(
-        geom.X_O, geom.n_O, flat[segs[:, 0]], flat[segs[:, 1]], cols, sign, lat.n_rings, lat.core
-    )
+    return normalwash_matrix(lat, geom.X_O, geom.n_O, flat[segs[:, 0]], flat[segs[:, 1]], cols, sign, lat.n_rings)
 
 
 @dataclass
@@ -618,11 +737,16 @@ class AeroLoads:
     pi : ndarray, shape (R,)
         ``Delta p / rho`` at the pressure sites (m^2/s^2), ``Delta p = p_lower - p_upper``.
     forces : ndarray, shape (R, 3)
-        Panel forces ``rho pi n dA`` (N) at ``X_P``.
+        Panel forces (N) at ``X_P``: ``pressure_forces`` plus ``inplane_forces`` (:class:`ForceForm`).
     total_force, total_moment : ndarray, shape (3,)
         Sums (moment about the world origin, N m).
     gamma : ndarray, shape (R,)
         Bound ring strengths (m^2/s).
+    pressure_forces : ndarray, shape (R, 3)
+        The pressure force ``rho pi n dA`` of each panel (N).
+    inplane_forces : ndarray, shape (R, 3), or None
+        The in-plane part of the bound segments' Kutta-Joukowski forces assigned to each panel (N,
+        module notes); ``None`` for :attr:`ForceForm.PRESSURE`.
     """
 
     pi: np.ndarray
@@ -633,6 +757,8 @@ class AeroLoads:
     lattice: Lattice = field(repr=False)
     states: list = field(repr=False)
     geometry: LatticeGeometry | None = field(default=None, repr=False)
+    pressure_forces: np.ndarray | None = field(default=None, repr=False)
+    inplane_forces: np.ndarray | None = field(default=None, repr=False)
 
     def generalized(self) -> list:
         """The panel forces pulled back through the attachment (eq:force_pullback, eq:aero_work): one
@@ -718,8 +844,13 @@ def _pressure_kernel(gamma, gamma_dot, upstream, rootward, du, dv, o, u_free_wak
         totals[1, 2] += X[r, 0] * f1 - X[r, 1] * f0
 
 
-def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, form) -> AeroLoads:
-    """Pressure (:func:`_pressure`, compiled in :func:`_pressure_kernel`) and panel forces of one instant."""
+def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, form, segments=None) -> AeroLoads:
+    """Pressure (:func:`_pressure`, compiled in :func:`_pressure_kernel`) and panel forces of one instant.
+
+    ``u_free_wake, u_bound (R, 3)``: the free stream plus the wake's velocity, and the bound rings', at the
+    pressure sites. ``segments = (g (S,), u (S, 3))``, the bound segments' net strengths and the velocity
+    at their force points (:func:`_kj_segments`), adds the in-plane Kutta-Joukowski force
+    (:attr:`ForceForm.COMPLETE`, :func:`_inplane_kernel`); without it the forces are the pressure's."""
     R = lat.n_rings
     pi, f, totals = np.empty(R), np.empty((R, 3)), np.empty((2, 3))
     c = np.ascontiguousarray
@@ -729,10 +860,133 @@ def _loads(lat, geom, states, gamma, gamma_dot, u_free_wake, u_bound, flight, fo
         c(geom.X_v), c(geom.n_P), c(geom.dA), c(geom.X_P), float(flight.density), form is PressureForm.BERNOULLI,
         pi, f, totals,
     )  # fmt: skip
+    pressure, inplane = f, None
+    if segments is not None:
+        pressure, inplane = f.copy(), np.empty((R, 3))
+        ring, weight, _, _, at = _force_shares(lat)
+        _inplane_kernel(
+            c(geom.nodes), lat.segments, at, c(segments[0]), c(segments[1]), c(geom.V_N), ring, weight, c(geom.n_P),
+            c(geom.X_P), float(flight.density), inplane, f, totals,
+        )  # fmt: skip
     return AeroLoads(
         pi=pi, forces=f, total_force=totals[0], total_moment=totals[1], gamma=gamma, lattice=lat, states=states,
-        geometry=geom,
+        geometry=geom, pressure_forces=pressure, inplane_forces=inplane,
     )  # fmt: skip
+
+
+@kernel("f2 i2 f1 f1 f2 f2 i2 f2 f2 f2 f f2 f2 f2")
+def _inplane_kernel(nodes, segments, at, g, u, V_N, ring, weight, normal, X, density, inplane, f, totals):  # fmt: skip
+    """The in-plane Kutta-Joukowski panel forces (module notes) into ``inplane (R, 3)``, added to the panel
+    forces ``f (R, 3)`` and their sums ``totals (2, 3)`` (force, moment about the world origin).
+
+    Segment ``s`` runs from node ``segments[s, 0]`` to ``segments[s, 1]`` with net strength ``g[s]`` in the
+    velocity ``u[s]`` (free stream and induced, at its force point, the fraction ``at[s]`` along it); its
+    force ``rho g (u - X_dot) x (b - a)``, ``X_dot`` its nodes' velocities ``V_N`` interpolated there, goes with the
+    weights ``weight[s]`` to the rings ``ring[s]`` (``-1``: none), each taking the part tangent to its
+    panel (normal ``normal[r]``, site ``X[r]``)."""
+    for r in range(inplane.shape[0]):
+        inplane[r, 0] = 0.0
+        inplane[r, 1] = 0.0
+        inplane[r, 2] = 0.0
+    for s in range(segments.shape[0]):
+        i, j = segments[s, 0], segments[s, 1]
+        l0, l1, l2 = nodes[j, 0] - nodes[i, 0], nodes[j, 1] - nodes[i, 1], nodes[j, 2] - nodes[i, 2]
+        t = at[s]
+        w0 = u[s, 0] - (1.0 - t) * V_N[i, 0] - t * V_N[j, 0]
+        w1 = u[s, 1] - (1.0 - t) * V_N[i, 1] - t * V_N[j, 1]
+        w2 = u[s, 2] - (1.0 - t) * V_N[i, 2] - t * V_N[j, 2]
+        k = density * g[s]
+        F0, F1, F2 = k * (w1 * l2 - w2 * l1), k * (w2 * l0 - w0 * l2), k * (w0 * l1 - w1 * l0)
+        for m in range(ring.shape[1]):
+            r = ring[s, m]
+            if r >= 0:
+                n0, n1, n2 = normal[r, 0], normal[r, 1], normal[r, 2]
+                fn = F0 * n0 + F1 * n1 + F2 * n2
+                c = weight[s, m]
+                inplane[r, 0] += c * (F0 - fn * n0)
+                inplane[r, 1] += c * (F1 - fn * n1)
+                inplane[r, 2] += c * (F2 - fn * n2)
+    for r in range(inplane.shape[0]):
+        t0, t1, t2 = inplane[r, 0], inplane[r, 1], inplane[r, 2]
+        f[r, 0] += t0
+        f[r, 1] += t1
+        f[r, 2] += t2
+        totals[0, 0] += t0
+        totals[0, 1] += t1
+        totals[0, 2] += t2
+        totals[1, 0] += X[r, 1] * t2 - X[r, 2] * t1
+        totals[1, 1] += X[r, 2] * t0 - X[r, 0] * t2
+        totals[1, 2] += X[r, 0] * t1 - X[r, 1] * t0
+
+
+def _force_shares(lat: Lattice):
+    """``(ring (S, 2), weight (S, 2), te_segment (T,), te_wake_sign (T,), at (S,))``, cached: the rings that take
+    each bound segment's force with their weights (module notes: a spanwise segment to the ring whose
+    leading segment it is, a trailing-edge segment to its ring, a chordwise one half to each of its rings,
+    one on a symmetry plane to none), each trailing-edge ring's rear segment with the orientation in it
+    of the first wake row's leading segment (which lies on it), and where along each segment (a fraction
+    from its first node) its velocity is taken: a chordwise segment's midpoint, a spanwise one's point
+    at its ring's operator-site fraction (``lattice.site_fraction``: the mid-angle point of a cosine
+    spacing, where the downwash of the discrete sheet converges at second order as at the sites)."""
+    t = _tables(lat)
+    if t.force_shares is not None:
+        return t.force_shares
+    N, S = lat.n_nodes, len(lat.segments)
+    keys = lat.segments[:, 0] * N + lat.segments[:, 1]  # sorted (ring_segments)
+
+    def segment_of(a, b):
+        return np.searchsorted(keys, np.minimum(a, b) * N + np.maximum(a, b))
+
+    rings, te = lat.rings, lat.te_rings
+    ring, weight, at = -np.ones((S, 2), dtype=np.int64), np.zeros((S, 2)), np.full(S, 0.5)
+    sides = np.unique(segment_of(rings[:, [1, 3]], rings[:, [2, 0]]))  # chordwise: tip and root sides
+    own = lat.owner[sides]
+    ring[sides] = own
+    weight[sides] = np.where(own >= 0, 1.0 / (own >= 0).sum(axis=1, keepdims=True), 0.0)
+    te_seg = segment_of(rings[te, 3], rings[te, 2])
+    frac = np.full(lat.n_rings, 0.5) if lat.site_fraction is None else lat.site_fraction
+    for root, tip, rs in ((rings[te, 3], rings[te, 2], te), (rings[:, 0], rings[:, 1], np.arange(lat.n_rings))):
+        seg = segment_of(root, tip)
+        ring[seg], weight[seg] = -1, 0.0
+        ring[seg, 0], weight[seg, 0] = rs, 1.0
+        at[seg] = np.where(root < tip, frac[rs], 1.0 - frac[rs])  # from the segment's first (lower) node
+    if lat.plane_nodes is not None:
+        on = lat.plane_nodes[lat.segments].all(axis=1)
+        ring[on], weight[on] = -1, 0.0
+    # the wake ring's leading segment runs root -> tip: along the stored (low, high) segment if root < tip
+    te_sign = np.where(rings[te, 3] < rings[te, 2], 1.0, -1.0)
+    t.force_shares = (ring, np.ascontiguousarray(weight), te_seg, te_sign, at)
+    return t.force_shares
+
+
+def _kj_segments(lat: Lattice, gamma: np.ndarray, wake0, u_mid: np.ndarray):
+    """``(g, u)`` of :func:`_loads`: the bound segments' net strengths for the rings' ``gamma (R,)`` and the
+    first wake row's ``wake0 (T,)`` (``None``: no wake) on the trailing-edge segments, and ``u_mid (S, 3)``."""
+    g = np.empty(lat.owner.shape[0])
+    _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
+    if wake0 is not None:
+        _, _, te_seg, te_sign, _ = _force_shares(lat)
+        g[te_seg] += te_sign * wake0
+    return g, u_mid
+
+
+def _check_symmetry(lat: Lattice, U: np.ndarray, geom: LatticeGeometry | None = None) -> None:
+    """With a symmetry plane: the free stream in the plane and the lattice on ``y >= 0`` (an :class:`AeroError`
+    naming the surface otherwise)."""
+    if not lat.symmetric:
+        return
+    if abs(U[1]) > 1e-12 * np.linalg.norm(U):
+        raise AeroError(
+            f"symmetry plane y = 0: the free stream {U.tolist()} m/s crosses it (a y component); a mirrored "
+            "flow needs the free stream in the plane"
+        )
+    if geom is not None and geom.nodes[:, 1].min() < -lat.plane_tolerance:
+        k = int(np.argmin(geom.nodes[:, 1]))
+        name = lat.surfaces[int(lat.nodes.surface[k])].name
+        raise AeroError(
+            f"surface {name!r} crosses the symmetry plane y = 0 (a node at y = {geom.nodes[k, 1]:.6g} m): with "
+            "the xz symmetry plane the lattice must stay on y >= 0"
+        )
 
 
 def _lu_factor(A):
@@ -752,23 +1006,30 @@ def _lu_solve(lu, b):
     return x
 
 
-def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_old, first_order):
+def _solve_and_load(lat, flight, options, geom, states, u_w, lu, gamma, gamma_old, first_order, wake0):
     """No penetration at the operator sites (eq:no_penetration) and the loads of one step: ``(Gamma, AeroLoads)``.
 
-    ``u_w (2 R, 3)`` is the wake's velocity at the operator and the pressure sites, ``lu`` the
-    factors of the bound influence matrix, ``gamma, gamma_old`` the circulation at the step's
-    start and one step before.
+    ``u_w (2 R [+ S], 3)`` is the wake's velocity at the operator and the pressure sites (and, for the
+    complete force, the bound segments' force points), ``lu`` the factors of the bound influence matrix,
+    ``gamma, gamma_old`` the circulation at the step's start and one step before, ``wake0 (T,)`` the
+    first wake row's strengths (``None``: no wake).
     """
     R, U, dt = lat.n_rings, np.asarray(flight.velocity, dtype=float), options.dt
+    _check_symmetry(lat, U, geom)
+    complete = options.force is ForceForm.COMPLETE
+    if complete and len(u_w) != 2 * R + len(lat.segments):
+        raise AeroError("the wake's velocity lacks the bound segments' force points: the step ran the pressure force")
     b = -(geom.n_O * (U + u_w[:R] - geom.V_O)).sum(axis=1)
     g_new = _lu_solve(lu, b)
     if not np.isfinite(g_new).all():
         return g_new, None
-    u_b = _bound_velocity(lat, geom, g_new)
+    u_b = _bound_velocity(lat, geom, g_new, complete)
     # dGamma/dt at fixed material coordinates: second-order backward difference (first order at step 1)
     # (steps 1 and 2 first order: a start from rest is a jump that the three-point formula would ring on)
     g_dot = (g_new - gamma) / dt if first_order else (3.0 * g_new - 4.0 * gamma + gamma_old) / (2.0 * dt)
-    return g_new, _loads(lat, geom, states, g_new, g_dot, U + u_w[R:], u_b, flight, options.pressure)
+    u_fw = U + u_w[R:]
+    segments = _kj_segments(lat, g_new, wake0, u_fw[R:] + u_b[R:]) if complete else None
+    return g_new, _loads(lat, geom, states, g_new, g_dot, u_fw[:R], u_b[:R], flight, options.pressure, segments)
 
 
 def resolve_rates(
@@ -806,7 +1067,7 @@ def resolve_rates(
     geom = lattice_rates(lat, step.geometry, states)
     g_new, loads = _solve_and_load(
         lat, flight, options, geom, states, step.u_wake, step.lu, step.gamma_start, step.gamma_before,
-        step.first_order,
+        step.first_order, _first_row(result.wake),
     )  # fmt: skip
     if loads is None:
         raise AeroDivergenceError(f"UVLM step at t = {step.t:.6g} s: non-finite bound circulation", result)
@@ -815,6 +1076,11 @@ def resolve_rates(
         np.array([step.t]), g_new[None].copy(), loads.total_force[None], loads.total_moment[None], [loads],
         result.wake, 0.0, part,
     )  # fmt: skip
+
+
+def _first_row(wake: Wake | None):
+    """The first wake row's strengths ``(T,)``, or ``None`` without rows."""
+    return None if wake is None or wake.rows == 0 else wake.gamma[0]
 
 
 def _check_finite(name, arr):
@@ -835,6 +1101,7 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
     speed = np.linalg.norm(U)
     if speed == 0:
         raise AeroError("steady solve needs a non-zero free stream")
+    _check_symmetry(lat, U, geom)
     te = geom.nodes[lat.te_nodes]
     row = np.stack([te, te + options.steady_wake_length * U / speed])
     A = bound_aic(lat, geom) + _first_row_aic(lat, geom, row)
@@ -842,9 +1109,12 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
     gamma = np.linalg.solve(A, b)
     _check_finite("steady bound circulation", gamma)
     wake = Wake(nodes=row, gamma=gamma[lat.te_rings][None, :])
-    u_fw = U + induced_velocity(geom.X_P, [wake_segments(lat, wake)], lat.core)
-    u_b = induced_velocity(geom.X_P, [bound_segments(lat, geom, gamma)], lat.core)
-    return _loads(lat, geom, states, gamma, np.zeros_like(gamma), u_fw, u_b, flight, options.pressure)
+    R, complete = lat.n_rings, options.force is ForceForm.COMPLETE
+    x = np.concatenate([geom.X_P, _bound_ends(lat, geom)[3]]) if complete else geom.X_P
+    u_fw = U + lattice_induced_velocity(lat, x, [wake_segments(lat, wake)])
+    u_b = _bound_velocity(lat, geom, gamma, complete)
+    segments = _kj_segments(lat, gamma, wake.gamma[0], u_fw[R:] + u_b[R:]) if complete else None
+    return _loads(lat, geom, states, gamma, np.zeros_like(gamma), u_fw[:R], u_b[:R], flight, options.pressure, segments)
 
 
 @dataclass
@@ -855,8 +1125,9 @@ class StepParts:
     ----------
     geometry : LatticeGeometry
         The lattice at the step's end.
-    u_wake : ndarray, shape (2 R, 3)
-        Velocity induced by the wake (after shedding) at the operator and the pressure sites (m/s).
+    u_wake : ndarray, shape (2 R [+ S], 3)
+        Velocity induced by the wake (after shedding) at the operator and the pressure sites, and for
+        the complete force at the bound segments' force points (m/s).
     lu : tuple
         LU factors of the bound rings' influence matrix (eq:AIC), as ``scipy.linalg.lu_factor``.
     gamma_start, gamma_before : ndarray, shape (R,)
@@ -925,8 +1196,9 @@ def simulate_uvlm(
     if not (options.dt > 0 and n_steps >= 1):
         raise AeroError(f"UVLM needs dt > 0 and at least one step, got dt = {options.dt}, n_steps = {n_steps}")
     t0 = time.perf_counter()
-    dt = options.dt
+    dt, complete = options.dt, options.force is ForceForm.COMPLETE
     U = np.asarray(flight.velocity, dtype=float)
+    _check_symmetry(lat, U)
     T = lat.te_segment_nodes.shape[0]
     Nt = len(lat.te_nodes)
     wake = Wake(nodes=np.zeros((1, Nt, 3)), gamma=np.zeros((0, T)))
@@ -973,7 +1245,7 @@ def simulate_uvlm(
         if options.wake is WakeModel.FREE:
             flat = old.reshape(-1, 3)
             parts = [bound_segments(lat, geom_prev, gamma), wake_segments(lat, wake)]
-            moved = old + dt * (U + induced_velocity(flat, parts, lat.core, single=True)).reshape(old.shape)
+            moved = old + dt * (U + lattice_induced_velocity(lat, flat, parts, single=True)).reshape(old.shape)
         else:
             moved = old + dt * U
         nodes = np.concatenate([geom.nodes[lat.te_nodes][None], moved])
@@ -983,10 +1255,11 @@ def simulate_uvlm(
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked
-        u_w = _wake_velocity(lat, wake, np.concatenate([geom.X_O, geom.X_P]))
+        sites = [geom.X_O, geom.X_P] + ([_bound_ends(lat, geom)[3]] if complete else [])
+        u_w = _wake_velocity(lat, wake, np.concatenate(sites))
         step_lu = lu if rigid else _lu_factor(bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(
-            lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order
+            lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order, _first_row(wake)
         )
         if not np.isfinite(g_new).all():
             raise AeroDivergenceError(f"UVLM step {n} (t = {t:.6g} s): non-finite bound circulation", result())

@@ -387,7 +387,10 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     q_e = asm.extended_state(system, q, v, [p_[0] for p_ in parts], [p_[1] for p_ in parts], maps=False)[0]
     B0 = asm.root_poses(system, system.data(), q_e)
     try:
-        lat = la.build_lattice([s.attachment for s in surf], root_poses=[B0[comp_of[s.beam]] for s in surf])
+        lat = la.build_lattice(
+            [s.attachment for s in surf], la.LatticeOptions(symmetry=spec.flight.symmetry),
+            root_poses=[B0[comp_of[s.beam]] for s in surf],
+        )  # fmt: skip
     except la.LatticeError as exc:
         names = ", ".join(repr(s.attachment.name) for s in surf)
         raise SimulationError(
