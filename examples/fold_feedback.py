@@ -21,7 +21,7 @@ import numpy as np
 from pinflex import assembly, io, sim
 from pinflex.spec import JointLaw, JointLawKind
 
-spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf")
 laws = {"fold1": JointLaw("fold1", JointLawKind.FREE), "fold2": JointLaw("fold2", JointLawKind.LOCKED)}
 system = assembly.build_system(dataclasses.replace(spec, joint_laws=laws))
 

@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- Three-segment folding wing of Appendix E: two fold joints, flexible segments (0.6 m span, 0.3 m chord each), clamped root as in a wind tunnel; the folds move from 0 to 60 deg in 1 s at 20 m/s. -->
+<!-- Three-segment folding wing of Appendix E: two fold joints, flexible segments (0.6 m span, 0.3 m chord each), clamped at 5 deg root incidence on a wind-tunnel wall (the symmetry plane y = 0), gravity on; from its static equilibrium the folds move from 0 to 60 deg in 1 s at 20 m/s. -->
 <robot name="folding_wing" xmlns:pinflex="https://pinflex.dev/schema/1">
   <pinflex:units length="m" angle="deg"/>
   <pinflex:root type="fixed"/>
@@ -8,7 +8,7 @@
   <link name="segment2"/>
   <link name="segment3"/>
   <joint name="wing_root" type="fixed">
-    <parent link="root"/><child link="segment1"/><origin xyz="0 0 0" rpy="0 0 0"/>
+    <parent link="root"/><child link="segment1"/><origin xyz="0 0 0" rpy="0 0.0872665 0"/>
   </joint>
   <joint name="fold1" type="revolute">
     <parent link="segment1"/><child link="segment2"/><origin xyz="0 0.6 0" rpy="0 0 0"/><axis xyz="1 0 0"/>
@@ -18,7 +18,7 @@
     <parent link="segment2"/><child link="segment3"/><origin xyz="0 0.6 0" rpy="0 0 0"/><axis xyz="1 0 0"/>
     <limit lower="-1.6" upper="1.6" effort="100" velocity="10"/>
   </joint>
-  <pinflex:section name="spar" E="70e9" G="26e9" A="1.2e-4" Iy="4.0e-10" Iz="2.0e-8" J="1.5e-9" rho="2700"/>
+  <pinflex:section name="spar" E="70e9" G="26e9" A="1.2e-4" Iy="4.0e-9" Iz="2.0e-8" J="1.5e-9" rho="2700"/>
   <pinflex:beam name="spar1" link="segment1" section="spar" elements="6">
     <pinflex:point xyz="0.075 0 0"/>
     <pinflex:point xyz="0.075 0.6 0"/>
@@ -50,5 +50,5 @@
   </pinflex:surface>
   <pinflex:joint name="fold1" law="prescribed" from="0" to="60" start="0" duration="1"/>
   <pinflex:joint name="fold2" law="prescribed" from="0" to="60" start="0" duration="1"/>
-  <pinflex:flight velocity="20 0 0" density="1.225" gravity="0 0 0"/>
+  <pinflex:flight velocity="20 0 0" density="1.225" gravity="0 0 -9.81" symmetry="xz"/>
 </robot>

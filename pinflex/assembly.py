@@ -58,6 +58,7 @@ __all__ = [
     "system_mass_matrix",
     "system_bias_forces",
     "system_inertial_terms",
+    "system_loaded_terms",
     "kinetic_energy",
     "gravity_forces",
     "gravity_wrench",
@@ -830,17 +831,64 @@ def _tiled_references(batch: _SectionBatch, n: int):
     return cache[n]
 
 
-@kernel("f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1", fastmath=True)
-def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD, with_mass, M, b):
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _section_gravity(A, aG, mass, w, Y, col, nv, ag, fg, root, bg):
+    """One section's gravity wrench, pulled back: ``A^T fg`` into its root's ``root (6,)`` and ``Y^T fg`` into
+    ``bg`` on its element's free coordinates ``col (12,)`` (after the tree's ``nv`` rows).
+
+    A uniform field is the roots' acceleration ``aG = [-R^T g; 0]`` (body frame) that every section
+    feels, so the section's gravity wrench is ``fg = -w M A aG`` (``[m g_S; c x m g_S]``, ``g_S`` the
+    field in the section frame), pulled back as the inertial force is."""
+    for i in range(6):
+        acc_ = 0.0
+        for j in range(6):
+            acc_ += A[i, j] * aG[j]
+        ag[i] = acc_
+    for i in range(6):
+        acc_ = 0.0
+        for j in range(6):
+            acc_ += mass[i, j] * ag[j]
+        fg[i] = -w * acc_
+    for j in range(6):
+        acc_ = 0.0
+        for i in range(6):
+            acc_ += A[i, j] * fg[i]
+        root[j] += acc_
+    for c in range(12):
+        pc = col[c]
+        if pc >= 0:
+            acc_ = 0.0
+            for i in range(6):
+                acc_ += Y[i, c] * fg[i]
+            bg[nv + pc] += acc_
+
+
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _through_jacobians(J, root, out):
+    """``out[:nv] += sum_k J_k^T root_k``: the roots' wrenches ``root (n_comp, 6)`` on the tree's rows."""
+    for k in range(J.shape[0]):
+        for j in range(J.shape[2]):
+            acc_ = 0.0
+            for i in range(6):
+                acc_ += J[k, i, j] * root[k, i]
+            out[j] += acc_
+
+
+@kernel("f3r f2 f3 f3 f3 f1 f3r f1r i1r i1r i i2r f3 f2 f2 f2 ? f2 f1 f2 f1", fastmath=True)
+def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, col, J, VB, aB, XD, with_mass, M, b,
+                   aG, bg):  # fmt: skip
     """Section by section: the pose ``G = G_ref Exp(sigma)``, ``A = Ad(G^-1)``, the inertia sums
     ``w A^T M A`` (per component) and, on the free coordinates, ``w J^T A^T M Y`` and ``w Y^T M Y``, and
     the Euler-Poincare force (eq:EP) ``f = w (M xi_dot - ad_xi^T M xi)`` with ``xi = A V_B + Y x_e``,
     ``xi_dot = A a_B - ad_{Y x_e} A V_B + (Y_+ - Y_-) x_e / (2 h)``, pulled back to the root
     (``A^T f``, per component) and to the element's free coordinates (``Y^T f``). Adds into ``b (nv + nf)``
     and, ``with_mass``, ``M (nv + nf, nv + nf)`` on ``(v, free nodal coordinates)``: the root blocks through
-    each component's Jacobian ``J (n_comp, 6, nv)``, ``J^T sym(M_BB) J`` and ``J^T A^T f``."""
+    each component's Jacobian ``J (n_comp, 6, nv)``, ``J^T sym(M_BB) J`` and ``J^T A^T f``.
+    With rows in ``aG (n_comp, 6)``, the components' gravity forces into ``bg`` (:func:`_section_gravity`)."""
     nv = J.shape[2]
     M_BB, root = np.zeros((J.shape[0], 6, 6)), np.zeros((J.shape[0], 6))
+    weigh = aG.shape[0] == J.shape[0] and J.shape[0] > 0
+    root_g, fg, ag = np.zeros((J.shape[0], 6)), np.empty(6), np.empty(6)
     E, G, A = np.empty((4, 4)), np.empty((4, 4)), np.zeros((6, 6))
     MA, MY, AMY, YMY = np.empty((6, 6)), np.empty((6, 12)), np.empty((6, 12)), np.empty((12, 12))
     xe, rel, AV, xi, acc, Mxi, f = (np.empty(12), np.empty(6), np.empty(6), np.empty(6), np.empty(6),
@@ -947,6 +995,10 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 for i in range(6):
                     acc_ += Y[s, i, c] * f[i]
                 b[nv + pc] += acc_
+        if weigh:  # the section's gravity wrench -w M A aG, pulled back as f
+            _section_gravity(A, aG[k], mass[s], w, Y[s], col[e], nv, ag, fg, root_g[k], bg)
+    if weigh:
+        _through_jacobians(J, root_g, bg)
     JM = np.empty(6)
     for k in range(J.shape[0]):  # the roots' blocks through each component's Jacobian
         for j in range(nv):
@@ -975,19 +1027,23 @@ def _section_terms(G_ref, sig, Y, Yp, Ym, inv2h, mass, weight, comp, node_a, g, 
                 M[j, nv + i] = M[nv + i, j]
 
 
-def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, XD, J, with_mass: bool):
-    """``(M or None, b)`` of the components (the tree's own links excluded) from the section batch."""
+def _batch_terms(system: System, batch: _SectionBatch, sig, Ys, inv2h, VB, aB, XD, J, with_mass: bool, aG=None):
+    """``(M or None, b, bg or None)`` of the components (the tree's own links excluded) from the section
+    batch; ``bg`` the gravity forces where the roots' gravity accelerations ``aG (n_comp, 6)`` are given."""
     nv = system.model.nv
     S, E = len(batch.lam), len(batch.element_free)
     n = nv + 6 * len(batch.free)
     M, b = np.zeros((n, n) if with_mass else (0, 0)), np.zeros(n)
+    bg = np.zeros(n if aG is not None else 0)
+    aG = np.zeros((0, 6)) if aG is None else np.ascontiguousarray(aG, dtype=np.float64)
     Y = Ys[0]
     Yp, Ym = (Ys[1], Ys[2]) if len(Ys) == 3 else (Y, Y)
     _section_terms(
         batch.G_ref, np.ascontiguousarray(sig), Y, Yp, Ym, inv2h, batch.mass, batch.weight, batch.comp,
         batch.node_a, S // max(E, 1), batch.element_free, np.ascontiguousarray(J), VB, aB, XD, with_mass, M, b,
+        aG, bg,
     )  # fmt: skip
-    return (M if with_mass else None), b
+    return (M if with_mass else None), b, (bg if len(bg) else None)
 
 
 def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
@@ -1006,7 +1062,9 @@ def system_mass_matrix(system: System, data, q, xs) -> np.ndarray:
     X = _stacked(system, xs)
     sig, Ys = _batch_sections(batch, X[None])
     zero = np.zeros((len(system.components), 6))
-    M, _ = _batch_terms(system, batch, sig, Ys, np.zeros(len(system.components)), zero, zero, np.zeros_like(X), J, True)
+    M, _, _ = _batch_terms(
+        system, batch, sig, Ys, np.zeros(len(system.components)), zero, zero, np.zeros_like(X), J, True
+    )
     return _with_tree_mass(system, data, q, M)
 
 
@@ -1047,8 +1105,33 @@ def system_inertial_terms(system: System, data, q, v, xs, xdots, *, fd_step: flo
     """``(M, b)``: :func:`system_mass_matrix` and :func:`system_bias_forces` at one state, sharing
     the section evaluation (the coupled step needs both at every iterate); ``kinematics`` is
     :func:`root_kinematics` of the same ``(q, v)`` if already computed."""
-    b, M = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True, kin=kinematics)
+    b, M, _ = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True, kin=kinematics)
     return M, b
+
+
+def system_loaded_terms(system: System, data, q, v, xs, xdots, gravity, *, fd_step: float = 1e-5, kinematics=None):
+    """``(M, b, G)``: :func:`system_inertial_terms` and :func:`gravity_forces` for the field ``gravity (3,)``
+    (m/s^2, world) from the same section evaluation: the field is the roots' uniform acceleration
+    ``-g`` that every section feels, its wrench ``-w M A a_g`` pulled back as the inertial force is
+    (equal to :func:`gravity_forces` to round-off, in one compiled pass)."""
+    g = np.asarray(gravity, dtype=float)
+    if g.shape != (3,) or not np.isfinite(g).all():
+        raise AssemblyError(f"{system.spec.path}: gravity must be 3 finite numbers, got {gravity}")
+    b, M, G = _bias_forces(system, data, q, v, xs, xdots, fd_step, with_mass=True, kin=kinematics, gravity=g)
+    return M, b, G
+
+
+def _gravity_tree(system: System, g: np.ndarray):
+    """The tree with the field ``g`` and its data, built once per field."""
+    import pinocchio as pin
+
+    cached = system.__dict__.get("_gravity_tree_cache")
+    if cached is None or cached[0] is not system.model or not np.array_equal(cached[1], g):
+        m = pin.Model(system.model)
+        m.gravity = pin.Motion(g, np.zeros(3))
+        cached = (system.model, g.copy(), m, m.createData())
+        object.__setattr__(system, "_gravity_tree_cache", cached)
+    return cached[2], cached[3]
 
 
 @kernel("f2 f2 i1r f f3 f1")
@@ -1072,9 +1155,10 @@ def _rate_neighbours(X, XD, node_offsets, fd_step, states, inv2h):
     return moving
 
 
-def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=None):
-    """``(b, M or None)``: every component's sections in one batch, with each moving component's two
-    neighbours along its ``x_dot`` for the central difference of ``Y``."""
+def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=None, gravity=None):
+    """``(b, M or None, G or None)``: every component's sections in one batch, with each moving component's
+    two neighbours along its ``x_dot`` for the central difference of ``Y``; ``G`` the gravity forces of
+    the field ``gravity`` where given."""
     import pinocchio as pin
 
     q, v = _check(system, q, v)
@@ -1086,8 +1170,13 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=
     b[:nv] = pin.rnea(tree, tdata, q, v, np.zeros(nv))
     kin = root_kinematics(system, data, q, v) if kin is None else kin
     J = kin.jacobians
+    G = None
+    if gravity is not None:
+        gtree, gdata = _gravity_tree(system, gravity)
+        G = np.zeros(len(b))
+        G[:nv] = -pin.computeGeneralizedGravity(gtree, gdata, q)
     if not system.components:
-        return b, (_with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None)
+        return b, (_with_tree_mass(system, data, q, np.zeros((len(b), len(b)))) if with_mass else None), G
     X, XD = _stacked(system, xs), _stacked(system, xdots)
     states = np.empty((3,) + X.shape)
     inv2h = np.empty(len(system.components))  # per component
@@ -1096,9 +1185,15 @@ def _bias_forces(system: System, data, q, v, xs, xdots, fd_step, with_mass, kin=
     else:
         sig, Ys = _batch_sections(batch, X[None])
     VB, aB = J @ v, kin.bias_accelerations  # J_dot v
-    M, bc = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass)
+    aG = None
+    if gravity is not None:  # the field as the roots' acceleration -g, in each root's body frame
+        aG = np.zeros((len(system.components), 6))
+        aG[:, :3] = -np.einsum("kji,j->ki", kin.poses[:, :3, :3], gravity)
+    M, bc, bg = _batch_terms(system, batch, sig, Ys, inv2h, VB, aB, XD, J, with_mass, aG)
     b += bc
-    return b, (_with_tree_mass(system, data, q, M) if with_mass else None)
+    if G is not None:
+        G += bg
+    return b, (_with_tree_mass(system, data, q, M) if with_mass else None), G
 
 
 def kinetic_energy(system: System, data, q, v, xs, xdots) -> float:

@@ -416,8 +416,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         spec = io.load_model(args.model)
         system = assembly.build_system(spec)
         opts = sim.SimulationOptions(
-            dt=args.dt, t_end=args.t_end, aero=not args.no_aero, gravity=not args.no_gravity, full_order=args.full_order
-        )
+            dt=args.dt, t_end=args.t_end, aero=not args.no_aero, gravity=not args.no_gravity,
+            full_order=args.full_order, start=sim.StartKind(args.start),
+        )  # fmt: skip
     except InputError as exc:  # a model file, system or options that cannot run, named
         print(f"pinflex simulate: {exc}", file=sys.stderr)
         return 2
@@ -657,13 +658,8 @@ def _cmd_bench_lie(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pinflex", description=__doc__)
-    from . import __version__
-
-    parser.add_argument("--version", action="version", version=f"pinflex {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _simulate_parser(sub) -> None:
+    """``pinflex simulate``'s arguments."""
     p = sub.add_parser("simulate", help="coupled aeroelastic simulation of a model file (the main job)")
     p.add_argument("model", help="model file (URDF with pinflex elements)")
     p.add_argument("--t-end", type=_positive_seconds, default=1.0, help="end time (s)")
@@ -683,7 +679,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--full-order", action="store_true", help="ignore the reduction routes: every beam in nodal coordinates"
     )
+    p.add_argument(
+        "--start",
+        choices=["auto", "static", "rest"],
+        default="auto",
+        help="static: from the static aeroelastic equilibrium at the initial joint angles with the steady wake; "
+        "rest: undeformed, the air switched on at t = 0 (impulsive); auto (default): static where the root is "
+        "fixed and the air or gravity loads the structure",
+    )
     p.set_defaults(func=_cmd_simulate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pinflex", description=__doc__)
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"pinflex {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    _simulate_parser(sub)
 
     p = sub.add_parser("static", help="static aeroelastic equilibrium (steady air loads on the deformed surface)")
     p.add_argument("model", help="model file")

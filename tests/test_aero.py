@@ -123,7 +123,7 @@ def test_steady_lift_slope_converged_and_against_the_reference():
     flight = uv.FlightCondition(velocity=(10 * np.cos(a), 0.0, 10 * np.sin(a)), density=1.0)
     loads = uv.solve_steady(lat, flight)
     CL = lift_coefficient(loads, a, 8.0)
-    assert CL / (np.sin(a) * np.cos(a)) == pytest.approx(4.586, rel=0.005)
+    assert CL / np.sin(a) == pytest.approx(4.586, rel=0.005)  # the complete force (suction included)
     fine = lift_coefficient(uv.solve_steady(rectangular(8, 16, 64), flight), a, 8.0)
     assert abs(fine - CL) < 1e-3 * CL  # converged with paneling
     g = loads.gamma.reshape(8, 32)
@@ -275,7 +275,7 @@ def test_generalized_loads_of_several_deformed_surfaces_match_the_per_surface_pu
 
     from pinflex import io
 
-    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf")
     atts = [att for att, _ in spec.surfaces.values()]
     rng = np.random.default_rng(2)
     B = [np.eye(4) for _ in atts]

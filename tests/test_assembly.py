@@ -236,7 +236,7 @@ def test_gravity_forces_equal_the_beam_loads():
 
 def test_serial_chain_segments_hang_from_the_deformed_tips():
     # folding wing: fold1 is carried by spar1's tip section, fold2 by spar2's (ports of the extended tree)
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     assert [system.model.names[p.joint] for p in system.ports] == ["port_spar1", "port_spar2"]
     data = system.data()
     rng = np.random.default_rng(11)
@@ -299,6 +299,13 @@ def test_power_identity_through_the_ports():
     M1, b1 = asm.system_inertial_terms(system, data, q_e, v_e, xs, xd)
     assert np.abs(M1 - M).max() <= 1e-14 * np.abs(M).max()
     assert np.abs(b1 - b).max() <= 1e-14 * np.abs(b).max()
+    # and with gravity in the same pass (the field as the roots' acceleration -g): the same inertial terms
+    # and the generalized gravity of gravity_forces, section by section, to round-off
+    g = np.array([0.3, -1.2, -9.81])
+    M2, b2, G2 = asm.system_loaded_terms(system, data, q_e, v_e, xs, xd, g)
+    assert np.array_equal(M2, M1) and np.array_equal(b2, b1)
+    G = asm.gravity_forces(system, data, q_e, xs, g)
+    assert np.abs(G2 - G).max() <= 1e-12 * np.abs(G).max() and np.abs(G).max() > 0.1
     assert asm.kinetic_energy(system, data, q_e, v_e, xs, xd) == pytest.approx(
         0.5
         * np.concatenate([v_e] + [y.reshape(-1) for y in xd])

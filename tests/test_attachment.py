@@ -269,7 +269,7 @@ def test_points_sharing_a_section_evaluate_it_once_with_the_same_result(monkeypa
     from pinflex import io
     from pinflex.aero import lattice as la
 
-    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf")
     att, _ = spec.surfaces["wing2"]
     lat = la.build_lattice([att])
     sites = (lat.nodes, lat.operator, lat.pressure)
@@ -284,7 +284,7 @@ def test_points_sharing_a_section_evaluate_it_once_with_the_same_result(monkeypa
     assert np.all(np.abs(ev.lam[first][inverse] - ev.lam) < 1e-12) and np.all(ev.element[first][inverse] == ev.element)
     # every point on its own section: the same fields to round-off
     monkeypatch.setattr(at, "_distinct_sections", lambda e, lam: (np.arange(len(e)), np.arange(len(e))))
-    att_fresh = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf").surfaces["wing2"][0]
+    att_fresh = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf").surfaces["wing2"][0]
     own = at.evaluate_surface(att_fresh, patch, u, v, x, B)
     for name in ("X", "normal", "X_u", "X_v", "section_jacobian", "section_pose"):
         a_, b_ = getattr(ev, name), getattr(own, name)
@@ -299,7 +299,7 @@ def test_point_set_over_several_surfaces_equals_each_surface_alone():
 
     from pinflex import io
 
-    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf")
     atts = [att for att, _ in spec.surfaces.values()]
     rng = np.random.default_rng(11)
     pts = [random_points(att, rng, 15 + 5 * i) for i, att in enumerate(atts)]

@@ -50,7 +50,7 @@ def _driver():
 @pytest.fixture(scope="module")
 def default_run_html(tmp_path_factory):
     """The README's default run (the folding wing, 1 s), recorded and exported."""
-    system = asm.build_system(io.load_model(str(ROOT / "models" / "folding_wing.urdf")))
+    system = asm.build_system(io.load_model(str(ROOT / "models" / "folding_wing_level.urdf")))
     rec = vz.FrameRecorder(system)
     res = sm.simulate(system, sm.SimulationOptions(), observer=rec)
     assert res.summary["stopped_because"] == "t_end reached"

@@ -23,7 +23,7 @@ from pinflex.spec import LIMITS, ModelLimits
 from pinflex.urdf import UrdfTreeError, check_tree
 
 ROOT = Path(__file__).resolve().parents[1]
-WING_FILE = ROOT / "models" / "folding_wing.urdf"
+WING_FILE = ROOT / "models" / "folding_wing_level.urdf"
 WING = WING_FILE.read_text()
 CANTILEVER = ROOT / "models" / "cantilever.urdf"
 

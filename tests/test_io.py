@@ -11,9 +11,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pinflex import io
+from pinflex.aero.lattice import SymmetryPlane
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-WING = (MODELS / "folding_wing.urdf").read_text()
+WING = (MODELS / "folding_wing_level.urdf").read_text()
 
 
 @pytest.mark.parametrize("name", ["cantilever", "folding_wing", "folding_wing_free", "hale_wing"])
@@ -25,7 +26,7 @@ def test_shipped_models_load(name):
 
 
 def test_folding_wing_contents():
-    m = io.load_model(MODELS / "folding_wing.urdf")
+    m = io.load_model(MODELS / "folding_wing_level.urdf")
     assert m.pin_model.nq == 2 and [m.pin_model.names[i] for i in (1, 2)] == ["fold1", "fold2"]
     free = io.load_model(MODELS / "folding_wing_free.urdf")
     assert free.pin_model.nq == 9 and free.root is io.RootKind.FREE
@@ -40,6 +41,15 @@ def test_folding_wing_contents():
     h = 1e-6
     assert (law.angle(0.3 + h)[0] - law.angle(0.3 - h)[0]) / (2 * h) == pytest.approx(law.angle(0.3)[1], rel=1e-7)
     np.testing.assert_allclose(m.flight.velocity, [20.0, 0.0, 0.0])
+    assert m.flight.symmetry is SymmetryPlane.NONE and not np.any(m.flight.gravity)
+    # the main job flies: the same wing ten times stiffer in flap, at 5 degrees root incidence on a
+    # wind-tunnel wall (the symmetry plane), gravity on
+    fly = io.load_model(MODELS / "folding_wing.urdf")
+    assert fly.flight.symmetry is SymmetryPlane.XZ and fly.flight.gravity.tolist() == [0.0, 0.0, -9.81]
+    root = fly.pin_model.frames[fly.pin_model.getFrameId("segment1")].placement
+    assert root.rotation @ np.array([1.0, 0.0, 0.0]) == pytest.approx([np.cos(0.0872665), 0.0, -np.sin(0.0872665)])
+    EI = [b.model.stiffness[0][4, 4] for b in (fly.beams["spar1"], m.beams["spar1"])]
+    assert EI == pytest.approx([280.0, 28.0])
     hale = io.load_model(MODELS / "hale_wing.urdf")
     K = hale.beams["spar"].model.stiffness[0]
     assert (K[3, 3], K[4, 4], K[5, 5]) == (1e4, 2e4, 4e6) and hale.beams["spar"].model.mass[0, 0, 0] == 0.75

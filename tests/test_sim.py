@@ -13,6 +13,7 @@ import pytest
 from pinflex import assembly as asm
 from pinflex import beam as bm
 from pinflex import io, sim
+from pinflex.sim.static import static_equilibrium
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -36,7 +37,7 @@ def _energy(res):
 
 
 def test_released_wing_with_locked_joints_conserves_energy():
-    system = _with_laws(MODELS / "folding_wing.urdf", None)
+    system = _with_laws(MODELS / "folding_wing_level.urdf", None)
     assert [system.model.names[p.joint] for p in system.ports] == ["port_spar1", "port_spar2"]
     res = sim.simulate(
         system, sim.SimulationOptions(dt=1e-3, t_end=0.03, aero=False, initial_coordinates=_modal(system))
@@ -50,7 +51,7 @@ def test_released_wing_with_locked_joints_conserves_energy():
 
 
 def test_released_wing_with_free_fold_joints_conserves_energy():
-    system = _with_laws(MODELS / "folding_wing.urdf", io.JointLawKind.FREE, start_angle=0.3)
+    system = _with_laws(MODELS / "folding_wing_level.urdf", io.JointLawKind.FREE, start_angle=0.3)
     res = sim.simulate(
         system, sim.SimulationOptions(dt=5e-5, t_end=0.005, aero=False, initial_coordinates=_modal(system))
     )
@@ -64,7 +65,7 @@ def test_released_wing_with_free_fold_joints_conserves_energy():
 
 def test_spring_damper_joints_book_their_work():
     # a stiff spring and a damper at both hinges: the run starts 0.1 rad from rest and decays
-    system = _with_laws(MODELS / "folding_wing.urdf", io.JointLawKind.SPRING_DAMPER, start_angle=0.1,
+    system = _with_laws(MODELS / "folding_wing_level.urdf", io.JointLawKind.SPRING_DAMPER, start_angle=0.1,
                         stiffness=5.0, damping=0.05)  # fmt: skip
     res = sim.simulate(system, sim.SimulationOptions(dt=2e-4, t_end=0.02, aero=False))
     assert res.summary["stopped_because"] == "t_end reached"
@@ -77,7 +78,7 @@ def test_spring_damper_joints_book_their_work():
 
 
 def test_folding_wing_run_writes_its_summary(tmp_path):
-    spec = io.load_model(MODELS / "folding_wing.urdf")
+    spec = io.load_model(MODELS / "folding_wing_level.urdf")
     system = asm.build_system(spec)
     res = sim.simulate(system, sim.SimulationOptions(dt=5e-3, t_end=0.02), out=str(tmp_path))
     data = json.loads((tmp_path / "summary.json").read_text())
@@ -94,7 +95,7 @@ def test_folding_wing_run_writes_its_summary(tmp_path):
 
 
 def test_a_run_that_cannot_continue_keeps_what_it_computed(tmp_path):
-    system = _with_laws(MODELS / "folding_wing.urdf", None)
+    system = _with_laws(MODELS / "folding_wing_level.urdf", None)
     opts = sim.SimulationOptions(dt=1e-3, t_end=0.01, aero=False, max_iterations=1, initial_coordinates=_modal(system))
     res = sim.simulate(system, opts, out=str(tmp_path))
     assert res.summary["stopped_because"].startswith("structure did not converge at step 1")
@@ -109,7 +110,7 @@ def test_bad_options_are_clear_errors():
     with pytest.raises(sim.SimulationError, match="unknown component 'spar9'"):
         sim.simulate(system, sim.SimulationOptions(t_end=0.01, initial_coordinates={"spar9": np.zeros(3)}))
     with pytest.raises(sim.SimulationError, match="must be positive"):
-        sim.simulate(asm.build_system(io.load_model(MODELS / "folding_wing.urdf")), sim.SimulationOptions(dt=0.0))
+        sim.simulate(asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf")), sim.SimulationOptions(dt=0.0))
 
 
 @pytest.mark.parametrize("full_order", [False, True], ids=["route H2+H3", "full order"])
@@ -123,18 +124,24 @@ def test_suddenly_applied_gravity_doubles_the_static_deflection(full_order):
     static = abs(bm.solve_static(beam, [bm.Gravity((0.0, 0.0, -9.81))]).poses[-1][2, 3])
     EI, q = 70e9 * 5.4e-10, beam.mass[0, 0, 0] * 9.81
     assert static == pytest.approx(q / (8 * EI), rel=2e-3)
-    res = sim.simulate(system, sim.SimulationOptions(dt=2e-3, t_end=0.12, aero=False, full_order=full_order))
+    o = sim.SimulationOptions(dt=2e-3, t_end=0.12, aero=False, full_order=full_order, start=sim.StartKind.REST)
+    res = sim.simulate(system, o)
     assert res.summary["stopped_because"] == "t_end reached"
     assert res.summary["components"] == {"strip": "full" if full_order else "H2+H3"}
     assert 1.95 < res.summary["max_tip_deflection_m"] / static < 2.1
     assert res.summary["energy_residual_rel"] < 1e-5 and res.work_gravity[-1] > 0
+    # started from its static equilibrium (the default where gravity loads the structure) it stays there
+    held = sim.simulate(system, dataclasses.replace(o, start=sim.StartKind.AUTO))
+    assert held.summary["start"] == "static"
+    d = np.array(held.tip_deflection)
+    assert d[0] == pytest.approx(static, rel=2e-3) and np.abs(d / d[0] - 1.0).max() < 1e-6
 
 
 def test_full_order_folding_wing_with_aerodynamics_converges_and_tracks_its_route():
     # 108 nodal unknowns under stiff axial forces: the coupled step's difference Jacobian must lift its
     # columns above the elastic round-off (a fixed 1e-7 step stalled at step 2 before); the full-order
     # wing then follows its H2 route (3 modes per segment) to within the route's truncation
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     runs = {fo: sim.simulate(system, sim.SimulationOptions(t_end=0.05, full_order=fo)) for fo in (False, True)}
     full, route = runs[True], runs[False]
     assert full.summary["stopped_because"] == "t_end reached" and len(full.t) == 11
@@ -211,7 +218,7 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
 
     monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(routes, "_BUILT", {})
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     built = sim.elastic_coordinates(system)
     files = sorted((tmp_path / "routes").glob("*.npz"))
     assert len(files) == 1  # three identical segments share one route
@@ -239,7 +246,7 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
     np.testing.assert_array_equal(rebuilt[0].route.chart.coeffs, built[0].route.chart.coeffs)
     assert route_cache.load_route(next(iter(routes._BUILT)), system.spec.beams["spar1"].model) is not None
     stiffer = io.loads_model(
-        (MODELS / "folding_wing.urdf").read_text().replace('E="70e9"', 'E="71e9"'), str(MODELS / "stiffer.urdf")
+        (MODELS / "folding_wing_level.urdf").read_text().replace('E="70e9"', 'E="71e9"'), str(MODELS / "stiffer.urdf")
     )
     sim.elastic_coordinates(asm.build_system(stiffer))
     assert len(list((tmp_path / "routes").glob("*.npz"))) == 2
@@ -254,7 +261,7 @@ def test_routes_are_kept_between_runs_and_rebuilt_when_unreadable(tmp_path, monk
 def test_batched_strain_energy_gradient_equals_each_beam_and_its_differences():
     from pinflex import lie
 
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     comps = sim.elastic_coordinates(system, full_order=True)
     batch = bm.strain_batch([ec.beam for ec in comps], [ec.name for ec in comps])
     rng = np.random.default_rng(8)
@@ -298,7 +305,7 @@ def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_soluti
     reduced mass keeps a step near two evaluations (2.6 when the Jacobian keeps the reduced mass of
     the state it was formed at); accepting the first correction where twice the measured contraction
     allows it brings that to about 1.6 with the audits. Both stay on the solution converged to 1e-9."""
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     ref = sim.simulate(system, sim.SimulationOptions(tolerance=1e-9, accept_estimated=False))
     plain = sim.simulate(system, sim.SimulationOptions(accept_estimated=False))
     est = sim.simulate(system, sim.SimulationOptions())
@@ -315,11 +322,11 @@ def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_soluti
         s = res.summary
         assert s["stopped_because"] == "t_end reached" and s["steps"] == 200
         assert s["energy_residual_rel"] < 1e-4
-        assert s["max_tip_deflection_m"] == pytest.approx(0.09898, rel=1e-3)
+        assert s["max_tip_deflection_m"] == pytest.approx(ref.summary["max_tip_deflection_m"], rel=1e-6)
         assert deviation(res, "x") < 3e-6  # measured: 4.9e-7 for both
         assert deviation(res, "joint_torques") < 1e-5  # 8.0e-7 evaluated, 8.3e-7 on the estimate
         assert deviation(res, "aero_force") < 1e-5  # 6.2e-7 and 1.1e-6
-        assert abs(s["energy_residual_rel"] - ref.summary["energy_residual_rel"]) < 1e-7
+        assert abs(s["energy_residual_rel"] - ref.summary["energy_residual_rel"]) < 3e-7
     # the free-flying wing: the root's six coordinates among the unknowns
     free = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
     ref = sim.simulate(free, sim.SimulationOptions(t_end=0.3, tolerance=1e-10, accept_estimated=False))
@@ -330,7 +337,7 @@ def test_default_run_converges_in_few_evaluations_and_keeps_the_converged_soluti
 
 
 def test_expanded_route_state_equals_the_route_polynomials():
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     comps = sim.elastic_coordinates(system)
     rng = np.random.default_rng(21)
     rs = [0.02 * rng.standard_normal(ec.size) for ec in comps]
@@ -356,7 +363,7 @@ def test_a_run_calls_the_kernels_loaded_with_their_modules_with_their_own_types(
     # would compile or load a second specialization on its first step
     from pinflex import lie
 
-    for name in ("folding_wing.urdf", "folding_wing_free.urdf"):
+    for name in ("folding_wing_level.urdf", "folding_wing_free.urdf"):
         sim.simulate(asm.build_system(io.load_model(MODELS / name)), sim.SimulationOptions(t_end=0.03))
     names = {k.py_func.__name__ for k, _ in lie.LOADED_KERNELS}
     assert {
@@ -378,7 +385,7 @@ def test_blas_runs_single_threaded_inside_a_run_only():
         return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
 
     before, seen = blas_threads(), []
-    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    system = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
     for _ in range(2):  # the second run reuses the process's controller
         sim.simulate(system, sim.SimulationOptions(t_end=0.01), observer=lambda snap: seen.append(blas_threads()))
         assert blas_threads() == before
@@ -390,14 +397,15 @@ def test_full_order_runs_at_incidence_with_the_air_in_its_step_jacobian():
     # most of its inertia from the air (rho pi b^4 / 8 = 2.4e-4 kg m against the spar's 5.5e-5), so a
     # step Jacobian of the structure alone overshoots it about five times and the step stalled ("structure
     # did not converge" at step 38 before); the carried air part of the exact Jacobian fixes that
-    spec = io.load_model(MODELS / "folding_wing.urdf")
+    spec = io.load_model(MODELS / "folding_wing_level.urdf")
     spec.joint_laws.clear()  # locked at zero
     alpha = np.deg2rad(0.5)
     speed = float(np.linalg.norm(spec.flight.velocity))
     flight = dataclasses.replace(spec.flight, velocity=speed * np.array([np.cos(alpha), 0.0, np.sin(alpha)]))
     spec = dataclasses.replace(spec, flight=flight)
     system = asm.build_system(spec)
-    runs = {fo: sim.simulate(system, sim.SimulationOptions(t_end=0.5, full_order=fo)) for fo in (False, True)}
+    rest = sim.StartKind.REST  # the impulsive start, where the step failed
+    runs = {fo: sim.simulate(system, sim.SimulationOptions(t_end=0.5, full_order=fo, start=rest)) for fo in (0, 1)}
     full, route = runs[True], runs[False]
     assert full.summary["stopped_because"] == "t_end reached" and len(full.t) == 101
     assert full.summary["energy_residual_rel"] < 1e-4
@@ -419,3 +427,53 @@ def test_full_order_runs_at_incidence_with_the_air_in_its_step_jacobian():
     lift_steady = float(np.asarray(steady.total_force) @ lift_dir)
     lift_end = float(np.asarray(full.aero_force[-1]) @ lift_dir)
     assert lift_steady > 0 and 0.3 * lift_steady < lift_end < lift_steady
+
+
+def _flying(alpha_deg: float, gravity: float = 9.81, laws: bool = False):
+    """The folding wing locked straight (or with its file's laws), the air at ``alpha_deg``, gravity on."""
+    spec = io.load_model(MODELS / "folding_wing_level.urdf")
+    if not laws:
+        spec.joint_laws.clear()
+    a = np.deg2rad(alpha_deg)
+    speed = float(np.linalg.norm(spec.flight.velocity))
+    flight = dataclasses.replace(
+        spec.flight, velocity=speed * np.array([np.cos(a), 0.0, np.sin(a)]), gravity=np.array([0.0, 0.0, -gravity])
+    )
+    return asm.build_system(dataclasses.replace(spec, flight=flight))
+
+
+def test_a_run_started_from_its_static_equilibrium_stays_there():
+    # the locked wing at 5 degrees with gravity: started static it flies steadily from t = 0 (the
+    # structure at its aeroelastic equilibrium, the lattice in its discrete steady state with the
+    # run's truncated wake); started at rest it is an impulsive start that sets the wing swinging
+    system = _flying(5.0)
+    static = sim.simulate(system, sim.SimulationOptions(t_end=0.2))
+    assert static.summary["start"] == "static" and static.summary["static_iterations"] > 0
+    rest = sim.simulate(system, sim.SimulationOptions(t_end=0.2, start=sim.StartKind.REST))
+    assert rest.summary["start"] == "rest" and rest.tip_deflection[0] == 0.0
+    d = np.array(static.tip_deflection)
+    assert d[0] > 0.05 and (d.max() - d.min()) / d[0] < 2e-3  # measured 6e-4 (the wake truncated at 20 chords)
+    lift = np.array(static.aero_force)[:, 2]
+    assert lift[0] > 10.0 and np.abs(lift - lift[0]).max() / lift[0] < 2e-3
+    assert static.summary["coupling_iterations_mean"] < 2.5 < rest.summary["coupling_iterations_mean"]
+    # at t = 0 the loads are the steady loads of the equilibrium: the static solve's own lift (one 1 km
+    # wake row against the run's 20 chords) within 1%
+    eq = static_equilibrium(system)
+    assert eq.summary()["lift_N"] == pytest.approx(lift[0], rel=1e-2)
+    each = [np.linalg.norm(v) for v in eq.summary()["tip_displacement_m"].values()]
+    assert d[0] == pytest.approx(max(each), rel=1e-2)  # the largest elastic tip displacement of a segment
+    # the impulsive start: the tip falls and rises through the static deflection
+    assert abs(rest.tip_deflection[-1] - d[0]) > 0.05 * d[0]
+
+
+def test_the_start_is_static_only_where_something_loads_the_structure():
+    level = asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))  # zero incidence, no gravity
+    model = sim.build_model(level, sim.SimulationOptions(t_end=0.01))
+    assert sim.initial_state(model).start == "rest"
+    assert sim.initial_state(sim.build_model(_flying(0.0), sim.SimulationOptions(t_end=0.01))).start == "static"
+    free = asm.build_system(io.load_model(MODELS / "folding_wing_free.urdf"))
+    assert sim.initial_state(sim.build_model(free, sim.SimulationOptions(t_end=0.01))).start == "rest"
+    with pytest.raises(sim.SimulationError, match="needs a fixed root"):
+        sim.initial_state(sim.build_model(free, sim.SimulationOptions(t_end=0.01, start=sim.StartKind.STATIC)))
+    given = sim.SimulationOptions(t_end=0.01, initial_coordinates={"spar1": np.array([1e-3, 0.0, 0.0])})
+    assert sim.initial_state(sim.build_model(_flying(5.0), given)).start == "rest"

@@ -23,11 +23,11 @@ MODELS = ROOT / "models"
 
 @pytest.fixture(scope="module")
 def wing():
-    return asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    return asm.build_system(io.load_model(MODELS / "folding_wing_level.urdf"))
 
 
 def _free_fold1():
-    spec = io.load_model(MODELS / "folding_wing.urdf")
+    spec = io.load_model(MODELS / "folding_wing_level.urdf")
     laws = {"fold1": JointLaw("fold1", JointLawKind.FREE), "fold2": JointLaw("fold2", JointLawKind.LOCKED)}
     return asm.build_system(dataclasses.replace(spec, joint_laws=laws))
 
@@ -183,7 +183,7 @@ def test_a_route_cached_by_another_pinflex_version_is_rebuilt(tmp_path, monkeypa
 
     monkeypatch.setenv("PINFLEX_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(routes, "_BUILT", {})
-    spec = io.load_model(MODELS / "folding_wing.urdf")
+    spec = io.load_model(MODELS / "folding_wing_level.urdf")
     b = spec.beams["spar1"]
     first = routes.component_coordinates("spar1", b.model, b.route, b.retained, b.condensed)
     (path,) = (tmp_path / "routes").glob("*.npz")

@@ -133,8 +133,10 @@ def test_gravity_wrench_against_the_generalized_gravity_of_a_free_root():
 @pytest.fixture(scope="module")
 def folded():
     system = asm.build_system(io.load_model(WING))
-    V = 20.0 * np.array([np.cos(np.deg2rad(5)), 0.0, np.sin(np.deg2rad(5))])
-    opts = st.StaticOptions(velocity=tuple(V), angles={"fold1": np.deg2rad(30), "fold2": np.deg2rad(30)})
+    V = np.array([20.0, 0.0, 0.0])  # the model file's root incidence: 5 degrees
+    opts = st.StaticOptions(  # the air alone: the hinges hold its moments (gravity's are checked below)
+        velocity=tuple(V), angles={"fold1": np.deg2rad(30), "fold2": np.deg2rad(30)}, gravity=False
+    )
     return st.static_equilibrium(system, opts)
 
 

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def short_run():
     """The folding wing for 0.1 s (20 steps), every step recorded."""
-    system = asm.build_system(io.load_model(str(ROOT / "models" / "folding_wing.urdf")))
+    system = asm.build_system(io.load_model(str(ROOT / "models" / "folding_wing_level.urdf")))
     rec = vz.FrameRecorder(system)
     res = sm.simulate(system, sm.SimulationOptions(t_end=0.1), observer=rec)
     assert res.summary["stopped_because"] == "t_end reached"
@@ -274,7 +274,7 @@ def test_plots_are_written(short_run, tmp_path):
 
 def test_view_and_simulate_commands(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["simulate", str(ROOT / "models" / "folding_wing.urdf"), "--t-end", "0.02", "--out", str(out),
+    code = main(["simulate", str(ROOT / "models" / "folding_wing_level.urdf"), "--t-end", "0.02", "--out", str(out),
                  "--html", str(tmp_path / "run.html")])  # fmt: skip
     assert code == 0
     assert {"summary.json", "history.csv", "frames.npz", "plots"} <= {p.name for p in out.iterdir()}

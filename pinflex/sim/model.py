@@ -5,6 +5,7 @@ See :mod:`pinflex.sim` for the coupled step it describes.
 
 from __future__ import annotations
 
+import enum
 import warnings as _warnings
 from dataclasses import dataclass, field
 
@@ -23,6 +24,7 @@ from ..spec import JointLawKind
 __all__ = [
     "SimulationError",
     "SimulationOptions",
+    "StartKind",
     "SimulationModel",
     "build_model",
     "elastic_coordinates",
@@ -43,6 +45,14 @@ MAX_STEPS = 10**7
 
 class SimulationError(InputError):
     """A system or options the simulator cannot run as declared (names the joint or component)."""
+
+
+class StartKind(enum.Enum):
+    """How a run starts (:attr:`SimulationOptions.start`, ``pinflex simulate --start``)."""
+
+    AUTO = "auto"
+    STATIC = "static"
+    REST = "rest"
 
 
 @dataclass(frozen=True)
@@ -74,6 +84,11 @@ class SimulationOptions:
         Accept a step's first quasi-Newton correction without evaluating the residual there where
         the contraction measured on recent steps puts that residual within the tolerance (see the
         module notes); ``False`` evaluates every accepted iterate.
+    start : StartKind
+        How the run starts: ``STATIC`` from the static aeroelastic equilibrium at its initial joint
+        angles with the steady wake (:mod:`pinflex.sim.start`), ``REST`` undeformed at rest with the
+        air switched on at ``t = 0`` (an impulsive start), ``AUTO`` (default) static where the root is
+        fixed, air or gravity load the structure and no initial coordinates are given, rest otherwise.
     """
 
     dt: float = 0.005
@@ -86,6 +101,7 @@ class SimulationOptions:
     max_iterations: int = 30
     initial_coordinates: dict = field(default_factory=dict)
     accept_estimated: bool = True
+    start: StartKind = StartKind.AUTO
 
 
 # ---------------------------------------------------------------------------------------------

@@ -95,6 +95,8 @@ SUMMARY_KEYS: dict[str, str] = {
     "coupling_residual_audited_max": "the largest audited residual over its step's force scale (dimensionless; against coupling_tolerance)",
     "coupling_tolerance": "the step's tolerance on the residual over its force scale",
     "coupling_estimation_stopped_at_s": "the time of the step whose audit exceeded the tolerance, after which no step was accepted on the estimate, or null",
+    "start": "'static' (from the static aeroelastic equilibrium at the initial joint angles, with the steady wake) or 'rest' (impulsive)",
+    "static_iterations": "Newton iterations of the static start (0 at rest)",
     "coupling": "the coupling scheme, in words",
     "interrupted": "the signal that ended the run at a step boundary ('SIGINT', 'SIGTERM'), or null",
     "warnings": "what the input has that can run but is suspect (Mach above 0.3, a motion under a few steps), in words",
@@ -188,7 +190,7 @@ class EnergyLedger:
 
 
 def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, evaluations, estimated: int,
-            wall: float, energy: EnergyLedger, solver=None) -> dict:  # fmt: skip
+            wall: float, energy: EnergyLedger, solver=None, start=None) -> dict:  # fmt: skip
     """The run's summary (:data:`SUMMARY_KEYS`) from its histories and its energy ledger."""
     torques = np.array(result.joint_torques)
     tree, t = model.tree, result.t
@@ -222,6 +224,8 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "coupling_residual_audited_max": solver.audited_max if solver is not None else 0.0,
         "coupling_tolerance": model.options.tolerance,
         "coupling_estimation_stopped_at_s": solver.estimation_stopped_at if solver is not None else None,
+        "start": start.start if start is not None else None,
+        "static_iterations": start.static_iterations if start is not None else 0,
         "coupling": "monolithic quasi-Newton (carried Jacobian with the current reduced mass, Broyden within the step, first correction accepted on twice the measured contraction and audited); Newmark average acceleration on the group",
         "interrupted": None,
         "warnings": list(model.warnings),
@@ -365,7 +369,7 @@ def _run(system, options, *, out, progress, observer) -> SimulationResult:
     estimated = state.solver.estimated_total if state is not None else 0
     result.summary = summary(model, result, stopped=stopped, evaluations=evaluations, estimated=estimated,
                              wall=time.perf_counter() - wall0, energy=ledger,
-                             solver=state.solver if state is not None else None)  # fmt: skip
+                             solver=state.solver if state is not None else None, start=state)  # fmt: skip
     result.summary["interrupted"] = signals.received
     if outdir:
         write_summary(outdir / "summary.json", result.summary)

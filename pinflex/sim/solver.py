@@ -30,12 +30,12 @@ from .state import (
 )
 
 _EXACT_UNKNOWNS = 24  # up to this many unknowns, the carried step Jacobian is the exact one
-_VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
 _MIN_CONTRACTION = 1e-4  # the estimate's floor: a first residual above 1e4 tolerances is always evaluated
 _CONTRACTION_MEMORY = 5  # the estimate takes the largest of this many last measured contractions
 _EXACT_RENEWALS = 3  # exact Jacobians one step may form (each where the last one halved the residual)
 _CONTRACTION_SAFETY = 2.0  # the estimate takes this many times the largest measured contraction
-_AUDIT_EVERY = 8  # every this many steps accepted on the estimate, the true residual is evaluated too
+_VERIFY_EVERY = 8  # a step accepted on the estimate is followed within this many steps by a measured one
+_AUDIT_EVERY = 8  # the true residual is evaluated at one in this many steps accepted on the estimate
 _INPUT_JUMP = 1e-3  # a driven acceleration or load off its quadratic extrapolation by this part is a change
 __all__ = [
     "StepConvergenceError",
@@ -548,15 +548,26 @@ def _record(model: SimulationModel, it: Iterate, t: float, works: WorkLedger, ta
 
 
 def initial_state(model: SimulationModel) -> SimulationState:
-    """The state at ``t = 0``: the tree at its start angles, the components at
-    ``options.initial_coordinates`` at rest, the unknown accelerations from the equations at rest
-    (no aerodynamic loads at ``t = 0``)."""
+    """The state at ``t = 0``, at rest: from the static aeroelastic equilibrium at the initial joint
+    angles with the lattice's steady wake where the run starts static (:mod:`pinflex.sim.start`),
+    otherwise the tree at its start angles and the components at ``options.initial_coordinates`` with
+    no aerodynamic loads at ``t = 0`` (an impulsive start); the unknown accelerations from the
+    equations there."""
+    from .start import starts_static, static_start
+
     q, v, a = initial_tree(model.tree, model.roles)
     parts = initial_coordinates(model.system.spec.path, model.comps, model.options)
     r = np.concatenate(parts) if parts else np.zeros(0)
+    start = static_start(model) if starts_static(model) else None
+    ur, restart, uvlm_steps = None, None, 0
+    if start is not None:
+        q, r, ur, restart = start.q, start.r, start.uvlm, start.restart
+        uvlm_steps = 2 if ur is not None else 0  # Gamma_0 twice: the first dGamma/dt is second order
     rd_, ra = np.zeros(model.nr), np.zeros(model.nr)
     ext = extended_state(model, q, v, r, rd_)
-    res = assemble_residual(model, q, v, a, ra, ext, np.zeros(model.nv_ext + model.nx), None)
+    kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
+    Qz = np.zeros(model.nv_ext + model.nx) if ur is None else aero_loads(model, kin, ur.loads[-1])
+    res = assemble_residual(model, q, v, a, ra, ext, Qz, None, kin)
     unknown, F = model.unknown, res.rows
     if len(unknown):
         Mr = ext.T.T @ res.mass @ ext.T
@@ -566,11 +577,13 @@ def initial_state(model: SimulationModel) -> SimulationState:
         F = F + Mr[:, unknown] @ A0
         res = Residual(F, res.inertia, res.elastic, res.aero, res.gravity, res.joints, None, res.mass,
                        res.strain_energy, res.kinematics)  # fmt: skip
-    it = Iterate(np.concatenate([a[model.free_v], ra]), q, v, a, r, rd_, ra, ext, res)
+    it = Iterate(np.concatenate([a[model.free_v], ra]), q, v, a, r, rd_, ra, ext, res, ur)
     record = _record(model, it, 0.0, WorkLedger(), res.torques(model), 0, False)
     return SimulationState(
-        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, wake_restart=None,
-        uvlm_steps=0, history=(it.accelerations,), residual=res, record=record, solver=StepSolver(),
+        t=0.0, n=0, q=q, v=v, a=a, r=r, r_dot=rd_, r_ddot=ra, extended=ext, wake_restart=restart,
+        uvlm_steps=uvlm_steps, history=(it.accelerations,), residual=res, record=record, solver=StepSolver(),
+        start="static" if start is not None else "rest",
+        static_iterations=start.iterations if start is not None else 0,
     )  # fmt: skip
 
 
@@ -747,5 +760,6 @@ def step(
         t=context.t1, n=state.n + 1, q=it.q, v=it.v, a=it.a, r=it.r, r_dot=it.r_dot, r_ddot=it.r_ddot,
         extended=it.extended, wake_restart=wake, uvlm_steps=uvlm_steps,
         history=(state.history + (it.accelerations,))[-4:], residual=it.residual, record=record, solver=solver,
+        start=state.start, static_iterations=state.static_iterations,
     )  # fmt: skip
     return new, record

@@ -270,6 +270,10 @@ class SimulationState:
     residual : Residual
         The equations at this state (its loads enter the next step's work).
     record : StepRecord
+    start : str
+        How the run started: ``"static"`` (from its static equilibrium) or ``"rest"``.
+    static_iterations : int
+        Newton iterations of the static start (0 at rest).
     solver : StepSolver
         The quasi-Newton solver's carried state (its Jacobian and contraction history) as this state
         left it; :func:`pinflex.sim.step` works on a copy, so a state is never changed by stepping it.
@@ -290,6 +294,8 @@ class SimulationState:
     residual: Residual
     record: StepRecord
     solver: StepSolver
+    start: str = "rest"
+    static_iterations: int = 0
 
     @property
     def works(self) -> WorkLedger:
@@ -337,12 +343,13 @@ def joint_loads(model: SimulationModel, q, v) -> np.ndarray:
 def assemble_residual(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None) -> Residual:
     """The :class:`Residual` at a state with its accelerations, given the extended aerodynamic loads ``Qz``."""
     system, nv, nv_e, nx = model.system, model.nv, model.nv_ext, model.nx
-    M, b = asm.system_inertial_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, kinematics=kin)
-    g, U = bm.strain_gradient(model.strain, ext.x)
     if model.gravity is not None:
-        G = asm.gravity_forces(system, model.data, ext.q_ext, ext.x, model.gravity)
+        M, b, G = asm.system_loaded_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, model.gravity,
+                                          kinematics=kin)  # fmt: skip
     else:
+        M, b = asm.system_inertial_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, kinematics=kin)
         G = np.zeros(nv_e + nx)
+    g, U = bm.strain_gradient(model.strain, ext.x)
     S = joint_loads(model, q, v)
     T = ext.T
     zdd = T @ np.concatenate([a, r_ddot]) + ext.offset

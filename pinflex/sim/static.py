@@ -47,6 +47,9 @@ __all__ = [
     "StaticEquilibriumError",
     "StaticProblem",
     "static_problem",
+    "configuration",
+    "evaluate_static",
+    "tangent",
     "static_equilibrium",
     "divergence_pressure",
     "STATIC_KEYS",
@@ -194,7 +197,10 @@ def static_problem(system: asm.System, options: StaticOptions = StaticOptions())
         if options.aero is StaticAero.UVLM:
             ext = extended_state(model, q0, np.zeros(model.nv), np.zeros(model.nr), np.zeros(model.nr), state_only=True)
             B0 = asm.root_poses(system, model.data, ext.q_ext)
-            lattice = la.build_lattice(surfaces, root_poses=[B0[k] for k in model.surface_components])
+            lattice = la.build_lattice(
+                surfaces, la.LatticeOptions(symmetry=spec.flight.symmetry),
+                root_poses=[B0[k] for k in model.surface_components],
+            )  # fmt: skip
         else:
             strips = sp.strip_model(surfaces, options.strip)
     return StaticProblem(model, options, q0, np.array(unknown_v, dtype=int), flight, lattice, strips)
@@ -213,7 +219,8 @@ class StaticEvaluation:
     kinematics: object
 
 
-def _configuration(problem: StaticProblem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def configuration(problem: StaticProblem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tree's ``q`` and the elastic coordinates ``r`` at the unknowns ``u`` (:func:`evaluate_static`)."""
     import pinocchio as pin
 
     model = problem.model
@@ -227,7 +234,7 @@ def evaluate_static(problem: StaticProblem, u: np.ndarray) -> StaticEvaluation:
     """The static residual at the unknowns ``u`` ``(n_unknowns,)`` (joint angle increments from the held
     configuration, then the elastic coordinates)."""
     model, o = problem.model, problem.options
-    q, r = _configuration(problem, u)
+    q, r = configuration(problem, u)
     zeros_v, zeros_r = np.zeros(model.nv), np.zeros(model.nr)
     ext = extended_state(model, q, zeros_v, r, zeros_r)
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)

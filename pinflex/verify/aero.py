@@ -220,11 +220,12 @@ def _steady(o: AeroStudyOptions, say) -> tuple[list, dict]:
                     "panels_chordwise": conv[-1]["panels_chordwise"],
                     "panels_spanwise": conv[-1]["panels_spanwise"],
                     "CL": CL,
-                    # pressure lift of a plate at incidence: CL = CL_alpha sin(a) cos(a) in linear theory
-                    "CL_alpha": CL / (np.sin(a) * np.cos(a)),
+                    # the complete force (suction included) of a plate at incidence: CL = CL_alpha sin(a) in
+                    # linear theory (the pressure force alone gives CL_alpha sin(a) cos(a))
+                    "CL_alpha": CL / np.sin(a),
                     "CL_alpha_secant": CL / a,
                     "convergence": conv,
-                    "rel_error_vs_reference": CL / (np.sin(a) * np.cos(a)) / ref[str(int(AR))]["CL_alpha"] - 1.0,
+                    "rel_error_vs_reference": CL / np.sin(a) / ref[str(int(AR))]["CL_alpha"] - 1.0,
                 }
             )
             say(
@@ -460,9 +461,7 @@ def plot_aero_study(data: dict, path: str) -> None:
             continue
         n = [c["panels_spanwise"] * c["panels_chordwise"] for c in row["convergence"]]
         a = np.deg2rad(row["alpha_deg"])
-        ax[0].semilogx(
-            n, [c["CL"] / (np.sin(a) * np.cos(a)) for c in row["convergence"]], "o-", label=f"AR {row['AR']:g}"
-        )
+        ax[0].semilogx(n, [c["CL"] / np.sin(a) for c in row["convergence"]], "o-", label=f"AR {row['AR']:g}")
         ax[0].axhline(data["steady_reference"]["values"][str(int(row["AR"]))], color="k", lw=0.6, ls="--")
     ax[0].set_xlabel("panels")
     ax[0].set_ylabel("CL_alpha (1/rad)")
