@@ -14,7 +14,7 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
 ``<pinflex:beam name= link= section= elements= [up="x y z"]>`` with ``<pinflex:point xyz=/>`` (at least two)
     A beam component on a link: its reference axis through the points (link frame), ``elements``
     per straight segment, section ``z`` toward ``up`` (default ``0 0 1``); optional
-    ``<pinflex:reduction route="full|linear|H2|H2+H3" [retained= condensed=]/>``.
+    ``<pinflex:reduction route="full|linear|H2|H2+H3" [retained= torsion= statics= condensed=]/>``.
 ``<pinflex:surface name= beam= chordwise= spanwise= [x_ref= sweep= dihedral= origin=]>`` with ``<pinflex:station y= chord= [twist= camber=]/>``
     A lifting surface (:class:`pinflex.planform.Planform`, link frame) attached to a beam; ``sweep`` and
     ``dihedral`` (one value, or one per patch between stations) and ``twist`` in the declared angle unit.
@@ -54,6 +54,7 @@ from .spec import (
     RouteKind,
     SurfaceSpec,
     SymmetryPlane,
+    TipStatics,
 )
 from .urdf import UrdfTreeError, check_tree
 
@@ -93,7 +94,7 @@ _ATTRIBUTES = {
     "section": {"name"} | _ENGINEERING | _STIFFNESS,
     "beam": {"name", "link", "section", "elements", "up"},
     "point": {"xyz"},
-    "reduction": {"route", "retained", "condensed"},
+    "reduction": {"route", "retained", "condensed", "torsion", "statics"},
     "surface": {"name", "beam", "link", "chordwise", "spanwise", "x_ref", "sweep", "dihedral", "origin"},
     "station": {"y", "chord", "twist", "camber"},
     "joint": {"name", "law", "from", "to", "start", "duration", "stiffness", "damping", "rest"},
@@ -449,29 +450,48 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         model = bm.beam_from_poses(name, poses, sections[sec])
     except bm.BeamInputError as exc:
         ctx.fail(el, str(exc))
-    route, retained, condensed = RouteKind.FULL, 3, None
+    route, retained, condensed, torsion, statics = RouteKind.FULL, 3, None, 0, TipStatics.NONE
     red = el.find(_NS + "reduction")
     if red is not None:
         text_ = ctx.text(red, "route", "full")
         try:
             route = RouteKind(text_)
         except ValueError:
-            ctx.fail(red, f"route must be one of {', '.join(k.value for k in RouteKind)}, got {text_!r}")
+            ctx.fail(red, f"beam {name!r}: route must be one of {', '.join(k.value for k in RouteKind)}, got {text_!r}")
         retained = ctx.number(red, "retained", 3, positive=True, integer=True)
         condensed = ctx.number(red, "condensed", None, positive=True, integer=True)
+        torsion = ctx.number(red, "torsion", 0, integer=True)
+        if torsion < 0:
+            ctx.fail(red, f"beam {name!r}: torsion must be a whole number of modes >= 0, got {torsion}")
+        text_ = ctx.text(red, "statics", "none")
+        try:
+            statics = TipStatics(text_)
+        except ValueError:
+            ctx.fail(
+                red, f"beam {name!r}: statics must be one of {', '.join(k.value for k in TipStatics)}, got {text_!r}"
+            )
         free = 6 * n_total  # the root node is clamped
         cap = {RouteKind.H2: lim.retained_quadratic, RouteKind.H2_H3: lim.retained_cubic}.get(route, lim.retained)
-        if retained > min(cap, free):
+        total = retained + torsion + len(statics.components)
+        if total > min(cap, free):
             why = f"the limit of {cap} for route {route.value}" if free > cap else f"the beam's {free} free coordinates"
-            ctx.fail(red, f"retained={retained} is above {why}")
-        if route is RouteKind.FULL and red.get("retained") is not None:
-            ctx.fail(red, "retained is not read by route full (every nodal coordinate is kept)")
+            parts = f"retained={retained}" + (
+                f" with torsion={torsion} and statics={statics.value} ({total} directions)" if total > retained else ""
+            )
+            ctx.fail(red, f"beam {name!r}: {parts} is above {why}")
+        for attr in ("retained", "torsion", "statics"):
+            if route is RouteKind.FULL and red.get(attr) is not None:
+                ctx.fail(red, f"beam {name!r}: {attr} is not read by route full (every nodal coordinate is kept)")
         if condensed is not None and route in (RouteKind.FULL, RouteKind.LINEAR):
-            ctx.fail(red, f"condensed={condensed} is not read by route {route.value} (only H2 and H2+H3 condense)")
-        if condensed is not None and condensed > free - retained:
-            ctx.fail(red, f"condensed={condensed} is above the {free - retained} free coordinates the retained "
-                          f"modes leave")  # fmt: skip
-    return BeamSpec(name=name, link=link, model=model, route=route, retained=retained, condensed=condensed)
+            ctx.fail(
+                red,
+                f"beam {name!r}: condensed={condensed} is not read by route {route.value} (only H2 and H2+H3 condense)",
+            )
+        if condensed is not None and condensed > free - total:
+            ctx.fail(red, f"beam {name!r}: condensed={condensed} is above the {free - total} free coordinates the retained "
+                          f"directions leave")  # fmt: skip
+    return BeamSpec(name=name, link=link, model=model, route=route, retained=retained, condensed=condensed,
+                    torsion=torsion, statics=statics)  # fmt: skip
 
 
 def _surface(ctx: _Ctx, el, beams, links) -> SurfaceSpec:

@@ -42,6 +42,8 @@ __all__ = [
     "closure",
     "potential_consistency",
     "RouteKind",
+    "TipStatics",
+    "tip_statics",
     "ReducedRoute",
     "reduced_route",
     "reduced_mass_polynomial",
@@ -85,6 +87,34 @@ class RouteKind(enum.Enum):
 
 
 _ROUTE_DEGREE = {RouteKind.FULL: None, RouteKind.LINEAR: 1, RouteKind.H2: 2, RouteKind.H2_H3: 3}
+
+
+class TipStatics(enum.Enum):
+    """Static responses a route retains besides its modes (``<pinflex:reduction statics=...>``)."""
+
+    NONE = "none"
+    TIP = "tip"
+    """The beam's static responses ``K^-1 e`` to a unit force normal to its section's ``x y`` plane and
+    unit moments about its section's ``y`` (flap) and ``x`` (torsion) axes at its tip node: what a
+    segment loaded through its tip port by the segments beyond it needs (three modes carry only 87%
+    of a segment's tip-rotation compliance under a tip moment)."""
+
+    @property
+    def components(self) -> tuple[int, ...]:
+        """The tip node's coordinates ``[v; w]`` that are loaded (section frame)."""
+        return (2, 4, 3) if self is TipStatics.TIP else ()
+
+
+def tip_statics(K: np.ndarray, which: TipStatics) -> np.ndarray | None:
+    """``K^-1 E (6 n, k)``: the static responses of the clamped beam to the unit tip loads of ``which``
+    (``None`` for none); ``K`` on the free nodal coordinates, the tip node last."""
+    comps = which.components
+    if not comps:
+        return None
+    E = np.zeros((K.shape[0], len(comps)))
+    for j, c in enumerate(comps):
+        E[K.shape[0] - 6 + c, j] = 1.0
+    return np.linalg.solve(K, E)
 
 
 class ReductionError(InputError):
@@ -168,6 +198,9 @@ def reduction_bases(
     kind: CondensedBasisKind = CondensedBasisKind.MODAL_DERIVATIVES,
     *,
     thickness_bending: bool = True,
+    torsion: int = 0,
+    statics: TipStatics = TipStatics.NONE,
+    extra: np.ndarray | None = None,
 ) -> ReductionBases:
     """Retained modes ``Phi`` and a condensed basis ``Psi`` with ``Psi^T K Phi = 0``.
 
@@ -181,6 +214,14 @@ def reduction_bases(
         second- and third-order modal derivatives, ``m(m+1)/2 + m(m+1)(m+2)/6`` (16 for three
         retained modes), with which ``H_2 + H_3`` is exact static condensation through degree 3.
     kind : CondensedBasisKind
+    torsion : int
+        Torsion modes retained besides (the lowest modes whose rotation about the section axis
+        dominates): the twist the air's moment drives, which bending modes do not carry.
+    statics : TipStatics
+        Static responses to tip loads retained besides (:func:`tip_statics`), M-orthonormalized
+        against the modes.
+    extra : ndarray (6 n, k), optional
+        Further retained directions, M-orthonormalized after the modes and the statics.
     """
     import scipy.linalg as sla
 
@@ -202,10 +243,26 @@ def reduction_bases(
         idx = candidates[:retained_modes]
     else:
         idx = list(retained_modes)
+    if torsion:
+        Vr = np.abs(V.reshape(model.n_elements, 6, -1)).max(axis=0)  # (6, modes): largest of each component
+        twist = [i for i in range(nx) if Vr[3, i] > 10.0 * max(Vr[1, i], Vr[2, i]) and i not in idx]
+        if torsion > len(twist):
+            raise ReductionError(f"beam {model.name!r}: torsion={torsion} modes asked, the beam has {len(twist)}")
+        idx = idx + twist[:torsion]
+    added = [a for a in (tip_statics(K, statics), extra) if a is not None]
+    extra = np.column_stack(added) if added else None
     if not idx:
         raise ReductionError(f"beam {model.name!r}: no retained mode selected")
     phi = V[:, idx]
-    m = len(idx)
+    if extra is not None:  # further retained directions (static responses): M-orthonormal to the modes
+        X = np.asarray(extra, dtype=float)
+        X = X - phi @ (phi.T @ (M @ X))
+        for j in range(X.shape[1]):
+            for i in range(j):
+                X[:, j] -= X[:, i] * (X[:, i] @ M @ X[:, j])
+            X[:, j] /= np.sqrt(X[:, j] @ M @ X[:, j])
+        phi = np.column_stack([phi, X])
+    m = phi.shape[1]
     if condensed is None:
         condensed = m * (m + 1) // 2 + m * (m + 1) * (m + 2) // 6
     elif not 1 <= condensed <= nx - m:
@@ -213,7 +270,7 @@ def reduction_bases(
             f"beam {model.name!r}: condensed={condensed} directions asked, between 1 and the {nx - m} free "
             "coordinates the retained modes leave"
         )
-    freqs = np.sqrt(np.maximum(w2[idx], 0.0)) / (2 * np.pi)
+    freqs = np.sqrt(np.maximum(np.einsum("ij,ij->j", phi, K @ phi), 0.0)) / (2 * np.pi)  # Rayleigh (M-normal)
     # K-orthogonal projector onto the complement of Phi
     Kp = K @ phi
     proj = np.eye(nx) - phi @ np.linalg.solve(phi.T @ Kp, Kp.T)

@@ -95,7 +95,9 @@ def cache_dir() -> Path | None:
     return Path(base) / "pinflex"
 
 
-def route_key(beam: bm.BeamModel, route: str, retained: int, condensed: int | None) -> str:
+def route_key(
+    beam: bm.BeamModel, route: str, retained: int, condensed: int | None, *, torsion: int = 0, statics: str = "none"
+) -> str:
     """The name a route is kept under: a digest of everything that determines it.
 
     Parameters
@@ -110,6 +112,9 @@ def route_key(beam: bm.BeamModel, route: str, retained: int, condensed: int | No
         Retained modes ``m``.
     condensed : int or None
         Condensed directions (None: the default count).
+    torsion, statics : int, str
+        Torsion modes and tip statics retained besides (they enter only where declared, so the keys
+        of routes without them stay as they were).
 
     Returns
     -------
@@ -131,6 +136,8 @@ def route_key(beam: bm.BeamModel, route: str, retained: int, condensed: int | No
     put("python", f"{sys.version_info[0]}.{sys.version_info[1]}".encode())
     put("numpy", np.__version__.encode())
     decl = [str(route), int(retained), None if condensed is None else int(condensed)]
+    if torsion or statics != "none":
+        decl += [int(torsion), str(statics)]
     put("route", json.dumps(decl).encode())
     for field in ("reference_poses", "d0", "lengths", "stiffness", "mass"):
         a = np.ascontiguousarray(getattr(beam, field), dtype="<f8")

@@ -214,14 +214,24 @@ _BUILT: dict = {}
 
 
 def component_coordinates(
-    name: str, beam: bm.BeamModel, kind: rd.RouteKind, retained: int, condensed: int | None
+    name: str,
+    beam: bm.BeamModel,
+    kind: rd.RouteKind,
+    retained: int,
+    condensed: int | None,
+    torsion: int = 0,
+    statics: rd.TipStatics = rd.TipStatics.NONE,
 ) -> ElasticCoordinates:
     """A component's elastic coordinates as declared: nodal at ``RouteKind.FULL``, else its route.
 
-    The route is built from ``retained`` modes, ``condensed`` directions and the static manifold
-    through ``kind.degree`` (:func:`pinflex.reduction.reduced_route`), or read back from the route
-    cache (:func:`pinflex.route_cache.load_route`) where an identical beam was reduced before.
-    Components whose beams have the same content share one route and its tables.
+    The route is built from ``retained`` bending modes, ``torsion`` torsion modes and the tip
+    ``statics`` (:func:`pinflex.reduction.reduction_bases`), ``condensed`` directions and the static
+    manifold through ``kind.degree`` (:func:`pinflex.reduction.reduced_route`), or read back from the
+    route cache (:func:`pinflex.route_cache.load_route`) where an identical beam was reduced before.
+    Components whose beams have the same content share one route and its tables. A basis extended by
+    torsion modes or statics condenses, by default on H2, on the second-order modal derivatives alone
+    (they contain ``Psi h_2`` exactly; the third-order ones, which only H2+H3 reads, are nearly
+    dependent on them for so many retained directions).
 
     Raises
     ------
@@ -230,12 +240,16 @@ def component_coordinates(
     """
     if kind is rd.RouteKind.FULL:
         return ElasticCoordinates(name, beam, None)
-    key = route_cache.route_key(beam, kind.value, retained, condensed)
+    extended = torsion > 0 or statics is not rd.TipStatics.NONE
+    key = route_cache.route_key(beam, kind.value, retained, condensed, torsion=torsion, statics=statics.value)
     if key not in _BUILT:
         route = route_cache.load_route(key, beam)
         if route is None:
             upto = kind.degree
-            bases = rd.reduction_bases(beam, retained, condensed)
+            if extended and condensed is None and kind is rd.RouteKind.H2:
+                m = retained + torsion + len(statics.components)
+                condensed = m * (m + 1) // 2
+            bases = rd.reduction_bases(beam, retained, condensed, torsion=torsion, statics=statics)
             manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
             route = rd.reduced_route(beam, manifold, bases, upto)
             route_cache.store_route(key, route)

@@ -18,11 +18,12 @@ import numpy as np
 from . import attachment as at
 from . import beam as bm
 from .aero.lattice import SymmetryPlane
-from .reduction import RouteKind
+from .reduction import RouteKind, TipStatics
 
 __all__ = [
     "RootKind",
     "RouteKind",
+    "TipStatics",
     "JointLawKind",
     "JointLaw",
     "BeamSpec",
@@ -98,8 +99,9 @@ class JointLaw:
 class BeamSpec:
     """A beam component: the beam model (link frame), its link and its reduction route.
 
-    ``retained``: the route's retained modes; ``condensed``: its condensed directions (``None``: the
-    default basis of modal derivatives, :func:`pinflex.reduction.reduction_bases`).
+    ``retained``: the route's retained bending modes; ``torsion``: its torsion modes; ``statics``: the
+    tip statics it retains besides; ``condensed``: its condensed directions (``None``: the default
+    basis of modal derivatives, :func:`pinflex.reduction.reduction_bases`).
     """
 
     name: str
@@ -108,6 +110,8 @@ class BeamSpec:
     route: RouteKind = RouteKind.FULL
     retained: int = 3
     condensed: int | None = None
+    torsion: int = 0
+    statics: TipStatics = TipStatics.NONE
 
 
 class SurfaceSpec(NamedTuple):

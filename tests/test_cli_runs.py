@@ -177,7 +177,7 @@ def test_a_singular_step_names_its_joint_and_link(tmp_path, capsys):
     assert "Traceback" not in capsys.readouterr().err
     # the names of the other unknowns: a component's elastic coordinates
     model = sim.build_model(asm.build_system(io.load_model(WING)), sim.SimulationOptions())
-    assert [sim.solver.unknown_name(model, i) for i in (0, 4, 8)] == [
+    assert [sim.solver.unknown_name(model, i) for i in (0, 7, 14)] == [
         "beam 'spar1' elastic coordinate 0",
         "beam 'spar2' elastic coordinate 1",
         "beam 'spar3' elastic coordinate 2",

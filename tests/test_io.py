@@ -250,3 +250,35 @@ def test_section_shear_factors_are_read():
     np.testing.assert_array_equal(np.diag(edited)[[0, 3, 4, 5]], np.diag(plain)[[0, 3, 4, 5]])
     with pytest.raises(io.ModelFileError, match=r"<pinflex:section name='strip'>: attribute 'ky' must be positive"):
         io.loads_model(_edit(text, 'rho="2700"', 'rho="2700" ky="0"'))
+
+
+def test_a_reduction_declares_torsion_modes_and_tip_statics():
+    red = '<pinflex:reduction route="H2" retained="3"/>'
+    assert WING.count(red) == 3
+    spec = io.loads_model(WING.replace(red, '<pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>'))
+    b = spec.beams["spar2"]
+    assert (b.retained, b.torsion, b.statics.value) == (2, 1, "tip")
+    assert (
+        io.loads_model(WING).beams["spar2"].statics.value == "none" and io.loads_model(WING).beams["spar2"].torsion == 0
+    )
+    bad = {
+        'retained="2" statics="root"': "statics must be one of none, tip, got 'root'",
+        'retained="2" torsion="-1"': "torsion must be a whole number of modes >= 0, got -1",
+        'retained="3" torsion="1" statics="tip"': "retained=3 with torsion=1 and statics=tip (7 directions) is above the limit of 6",
+    }
+    for attrs, message in bad.items():
+        with pytest.raises(io.ModelFileError, match=re.escape(message)) as exc:
+            io.loads_model(WING.replace(red, f'<pinflex:reduction route="H2" {attrs}/>'), "w.urdf")
+        assert str(exc.value).startswith("w.urdf") and "spar1" in str(exc.value)
+    with pytest.raises(io.ModelFileError, match="torsion is not read by route full"):
+        io.loads_model(WING.replace(red, '<pinflex:reduction route="full" torsion="1"/>'))
+
+
+def test_route_keys_of_undeclared_torsion_and_statics_stay_as_they_were():
+    from pinflex import route_cache
+
+    beam = io.loads_model(WING).beams["spar1"].model
+    plain = route_cache.route_key(beam, "H2", 3, None)
+    assert route_cache.route_key(beam, "H2", 3, None, torsion=0, statics="none") == plain
+    assert route_cache.route_key(beam, "H2", 3, None, torsion=1, statics="none") != plain
+    assert route_cache.route_key(beam, "H2", 3, None, torsion=0, statics="tip") != plain

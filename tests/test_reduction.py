@@ -262,3 +262,40 @@ def test_element_cards_are_built_once_per_reference_and_read_only(fixture):
     np.testing.assert_array_equal(cards[0].reversion.coeffs, fresh.reversion.coeffs)
     with pytest.raises(ValueError, match="read-only"):
         cards[0].delta_d.coeffs[0, 0] = 1.0
+
+
+def test_torsion_modes_and_tip_statics_extend_the_retained_basis():
+    # the folding wing's segment: 6 elements of 0.1 m, GJ = 39 N m^2, polar inertia rho (Iy + Iz)
+    from pathlib import Path
+
+    from pinflex import io
+
+    spec = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    model = spec.beams["spar1"].model
+    assert spec.beams["spar1"].torsion == 1 and spec.beams["spar1"].statics is rd.TipStatics.TIP
+    b = rd.reduction_bases(model, 2, 15, torsion=1, statics=rd.TipStatics.TIP)
+    assert b.phi.shape[1] == 6 and b.coupling < 1e-10
+    np.testing.assert_allclose(b.phi.T @ b.M @ b.phi, np.eye(6), atol=1e-10)  # M-orthonormal directions
+    # the third direction is the first torsion mode of the clamped shaft: omega = (pi / 2L) sqrt(GJ / rho Ip)
+    # (lumped-free closed form; the 6-element beam is within 1%)
+    GJ, rhoIp = 26e9 * 1.5e-9, 2700 * (4.0e-9 + 2.0e-8)
+    closed = np.pi / (2 * 0.6) * np.sqrt(GJ / rhoIp) / (2 * np.pi)
+    assert b.frequencies_hz[2] == pytest.approx(closed, rel=1e-2)
+    # the statics are in the span: the linear static response to any tip load in flap or torsion is
+    # retained exactly (what the outboard segments' loads need)
+    K = b.K
+    for c in (2, 4, 3):
+        e = np.zeros(K.shape[0])
+        e[-6 + c] = 1.0
+        x = np.linalg.solve(K, e)
+        coef = np.linalg.lstsq(b.phi, x, rcond=None)[0]
+        assert np.linalg.norm(b.phi @ coef - x) < 1e-9 * np.linalg.norm(x)
+    # three bending modes alone carry only part of the tip-moment compliance
+    three = rd.reduction_bases(model, 3, 6)
+    e = np.zeros(K.shape[0])
+    e[-6 + 4] = 1.0
+    exact = e @ np.linalg.solve(K, e)
+    modal = sum((three.phi[:, i] @ e) ** 2 / (three.phi[:, i] @ K @ three.phi[:, i]) for i in range(3))
+    assert 0.8 < modal / exact < 0.95
+    with pytest.raises(rd.ReductionError, match="torsion=99 modes asked"):
+        rd.reduction_bases(model, 2, 6, torsion=99)

@@ -13,7 +13,7 @@ import pytest
 from pinflex import assembly as asm
 from pinflex import beam as bm
 from pinflex import io, sim
-from pinflex.sim.static import static_equilibrium
+from pinflex.sim.static import StaticOptions, static_equilibrium
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -477,3 +477,37 @@ def test_the_start_is_static_only_where_something_loads_the_structure():
         sim.initial_state(sim.build_model(free, sim.SimulationOptions(t_end=0.01, start=sim.StartKind.STATIC)))
     given = sim.SimulationOptions(t_end=0.01, initial_coordinates={"spar1": np.array([1e-3, 0.0, 0.0])})
     assert sim.initial_state(sim.build_model(_flying(5.0), given)).start == "rest"
+
+
+def test_the_default_route_follows_full_order_within_one_percent_over_the_whole_run():
+    # the main job (5 degrees, gravity, folding 0 -> 60 degrees from the static start): its route (two
+    # flap modes, the first torsion mode and the tip statics in flap and torsion, H2) against every nodal
+    # coordinate; with three flap modes alone the route ran 14% high on the wing tip and 25% on the fold1
+    # torque (no torsion: the air's moment twists the full-order tip by -1.0 degree)
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    runs = {fo: sim.simulate(system, sim.SimulationOptions(full_order=fo)) for fo in (False, True)}
+    route, full = runs[False], runs[True]
+    for res in (route, full):
+        assert res.summary["stopped_because"] == "t_end reached" and res.summary["start"] == "static"
+
+    def rel(name, col=None):
+        a, b = np.array(getattr(route, name)), np.array(getattr(full, name))
+        a, b = (a, b) if col is None else (a[:, col], b[:, col])
+        return float(np.abs(a - b).max() / np.abs(b).max())
+
+    assert rel("wing_tip_displacement", 2) < 0.01  # measured 0.0033
+    assert rel("joint_torques") < 0.01  # 0.0032
+    assert rel("aero_force") < 0.01
+    assert rel("tip_deflection") < 0.01  # 0.0022
+    # and the statics at fold angles 0 and 60 degrees (lift, hinge moments, wing tip, root bending)
+    for angle in (0.0, 60.0):
+        held = {"fold1": np.deg2rad(angle), "fold2": np.deg2rad(angle)}
+        s = [static_equilibrium(system, StaticOptions(full_order=fo, angles=held)).summary() for fo in (0, 1)]
+        assert s[0]["lift_N"] == pytest.approx(s[1]["lift_N"], rel=0.01)
+        assert s[0]["root_bending_moment_Nm"] == pytest.approx(s[1]["root_bending_moment_Nm"], rel=0.01)
+        for j in ("fold1", "fold2"):
+            scale = abs(s[1]["hinge_moments_Nm"]["fold1"]) + abs(s[1]["hinge_moments_Nm"]["fold2"])
+            assert abs(s[0]["hinge_moments_Nm"][j] - s[1]["hinge_moments_Nm"][j]) < 0.02 * scale
+        assert s[0]["wing_tip_displacement_m"][2] == pytest.approx(
+            s[1]["wing_tip_displacement_m"][2], rel=0.01, abs=1e-4
+        )

@@ -29,7 +29,8 @@ UVLM step (restarted from the wake at ``t_n``, with the circulation history that
 ``dGamma/dt`` second order) and one evaluation of the structure. The iteration is quasi-Newton
 on a carried step Jacobian: the exact one by forward differences, formed at the first step and
 renewed after a step that needed more than three evaluations or after the second step in a row
-that needed three. Above 24 unknowns (full order) it is the structure's tangent
+that needed three (where the step after a renewal still needed three, the renewal did not help:
+the next waits a spacing of steps that doubles, up to 64, while renewals keep not helping). Above 24 unknowns (full order) it is the structure's tangent
 ``T^T M T + dt c/2 + dt^2/4 K`` taken at every step plus the air's part of the exact Jacobian
 (its apparent mass, damping and stiffness), formed at the first step and renewed only where a
 step stalls: a full-order segment's light torsion takes most of its inertia from the air, so the
@@ -65,11 +66,12 @@ measured contraction saw it; where an audited residual exceeds the tolerance, th
 on and no step is accepted on the estimate for the rest of the run
 (``summary.json``: ``coupling_steps_audited``, ``coupling_residual_audited_max``,
 ``coupling_estimation_stopped_at_s``). Without the safety factor the default run's audit found a
-step at 1.006 tolerances. A step of the default run takes 1.6 evaluations on average, audits
-included (2.17 when every accepted iterate is evaluated; 129 of its 200 steps are accepted on the
-estimate, 17 of them audited, the largest at 0.71 of the tolerance), on the solution converged to
-1e-9 to 5e-7 in the coordinates and 1e-6 in the torques; the free-flying wing and the HALE wing stay
-within 3e-7 and 4e-9 of theirs.
+step at 1.006 tolerances. A step of the paper's zero-incidence run (``folding_wing_level.urdf``)
+takes 1.6 evaluations on average, audits included (2.17 when every accepted iterate is evaluated;
+128 of its 200 steps are accepted on the estimate, 16 of them audited, the largest at 0.70 of the
+tolerance), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6 in the torques;
+the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs. The flying main job
+(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 4.6.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);

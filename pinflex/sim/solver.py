@@ -330,6 +330,9 @@ class StepSolver:
         Renew the Jacobian at the next step.
     slow : bool
         The last step needed three evaluations or more.
+    since_formed, spacing : int
+        Evaluated steps since the Jacobian was formed, and the steps a renewal for two slow steps
+        waits (zero while renewals help; doubling, up to 64, while they do not).
     contractions : list of float
         Residual after / before the first correction on the last steps that measured it.
     estimated_since, estimated_total : int
@@ -357,6 +360,8 @@ class StepSolver:
         self.jacobian_mass = None
         self.refresh = False
         self.slow = False
+        self.since_formed = 0
+        self.spacing = 0
         self.contractions: list[float] = []
         self.estimated_since = 0
         self.estimated_total = 0
@@ -393,6 +398,7 @@ class StepSolver:
         self.jacobian_exact, self.jacobian_mass = exact, reduced_mass(model, it)
         self.contractions.clear()  # measured on the Jacobian just replaced
         self.refresh = False
+        self.since_formed = 0
         return self.jacobian.copy(), exact, structural, spent
 
     def _keep_aero_part(self, model, it: Iterate) -> None:
@@ -462,8 +468,13 @@ class StepSolver:
                 self.estimated_since = 0
                 self.change_pending = False  # the contraction has now seen the change
             if size <= limit:
-                self.refresh = its > 3 or (its == 3 and self.slow)  # the Jacobian lags: renew it
+                if self.since_formed == 1:  # the first step after a renewal: did it help?
+                    self.spacing = 0 if its < 3 else min(max(2 * self.spacing, 4), 64)
+                # the Jacobian lags: renew it (two steps of three in a row only where the last renewal
+                # helped, else after a spacing that doubles while renewals do not help)
+                self.refresh = its > 3 or (its == 3 and self.slow and self.since_formed > self.spacing)
                 self.slow = its >= 3
+                self.since_formed += 1
                 return it, count, None, False
             if J is None:
                 # a large system keeps a carried exact Jacobian: the stall path below renews it
