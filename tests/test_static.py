@@ -174,3 +174,35 @@ def test_static_command_writes_every_key_and_names_its_failures(tmp_path, capsys
     with pytest.raises(SystemExit) as exc:
         cli.main(["static", str(WING), "--angle", "fold1"])
     assert exc.value.code == 2 and "must be JOINT=DEG" in capsys.readouterr().err
+
+
+def test_the_hale_wing_in_its_linear_limit_matches_the_closed_form_strip_solution(tmp_path):
+    # Patil-Hodges-Cesnik HALE wing at 25 m/s on strip theory: the closed-form twist (tests above) drives
+    # the lift l(y) = q c a (alpha_r + theta(y)), and Euler-Bernoulli bending under it gives the tip
+    # deflection and root moment by quadrature; at 0.2 degrees without gravity the wing is linear and
+    # the geometrically exact structure on its route (three flap and two torsion modes) agrees within 1%
+    out = tmp_path / "hale.json"
+    hale = ROOT / "models" / "hale_wing.urdf"
+    args = ["static", str(hale), "--velocity", "25", "--aero", "strip", "--alpha", "-1.8", "--no-gravity"]
+    assert cli.main(args + ["--json", str(out)]) == 0  # the file's root incidence is 2 degrees
+    s = json.loads(out.read_text())
+    assert set(st.STATIC_KEYS) <= set(s)
+    rho, V, c, L, GJ, EI, a, e, alpha = 0.0889, 25.0, 1.0, 16.0, 1e4, 2e4, 2 * np.pi, 0.25, np.deg2rad(0.2)
+    q = 0.5 * rho * V**2
+    lam = np.sqrt(q * c * e * a / GJ)
+    y = np.linspace(0.0, L, 20001)
+    theta = alpha * (np.tan(lam * L) * np.sin(lam * y) + np.cos(lam * y) - 1.0)
+    p = q * c * a * (alpha + theta)
+
+    def from_tip(f):  # int_y^L f
+        return np.concatenate([np.cumsum((0.5 * (f[1:] + f[:-1]) * np.diff(y))[::-1])[::-1], [0.0]])
+
+    def from_root(f):  # int_0^y f
+        return np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(y))])
+
+    M = from_tip(from_tip(p))
+    w = from_root(from_root(M / EI))
+    assert s["lift_N"] == pytest.approx(np.trapezoid(p, y), rel=0.01)  # 16.29 against 16.34 N
+    assert s["wing_tip_displacement_m"][2] == pytest.approx(w[-1], rel=0.01)  # 0.474 against 0.477 m
+    assert s["tip_twist_deg"] == pytest.approx(np.rad2deg(theta[-1]), rel=0.015)  # 0.205 against 0.207 deg
+    assert s["root_bending_moment_Nm"] == pytest.approx(M[0], rel=0.01)  # 144.0 against 144.4 N m
