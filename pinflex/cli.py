@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -259,6 +260,32 @@ def _cmd_verify_rom(args: argparse.Namespace) -> int:
         f"output_aware_gain {data['output_aware_gain']:.2f}"
     )
     return _verify_exit(data, "rom")
+
+
+def _cmd_verify_coupled(args: argparse.Namespace) -> int:
+    from .verify.coupled import CoupledStudyOptions, plot_coupled_study, run_coupled_study
+
+    o = CoupledStudyOptions(t_end=args.t_end, probe_time=min(0.5, args.t_end), dt_levels=args.dt_levels,
+                            panel_levels=args.panel_levels, full_order=not args.no_full_order)  # fmt: skip
+    if args.model:
+        o = dataclasses.replace(o, model=args.model)
+    data = run_coupled_study(o, progress=lambda m: print(f"[verify coupled] {m}", file=sys.stderr))
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_coupled_study(data, args.plot)
+    _write_json(data, args.json)
+
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.2f}"
+
+    print(f"pinflex verify coupled ({data['wall_s']:.1f} s, {Path(data['model']).name})")
+    print(f"  dt_order {fmt(data['dt_order'])}, panel_order {fmt(data['panel_order'])}, "
+          f"default_error_rel {data['default_error_rel']:.2e}")  # fmt: skip
+    if "route_vs_full_max_rel" in data:
+        print(
+            f"  route_vs_full_max_rel {data['route_vs_full_max_rel']:.2e}, route_cost_ratio {data['route_cost_ratio']:.2f}"
+        )
+    return _verify_exit(data, "coupled")
 
 
 def _cmd_bench_rom(args: argparse.Namespace) -> int:
@@ -787,6 +814,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
     p.set_defaults(func=_cmd_verify_rom)
+
+    p = verify.add_parser(
+        "coupled", help="the coupled answer's convergence in time step and panels, route against full order"
+    )
+    p.add_argument("--model", help="model file (default: the main job, models/folding_wing.urdf)")
+    p.add_argument("--t-end", type=_positive_seconds, default=1.0, help="length of each run (s)")
+    p.add_argument("--dt-levels", type=_positive_int, default=4, help="time steps: dt, dt/2, ... (default 4)")
+    p.add_argument("--panel-levels", type=_positive_int, default=3, help="panel factors 1, 2, 4, ... (default 3)")
+    p.add_argument("--no-full-order", action="store_true", help="skip the route against full order")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
+    p.set_defaults(func=_cmd_verify_coupled)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     p = bench.add_parser("rom", help="one step of the full linear wake model against its balanced truncation")
