@@ -366,3 +366,15 @@ def test_compiled_pressure_and_loads_equal_the_array_form(form):
     m = np.cross(geom.X_P, f).sum(0)
     np.testing.assert_allclose(loads.total_moment, m, rtol=1e-12, atol=1e-12 * np.abs(np.cross(geom.X_P, f)).sum())
     assert np.abs(pi).max() > 1.0  # every term contributes
+
+
+@pytest.mark.parametrize("nu", [1, 2, 4, 8])
+def test_the_centre_of_pressure_of_a_flat_wing_is_its_quarter_chord_at_any_chordwise_count(nu):
+    # thin-airfoil theory: a flat plate's lift acts at its quarter chord; a vortex-ring panel's load belongs
+    # to its bound vortex (the pressure site), so the lattice's centre of pressure is there for any
+    # chordwise count (with the load at the panel centres it sat c / (4 nu) aft: 0.0625 c at 4 panels)
+    a = np.deg2rad(3.0)
+    flight = uv.FlightCondition(velocity=(10 * np.cos(a), 0.0, 10 * np.sin(a)), density=1.0)
+    loads = uv.solve_steady(rectangular(20, nu, 40), flight)
+    x_cp = -loads.total_moment[1] / loads.total_force[2]  # about the root leading edge, chord 1
+    assert x_cp == pytest.approx(0.25, abs=0.004)  # AR 20: within 0.4% of the chord of the 2-D value

@@ -280,11 +280,13 @@ def test_points_sharing_a_section_evaluate_it_once_with_the_same_result(monkeypa
     ev = at.evaluate_surface(att, patch, u, v, x, B)
     Xd = at.surface_velocity(att, patch, u, v, x, xd, B, np.arange(6.0), evaluation=ev)
     first, inverse = at._distinct_sections(ev.element, ev.lam)
-    assert len(patch) == 83 and len(first) == 19  # 7 node lines, 6 strips of operator and of pressure sites
+    assert len(patch) == 83 and len(first) == 13  # 7 node lines, 6 strips of operator and pressure sites
     assert np.all(np.abs(ev.lam[first][inverse] - ev.lam) < 1e-12) and np.all(ev.element[first][inverse] == ev.element)
     # every point on its own section: the same fields to round-off
     monkeypatch.setattr(at, "_distinct_sections", lambda e, lam: (np.arange(len(e)), np.arange(len(e))))
-    att_fresh = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf").surfaces["wing2"][0]
+    att_fresh = io.load_model(Path(__file__).resolve().parents[1] / "models" / "folding_wing_level.urdf").surfaces[
+        "wing2"
+    ][0]
     own = at.evaluate_surface(att_fresh, patch, u, v, x, B)
     for name in ("X", "normal", "X_u", "X_v", "section_jacobian", "section_pose"):
         a_, b_ = getattr(ev, name), getattr(own, name)

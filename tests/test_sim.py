@@ -482,8 +482,8 @@ def test_the_start_is_static_only_where_something_loads_the_structure():
 def test_the_default_route_follows_full_order_within_one_percent_over_the_whole_run():
     # the main job (5 degrees, gravity, folding 0 -> 60 degrees from the static start): its route (two
     # flap modes, the first torsion mode and the tip statics in flap and torsion, H2) against every nodal
-    # coordinate; with three flap modes alone the route ran 14% high on the wing tip and 25% on the fold1
-    # torque (no torsion: the air's moment twists the full-order tip by -1.0 degree)
+    # coordinate; with three flap modes alone the route stays 7% low on the static wing tip (the tip statics
+    # carry the outboard segments' loads)
     system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
     runs = {fo: sim.simulate(system, sim.SimulationOptions(full_order=fo)) for fo in (False, True)}
     route, full = runs[False], runs[True]
@@ -495,10 +495,10 @@ def test_the_default_route_follows_full_order_within_one_percent_over_the_whole_
         a, b = (a, b) if col is None else (a[:, col], b[:, col])
         return float(np.abs(a - b).max() / np.abs(b).max())
 
-    assert rel("wing_tip_displacement", 2) < 0.01  # measured 0.0033
-    assert rel("joint_torques") < 0.01  # 0.0032
+    assert rel("wing_tip_displacement", 2) < 0.01  # measured 0.0051
+    assert rel("joint_torques") < 0.01  # 0.0046
     assert rel("aero_force") < 0.01
-    assert rel("tip_deflection") < 0.01  # 0.0022
+    assert rel("tip_deflection") < 0.01
     # and the statics at fold angles 0 and 60 degrees (lift, hinge moments, wing tip, root bending)
     for angle in (0.0, 60.0):
         held = {"fold1": np.deg2rad(angle), "fold2": np.deg2rad(angle)}

@@ -14,7 +14,10 @@ defaults are Katz and Plotkin's):
   mid-angle for cosine spacing: with cosine spacing and mid-``v`` sites the lift converges only at
   first order in the spanwise count, with mid-angle sites it is converged at 32 panels), with the
   attachment-generated normal ``n = X_u x X_v / |...|`` (eq:surface_normal);
-* the pressure site ``X_P`` is the panel centre.
+* the pressure site ``X_P`` is on the panel's bound vortex (its quarter chord, ``ring_offset`` of the
+  panel) at the operator site's spanwise position: a ring's load belongs to its bound vortex, so a
+  flat plate's centre of pressure lies on its quarter chord whatever the chordwise count (at the panel
+  centre it sat a quarter panel aft, and the pitching moment converged at first order).
 
 Orientation: a ring's circulation is positive when its leading segment runs in ``+v`` (root to
 tip); the ring path is leading edge (``+v``), tip side (``+u``), trailing edge (``-v``), root side
@@ -285,7 +288,7 @@ def build_lattice(surfaces, options: LatticeOptions = LatticeOptions(), root_pos
             DU, DV = np.meshgrid(du, np.diff(ve), indexing="ij")
             U0, V0 = np.meshgrid(ue[:-1], ve[:-1], indexing="ij")
             v_mid = _spacing_midpoints(att.spacing[1], ve)
-            for d, frac, vm in ((ops, o.collocation, v_mid), (prs, 0.5, 0.5 * (ve[:-1] + ve[1:]))):
+            for d, frac, vm in ((ops, o.collocation, v_mid), (prs, o.ring_offset, v_mid)):
                 d["surface"].append(np.full(I.size, si))
                 d["patch"].append(np.full(I.size, j))
                 d["u"].append((U0 + frac * DU).ravel())

@@ -59,6 +59,7 @@ from .uvlm import (
     lattice_geometry,
     lattice_induced_velocity,
     normalwash_matrix,
+    pressure_velocity_points,
     solve_steady,
     surface_states,
     wake_segments,
@@ -333,7 +334,8 @@ def reference_u_bar(lat, geom, gamma0, U, dt):
     speed = np.linalg.norm(U)
     row = np.stack([te, te + 1000.0 * U / speed])
     wake = Wake(nodes=row, gamma=gamma0[lat.te_rings][None, :])
-    return U + lattice_induced_velocity(lat, geom.X_P, [bound_segments(lat, geom, gamma0), wake_segments(lat, wake)])
+    points = pressure_velocity_points(lat, geom)
+    return U + lattice_induced_velocity(lat, points, [bound_segments(lat, geom, gamma0), wake_segments(lat, wake)])
 
 
 @numba.njit(cache=True)

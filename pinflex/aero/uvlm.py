@@ -120,6 +120,7 @@ __all__ = [
     "induced_velocity",
     "lattice_induced_velocity",
     "bound_aic",
+    "pressure_velocity_points",
     "normalwash_matrix",
     "AeroDivergenceError",
     "simulate_uvlm",
@@ -302,6 +303,7 @@ class _LatticeTables:
     float_signs: np.ndarray | None = None
     pressure_order: np.ndarray | None = None
     force_shares: tuple | None = None
+    lead_segments: np.ndarray | None = None
 
 
 _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Lattice -> _LatticeTables
@@ -596,6 +598,26 @@ def bound_segments(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray):
     return geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]], g
 
 
+def _lead_segments(lat: Lattice) -> np.ndarray:
+    """``(R,)``: each ring's leading (bound-vortex) segment, cached."""
+    t = _tables(lat)
+    if t.lead_segments is None:
+        N = lat.n_nodes
+        keys = lat.segments[:, 0] * N + lat.segments[:, 1]
+        a, b = lat.rings[:, 0], lat.rings[:, 1]
+        t.lead_segments = np.searchsorted(keys, np.minimum(a, b) * N + np.maximum(a, b))
+    return t.lead_segments
+
+
+def pressure_velocity_points(lat: Lattice, geom: LatticeGeometry) -> np.ndarray:
+    """``(R, 3)``: where the velocities of the pressure at the sites ``X_P`` are taken -- the point of the
+    ring's straight bound segment at the site's spanwise fraction (the spanwise force point of
+    :func:`_force_shares`). ``X_P`` is that point on the attachment's curved surface; on a deformed
+    surface it lies a little off the straight segment, where the segment's own velocity is near
+    singular, while on the segment the segment induces nothing."""
+    return _bound_ends(lat, geom)[3][_lead_segments(lat)]
+
+
 def _bound_ends(lat: Lattice, geom: LatticeGeometry):
     """``(nodes, A, B, midpoints, x_P, x_all)``: the bound segments' ends ``(3, S)`` and force points ``(S, 3)``
     (their midpoints, a spanwise segment's at its ring's operator site's spanwise fraction: :func:`_force_shares`),
@@ -607,8 +629,9 @@ def _bound_ends(lat: Lattice, geom: LatticeGeometry):
     if cached is None or cached[0] is not geom.nodes:
         a, b = geom.nodes[lat.segments[:, 0]], geom.nodes[lat.segments[:, 1]]
         mid = a + _force_shares(lat)[4][:, None] * (b - a)
-        x_P = np.ascontiguousarray(_image_targets(lat, geom.X_P))
-        x_all = np.ascontiguousarray(_image_targets(lat, np.concatenate([geom.X_P, mid])))
+        on = mid[_lead_segments(lat)]  # the pressure's velocity points (pressure_velocity_points)
+        x_P = np.ascontiguousarray(_image_targets(lat, on))
+        x_all = np.ascontiguousarray(_image_targets(lat, np.concatenate([on, mid])))
         cached = t.bound_ends = (geom.nodes, np.ascontiguousarray(a.T), np.ascontiguousarray(b.T), mid, x_P, x_all)
     return cached
 
@@ -1110,7 +1133,8 @@ def solve_steady(lat: Lattice, flight: FlightCondition, states=None, options: UV
     _check_finite("steady bound circulation", gamma)
     wake = Wake(nodes=row, gamma=gamma[lat.te_rings][None, :])
     R, complete = lat.n_rings, options.force is ForceForm.COMPLETE
-    x = np.concatenate([geom.X_P, _bound_ends(lat, geom)[3]]) if complete else geom.X_P
+    on = pressure_velocity_points(lat, geom)
+    x = np.concatenate([on, _bound_ends(lat, geom)[3]]) if complete else on
     u_fw = U + lattice_induced_velocity(lat, x, [wake_segments(lat, wake)])
     u_b = _bound_velocity(lat, geom, gamma, complete)
     segments = _kj_segments(lat, gamma, wake.gamma[0], u_fw[R:] + u_b[R:]) if complete else None
@@ -1255,7 +1279,7 @@ def simulate_uvlm(
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked
-        sites = [geom.X_O, geom.X_P] + ([_bound_ends(lat, geom)[3]] if complete else [])
+        sites = [geom.X_O, pressure_velocity_points(lat, geom)] + ([_bound_ends(lat, geom)[3]] if complete else [])
         u_w = _wake_velocity(lat, wake, np.concatenate(sites))
         step_lu = lu if rigid else _lu_factor(bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(

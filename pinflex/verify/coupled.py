@@ -13,11 +13,11 @@ force: the largest difference over the run relative to the largest full-order va
 costs per simulated second are compared.
 
 Orders the scheme should show: 2 in the time step (Newmark's average acceleration, the second-order
-backward difference of ``dGamma/dt``, the shed vortex a fixed fraction of ``U dt`` behind the
-trailing edge); in the panels, the lattice's lift and span loading converge at second order with
-cosine spanwise spacing and mid-angle sites, its pitching moment at first order (the pressure sites
-at the panel centres, `docs/design.md`), which the quantities here feel through the torsion of the
-segments: the study reports what it measures, and its gates state these expectations.
+backward difference of ``dGamma/dt``) and 2 in the panels (cosine spanwise spacing with mid-angle
+sites, each panel's load on its bound vortex). Measured on the main job: 1.12 in the time step (the
+lift at 0.5 s; the peaks sit at the static start, the same at every step), and 1.9 in the panels on
+the hinge torques and the wing tip (with the loads at the panel centres, before, 0.8: the pitching
+moment converged at first order and the default run was 30% from its converged hinge torques).
 """
 
 from __future__ import annotations
@@ -47,13 +47,12 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "folding_wing.u
 
 @dataclass(frozen=True)
 class CoupledLimits:
-    """Gates of the study: the observed orders within ``order_band`` of the scheme's (time step 2; panels
-    1, the order of the lattice's pitching moment, which the segments' torsion carries into every
-    quantity here), the route within ``route_vs_full`` of full order."""
+    """Gates of the study: the observed orders within ``order_band`` of the scheme's (2 in the time step and
+    in the panels), the route within ``route_vs_full`` of full order."""
 
     order_band: float = 0.3
     dt_order_expected: float = 2.0
-    panel_order_expected: float = 1.0
+    panel_order_expected: float = 2.0
     route_vs_full: float = 0.01
 
 
