@@ -71,7 +71,8 @@ takes 1.6 evaluations on average, audits included (2.17 when every accepted iter
 128 of its 200 steps are accepted on the estimate, 16 of them audited, the largest at 0.70 of the
 tolerance), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6 in the torques;
 the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs. The flying main job
-(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 4.6.
+(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 5.1: an audit at
+t = 0.61 s found 2.2 tolerances and stopped the estimation for the rest of the run.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);
