@@ -206,3 +206,24 @@ def test_the_hale_wing_in_its_linear_limit_matches_the_closed_form_strip_solutio
     assert s["wing_tip_displacement_m"][2] == pytest.approx(w[-1], rel=0.01)  # 0.474 against 0.477 m
     assert s["tip_twist_deg"] == pytest.approx(np.rad2deg(theta[-1]), rel=0.015)  # 0.205 against 0.207 deg
     assert s["root_bending_moment_Nm"] == pytest.approx(M[0], rel=0.01)  # 144.0 against 144.4 N m
+
+
+def test_the_lattice_divergence_pressure_converges_at_second_order_to_its_finite_span_value():
+    # the closed-form wing (AR 5, a lone wing) on the vortex lattice at 1, 2 and 4 chordwise panels: the
+    # divergence pressure converges at second order to about 1.43 q_D of strip theory. It differs because
+    # the finite wing lifts less per unit twist: Helmbold's lift slope 2 pi A / (2 + sqrt(A^2 + 4)) = 4.25
+    # against strip theory's 2 pi would raise q_D by 1.48; the lattice's span loading, falling toward the
+    # tip where the twist is largest, gives the rest (measured: 16302, 14564, 14150, 14051 Pa at 1 to 8
+    # chordwise panels, 40 spanwise; 20 spanwise within 0.04%)
+    qs = []
+    for nc in (1, 2, 4):
+        text = STRIP_WING.replace('chordwise="1"', f'chordwise="{nc}"').replace(f'spanwise="{N}"', 'spanwise="20"')
+        system = asm.build_system(io.loads_model(text, "w.urdf"))
+        qs.append(st.divergence_pressure(system, st.StaticOptions(aero=st.StaticAero.UVLM, full_order=True)))
+    p = np.log2((qs[0] - qs[1]) / (qs[1] - qs[2]))
+    assert 1.7 < p < 2.3  # 2.07
+    converged = qs[2] + (qs[2] - qs[1]) / (2**p - 1)
+    AR = L / C  # span L, chord C: a lone wing
+    helmbold = 2 * np.pi / (2 * np.pi * AR / (2 + np.sqrt(AR**2 + 4)))
+    assert converged / Q_D == pytest.approx(helmbold, rel=0.05)  # 1.43 against 1.48
+    assert converged > Q_D  # the finite wing diverges later than its strips
