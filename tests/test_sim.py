@@ -511,3 +511,13 @@ def test_the_default_route_follows_full_order_within_one_percent_over_the_whole_
         assert s[0]["wing_tip_displacement_m"][2] == pytest.approx(
             s[1]["wing_tip_displacement_m"][2], rel=0.01, abs=1e-4
         )
+
+
+def test_a_short_run_whose_wake_is_far_from_the_static_one_still_starts_static():
+    # the HALE wing at full order for 0.02 s: four wake rows (0.5 m) against the static solve's 1 km row;
+    # Newton on the run's own equations from the static state then overshoots (it drove the lattice
+    # through the symmetry plane before), so each correction is kept only where it lowers the residual
+    system = asm.build_system(io.load_model(MODELS / "hale_wing.urdf"))
+    res = sim.simulate(system, sim.SimulationOptions(t_end=0.02, full_order=True))
+    assert res.summary["start"] == "static" and res.summary["stopped_because"] == "t_end reached"
+    assert res.tip_deflection[0] > 0.1  # the flying static shape, not the undeformed one

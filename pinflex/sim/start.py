@@ -18,7 +18,9 @@ The static solve uses the steady lattice with one wake row 1 km long; the run's 
 ``wake_rows`` rows (20 chords by default), whose loads differ by a few parts in a thousand, enough
 to set the retained modes the step does not resolve ringing for the whole run (Newmark's rule does
 not damp them). So Newton then solves the run's own equations at rest with the loads of its discrete
-steady state, on the static tangent, to the run's tolerance: the run starts in its equilibrium. ``AUTO`` starts static where the root is fixed, no initial coordinates are given,
+steady state, on the static tangent, to the run's tolerance: the run starts in its equilibrium. A
+correction is kept only where it lowers the residual: a short run's wake, a few chords long, can be
+too far from the static solve's for the static tangent, and the run then starts from the best state. ``AUTO`` starts static where the root is fixed, no initial coordinates are given,
 and the air at the undeformed state (a normal wash on the surface) or gravity loads the structure.
 """
 
@@ -32,7 +34,7 @@ import numpy as np
 from .. import assembly as asm
 from ..aero import statespace as ss
 from ..aero import uvlm as uv
-from ..errors import InputWarning
+from ..errors import InputError, InputWarning, NumericalFailure
 from ..spec import RootKind
 from .model import SimulationError, SimulationModel, StartKind, initial_tree
 from .state import aero_loads, assemble_residual, extended_state, surface_states
@@ -143,18 +145,31 @@ def static_start(model: SimulationModel) -> StaticStart:
     # the static solve's steady lattice has one wake row 1 km long; the run's wake is truncated: Newton
     # on the run's own equations at rest with the loads of its discrete steady state, on the static
     # tangent (the two loads differ by a few parts in a thousand), so the run starts in equilibrium
+    # (each correction kept only where it lowers the residual: a short run's wake, a few chords, may be
+    # too far from the static solve's for the static tangent; the run then starts from the best state)
     problem, u = result.problem, result.u.copy()
     rows = np.concatenate([problem.joint_unknowns, model.nv + np.arange(model.nr)]).astype(int)
     J, iterations = None, result.iterations
-    for _ in range(_POLISH_ITERATIONS + 1):
-        q, r = st.configuration(problem, u)
-        ur, restart, res = _at_rest(model, q, r)
+    q, r = st.configuration(problem, u)
+    best = (q, r) + _at_rest(model, q, r)
+    size = float(np.abs(best[4].rows[rows]).max(initial=0.0))
+    for _ in range(_POLISH_ITERATIONS):
+        res = best[4]
         R = res.rows[rows]
-        if not len(R) or np.abs(R).max() <= o.tolerance * res.scale(rows):
+        if not len(R) or size <= o.tolerance * res.scale(rows):
             break
         J = st.tangent(problem, u) if J is None else J
-        u = u - np.linalg.solve(J, R)
-        iterations += 1
+        trial = u - np.linalg.solve(J, R)
+        q, r = st.configuration(problem, trial)
+        try:
+            candidate = (q, r) + _at_rest(model, q, r)
+        except (NumericalFailure, InputError, ArithmeticError):  # a correction the maps refuse: keep the best
+            break
+        new_size = float(np.abs(candidate[4].rows[rows]).max())
+        if not new_size < size:
+            break
+        u, best, size, iterations = trial, candidate, new_size, iterations + 1
+    q, r, ur, restart, _ = best
     return StaticStart(q, r, ur, restart, iterations)
 
 
