@@ -19,8 +19,10 @@ The static solve uses the steady lattice with one wake row 1 km long; the run's 
 to set the retained modes the step does not resolve ringing for the whole run (Newmark's rule does
 not damp them). So Newton then solves the run's own equations at rest with the loads of its discrete
 steady state, on the static tangent, to the run's tolerance: the run starts in its equilibrium. A
-correction is kept only where it lowers the residual: a short run's wake, a few chords long, can be
-too far from the static solve's for the static tangent, and the run then starts from the best state. ``AUTO`` starts static where the root is fixed, no initial coordinates are given,
+correction is shortened (halved, down to a sixteenth) until it passes Deuflhard's natural monotonicity
+test (the static solve's; the stiff axial rows of a full-order beam veto a plain residual test), and
+the run starts from the iterate of least residual: a short run's wake, a few chords long, can be far
+from the static solve's for the static tangent. ``AUTO`` starts static where the root is fixed, no initial coordinates are given,
 and the air at the undeformed state (a normal wash on the surface) or gravity loads the structure.
 """
 
@@ -30,6 +32,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 
 from .. import assembly as asm
 from ..aero import statespace as ss
@@ -145,35 +148,46 @@ def static_start(model: SimulationModel) -> StaticStart:
     # the static solve's steady lattice has one wake row 1 km long; the run's wake is truncated: Newton
     # on the run's own equations at rest with the loads of its discrete steady state, on the static
     # tangent (the two loads differ by a few parts in a thousand), so the run starts in equilibrium
-    # (each correction kept only where it lowers the residual: a short run's wake, a few chords, may be
-    # too far from the static solve's for the static tangent; the run then starts from the best state)
+    # (corrections on Deuflhard's natural monotonicity test; the run starts from the iterate of least
+    # residual: a short run's wake, a few chords, may be too far from the static solve's for its tangent)
     problem, u = result.problem, result.u.copy()
     rows = np.concatenate([problem.joint_unknowns, model.nv + np.arange(model.nr)]).astype(int)
-    J, iterations = None, result.iterations
+    lu, iterations = None, result.iterations
     q, r = st.configuration(problem, u)
-    best = (q, r) + _at_rest(model, q, r)
+    current = best = (q, r) + _at_rest(model, q, r)
     size = float(np.abs(best[4].rows[rows]).max(initial=0.0))
     for _ in range(_POLISH_ITERATIONS):
-        res = best[4]
+        res = current[4]
         R = res.rows[rows]
-        if not len(R) or size <= o.tolerance * res.scale(rows):
+        if not len(R) or np.abs(R).max() <= o.tolerance * res.scale(rows):
             break
-        J = st.tangent(problem, u) if J is None else J
-        trial = u - np.linalg.solve(J, R)
-        q, r = st.configuration(problem, trial)
-        try:
-            candidate = (q, r) + _at_rest(model, q, r)
-        except (NumericalFailure, InputError, ArithmeticError):  # a correction the maps refuse: keep the best
+        lu = sla.lu_factor(st.tangent(problem, u)) if lu is None else lu
+        du, taken = -sla.lu_solve(lu, R), None
+        norm = float(np.linalg.norm(du))
+        for step in _POLISH_STEPS:  # backtracking on Deuflhard's natural monotonicity test (as the static solve)
+            trial = u + step * du
+            q, r = st.configuration(problem, trial)
+            try:
+                candidate = (q, r) + _at_rest(model, q, r)
+            except (NumericalFailure, InputError, ArithmeticError):  # a state the maps refuse: shorter
+                continue
+            Rc = candidate[4].rows[rows]
+            if np.linalg.norm(sla.lu_solve(lu, Rc)) <= (1.0 - 0.25 * step) * norm:
+                taken = (trial, candidate)
+                break
+        if taken is None:
             break
-        new_size = float(np.abs(candidate[4].rows[rows]).max())
-        if not new_size < size:
-            break
-        u, best, size, iterations = trial, candidate, new_size, iterations + 1
+        u, current = taken
+        iterations += 1
+        new_size = float(np.abs(current[4].rows[rows]).max())
+        if new_size < size:  # the run starts from the state of least residual the iteration found
+            best, size = current, new_size
     q, r, ur, restart, _ = best
     return StaticStart(q, r, ur, restart, iterations)
 
 
-_POLISH_ITERATIONS = 6
+_POLISH_ITERATIONS = 8
+_POLISH_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 
 
 def _at_rest(model: SimulationModel, q: np.ndarray, r: np.ndarray):
