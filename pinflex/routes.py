@@ -35,7 +35,8 @@ class RouteTables:
     Attributes
     ----------
     pred, var : ndarray (M,), int64
-        The monomial recursion of the shared basis (:class:`pinflex.poly.MonomialBasis`).
+        The monomial recursion of the shared basis (:class:`pinflex.poly.MonomialBasis`), through the
+        chart's own degree (``M = 28`` for six coordinates on H2, of the basis's 924 through degree 6).
     chart : ndarray (6n, M)
         Coefficients of ``X(q)``.
     tangent : ndarray (6n m, M)
@@ -55,10 +56,14 @@ def route_tables(route: rd.ReducedRoute) -> RouteTables | None:
         return None
     b_ = route.chart.basis
     M = b_.size
-    chart, tangent = (
-        np.ascontiguousarray(p_.coeffs.reshape(-1, M), dtype=np.float64) for p_ in (route.chart, route.tangent)
-    )
-    return RouteTables(pred=b_.pred, var=b_.var, chart=chart, tangent=tangent)
+    chart, tangent = (p_.coeffs.reshape(-1, M) for p_ in (route.chart, route.tangent))
+    # the basis is graded and each monomial's predecessor comes before it: the tables keep the monomials
+    # through the chart's own degree (2 on H2, 3 on H2+H3, of a basis through degree 6)
+    used = np.flatnonzero((chart != 0).any(axis=0) | (tangent != 0).any(axis=0))
+    degree = int(b_.degrees[used].max()) if used.size else 0
+    M = int(b_.offsets[degree + 1])
+    chart, tangent = (np.ascontiguousarray(t_[:, :M], dtype=np.float64) for t_ in (chart, tangent))
+    return RouteTables(pred=b_.pred[:M].copy(), var=b_.var[:M].copy(), chart=chart, tangent=tangent)
 
 
 @dataclass(frozen=True, eq=False)

@@ -378,3 +378,47 @@ def test_the_centre_of_pressure_of_a_flat_wing_is_its_quarter_chord_at_any_chord
     loads = uv.solve_steady(rectangular(20, nu, 40), flight)
     x_cp = -loads.total_moment[1] / loads.total_force[2]  # about the root leading edge, chord 1
     assert x_cp == pytest.approx(0.25, abs=0.004)  # AR 20: within 0.4% of the chord of the 2-D value
+
+
+def test_a_held_far_wake_is_the_superposition_of_its_rows_and_follows_only_its_own_wake():
+    """:class:`pinflex.aero.uvlm.FarWakeField`: the near rows evaluated and the far rows held give the
+    velocity of the whole wake at the sites where the far rows were evaluated (to round-off), a
+    velocity within the far rows' gradient times the sites' motion at moved sites, and the whole
+    wake's own velocity where the wake is another step's."""
+    lat = rectangular(6, 2, 6)
+    flight = uv.FlightCondition(velocity=(10.0, 0.0, 1.0), density=1.2)
+    h, w = 0.05, 20.0
+
+    def plunge(t, dz=0.0):
+        B = np.eye(4)
+        B[2, 3] = h * np.sin(w * t) + dz
+        return [uv.SurfaceState(B=B, V_B=np.array([0.0, 0.0, h * w * np.cos(w * t), 0.0, 0.0, 0.0]))]
+
+    opts = uv.UVLMOptions(dt=0.01)
+    run = uv.simulate_uvlm(lat, flight, plunge, 30, opts)
+    restart = (run.wake, run.gamma[-1], run.gamma[-2])
+    assert run.wake.rows == 30
+    rng = np.random.default_rng(3)
+    sites = rng.uniform([-0.25, -3.0, -0.1], [0.75, 3.0, 0.1], (40, 3))  # on and about the wing
+    whole = uv._wake_velocity(lat, run.wake, sites)
+    far = uv.FarWakeField(near_rows=4)
+    np.testing.assert_allclose(far.velocity_at(lat, run.wake, sites), whole, rtol=0, atol=1e-14 * np.abs(whole).max())
+    moved = sites + 1e-5 * rng.standard_normal(sites.shape)
+    err = np.abs(far.velocity_at(lat, run.wake, moved) - uv._wake_velocity(lat, run.wake, moved)).max()
+    assert 0 < err < 1e-4 * np.abs(whole).max()  # the far rows' gradient (up to 10/m) times 1e-5 m
+    other = uv.Wake(nodes=run.wake.nodes + np.array([0.1, 0.0, 0.0]), gamma=run.wake.gamma)  # another step's wake
+    np.testing.assert_array_equal(far.velocity_at(lat, other, moved), uv._wake_velocity(lat, other, moved))
+    # the first solve of a step with the field is the step without it; a later solve whose surface moved by
+    # 1 or 2 um (an iterate's correction dt^2/4 dA with dA = 0.16 or 0.32 m/s^2 at dt = 5 ms) differs from its
+    # own exact solve in proportion, by the far rows' velocity gradient
+    held = uv.FarWakeField()
+    kin = lambda dz: lambda t: plunge(t + 30 * opts.dt, dz if t > 0 else 0.0)  # noqa: E731
+    exact0 = uv.simulate_uvlm(lat, flight, kin(0.0), 1, opts, restart=restart)
+    first = uv.simulate_uvlm(lat, flight, kin(0.0), 1, opts, restart=restart, far_wake=held)
+    np.testing.assert_allclose(first.force[-1], exact0.force[-1], rtol=1e-13, atol=1e-13)
+    errors = []
+    for dz in (1e-6, 2e-6):
+        exact = uv.simulate_uvlm(lat, flight, kin(dz), 1, opts, restart=restart)
+        later = uv.simulate_uvlm(lat, flight, kin(dz), 1, opts, restart=restart, far_wake=held)
+        errors.append(np.abs(later.force[-1] - exact.force[-1]).max() / np.abs(exact.force[-1]).max())
+    assert 0 < errors[0] < 5e-6 and errors[1] == pytest.approx(2 * errors[0], rel=0.05)  # 2.3e-6: a gradient

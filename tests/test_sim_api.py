@@ -233,9 +233,9 @@ def test_a_diverging_step_stops_the_run_with_its_results(wing, monkeypatch, tmp_
     real = solver._predictor
     calls = []
 
-    def wild(history, nodal=None):
+    def wild(history, nodal=None, modes=None):
         calls.append(1)
-        A = real(history, nodal)
+        A = real(history, nodal, modes)
         return A + 1e200 if len(calls) == 4 else A  # the fourth step starts from an absurd guess
 
     monkeypatch.setattr(solver, "_predictor", wild)
@@ -341,3 +341,44 @@ def test_the_audit_is_due_at_the_first_estimated_step_after_an_input_change(wing
     assert state.solver.estimation_stopped_at is None and state.solver.audited_max <= model.options.tolerance
     # a periodic audit too: one in every eight steps accepted on the estimate
     assert audits[-1] >= 1 + records[-1][1].solver.estimated_total // 8
+
+
+def test_the_predictor_extrapolates_unresolved_modes_as_alternating_and_the_others_quadratically():
+    """``pinflex.sim.solver._predictor``: in modal coordinates, a resolved mode's quadratic history and an
+    unresolved mode's linear trend plus alternation ``c_0 + c_1 n + c_2 (-1)^n`` are each continued exactly;
+    the modes are the structure's at the first step (``K Phi = M Phi Omega^2``), with the default model's
+    torsion mode and tip statics among the unresolved ones and none at full order."""
+    from pinflex.sim import solver
+
+    rng = np.random.default_rng(5)
+    shapes = rng.standard_normal((4, 4))
+    unresolved = np.array([False, True, False, True])
+    modes = solver.PredictorModes(shapes, np.linalg.inv(shapes), unresolved)
+    quad, alt = rng.standard_normal((3, 4)), rng.standard_normal((3, 4))
+
+    def eta(n):
+        return np.where(unresolved, alt[0] + alt[1] * n + alt[2] * (-1.0) ** n, quad[0] + quad[1] * n + quad[2] * n**2)
+
+    history = tuple(shapes @ eta(n) for n in range(4))
+    np.testing.assert_allclose(solver._predictor(history, None, modes), shapes @ eta(4), rtol=1e-12, atol=1e-12)
+    plain = solver._predictor(history, None, None)  # the quadratic rule misses the alternation sevenfold
+    assert np.abs(plain - shapes @ eta(4)).max() > 1.0
+
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    for full_order in (False, True):
+        model = sim.build_model(system, sim.SimulationOptions(full_order=full_order))
+        state, _ = sim.step(model, sim.initial_state(model))
+        if full_order:
+            assert state.solver.modes is False
+            continue
+        it = sim.solver.evaluate(model, state, state.history[-1], sim.step_context(model, state))
+        found = sim.solver.predictor_modes(model, it.extended, it.residual.mass)
+        np.testing.assert_array_equal(state.solver.modes.unresolved, found.unresolved)  # the first step's
+        Mr, _, K = sim.solver.structural_matrices(model, it.extended, it.residual.mass)
+        Phi = found.shapes
+        np.testing.assert_allclose(Phi.T @ Mr @ Phi, np.eye(len(Phi)), atol=1e-6)  # M-orthonormal
+        w2 = np.diag(Phi.T @ K @ Phi)
+        np.testing.assert_allclose(Phi.T @ K @ Phi, np.diag(w2), atol=1e-6 * w2.max())
+        fast = np.sqrt(np.maximum(w2, 0)) * model.options.dt > 1.0
+        np.testing.assert_array_equal(found.unresolved, fast)
+        assert 3 <= fast.sum() < len(fast)  # the torsion modes and the tip statics, not the flap modes

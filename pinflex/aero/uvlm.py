@@ -108,6 +108,7 @@ __all__ = [
     "LatticeGeometry",
     "lattice_geometry",
     "Wake",
+    "FarWakeField",
     "AeroLoads",
     "solve_steady",
     "UVLMResult",
@@ -504,12 +505,63 @@ def wake_segments(lat: Lattice, wake: Wake):
     )  # fmt: skip
 
 
-def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
+@dataclass(eq=False)
+class FarWakeField:
+    """The velocity a wake's far rows induce at one step's load sites, held for every solve of that step.
+
+    A step solved several times on one wake (the iterates of a coupled step, the columns of a
+    difference Jacobian) moves only its newest rows with the surface: the rows from ``near_rows`` on
+    convect with the free stream (or with the velocity of the state before the step) whatever the
+    iterate, so their velocity moves only with the sites, by the iterates' position corrections
+    (``dt^2/4`` times an acceleration correction). The first solve evaluates the far rows'
+    velocity at its sites and keeps it; the others evaluate the near rows alone and add it. The
+    superposition is exact (the wake is a sum of rings; the row where near and far meet carries
+    each side's ring strength), so the only difference from evaluating all rows at every solve is
+    the far rows' velocity gradient times the sites' motion between solves.
+
+    Attributes
+    ----------
+    near_rows : int
+        Rows evaluated at every solve (the newest; at least 1, which moves with the trailing edge).
+    velocity : ndarray (n, 3) or None
+        The far rows' velocity at the first solve's sites (m/s).
+    first_far_row : ndarray (Nt, 3) or None
+        The nodes where the far rows begin at the first solve: a solve whose wake does not have them
+        (another step's wake) evaluates every row itself.
+    """
+
+    near_rows: int = 8
+    velocity: np.ndarray | None = None
+    first_far_row: np.ndarray | None = None
+
+    def velocity_at(self, lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
+        """The wake's velocity at ``points (n, 3)``: the near rows' evaluated, the far rows' held."""
+        k = self.near_rows
+        if wake.rows <= k:
+            return _rows_velocity(lat, wake, points)
+        boundary = wake.nodes[k]
+        if self.velocity is None:
+            self.velocity = _rows_velocity(lat, Wake(nodes=wake.nodes[k:], gamma=wake.gamma[k:]), points)
+            self.first_far_row = boundary.copy()
+        elif self.velocity.shape != points.shape or not np.array_equal(self.first_far_row, boundary):
+            return _rows_velocity(lat, wake, points)
+        return _rows_velocity(lat, Wake(nodes=wake.nodes[: k + 1], gamma=wake.gamma[:k]), points) + self.velocity
+
+
+def _wake_velocity(lat: Lattice, wake: Wake, points: np.ndarray, far: FarWakeField | None = None) -> np.ndarray:
     """Velocity induced by the wake at ``points (n, 3)`` (checked, finite) on its structured rows
     (:func:`pinflex.aero.biot_savart.rows_velocity`): the same sum as the segments of
-    :func:`wake_segments`, with each node's distance to a point taken once."""
+    :func:`wake_segments`, with each node's distance to a point taken once; with ``far``, its far
+    rows' velocity held as :class:`FarWakeField` says."""
     if wake.rows == 0:
         return np.zeros_like(points)
+    if far is not None:
+        return far.velocity_at(lat, wake, points)
+    return _rows_velocity(lat, wake, points)
+
+
+def _rows_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
+    """:func:`_wake_velocity` of every row of ``wake`` (at least one)."""
     span_g, chord_g = _wake_strengths(lat, wake)
     x = _image_targets(lat, points)
     u = rows_velocity_kernel(
@@ -1196,6 +1248,7 @@ def simulate_uvlm(
     *,
     keep_loads: bool = False,
     restart: tuple | None = None,
+    far_wake: FarWakeField | None = None,
 ) -> UVLMResult:
     """Run the UVLM for ``n_steps`` steps of ``options.dt``, from rest (no wake) or from a restart.
 
@@ -1211,6 +1264,9 @@ def simulate_uvlm(
         earlier run whose kinematics continue here), and optionally the circulation one step before:
         with it the run continues the second-order ``dGamma/dt`` from its first step, exactly as the
         uninterrupted run (``(result.wake, result.gamma[-1], result.gamma[-2])``).
+    far_wake : FarWakeField, optional
+        For the first step: its far rows' velocity held from the first run given this field (a
+        coupled step solves its one UVLM step on every iterate from the same restart).
 
     Raises
     ------
@@ -1280,7 +1336,7 @@ def simulate_uvlm(
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked
         sites = [geom.X_O, pressure_velocity_points(lat, geom)] + ([_bound_ends(lat, geom)[3]] if complete else [])
-        u_w = _wake_velocity(lat, wake, np.concatenate(sites))
+        u_w = _wake_velocity(lat, wake, np.concatenate(sites), far_wake if n == 0 else None)
         step_lu = lu if rigid else _lu_factor(bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(
             lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order, _first_row(wake)

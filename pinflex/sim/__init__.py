@@ -35,9 +35,11 @@ the next waits a spacing of steps that doubles, up to 64, while renewals keep no
 (its apparent mass, damping and stiffness), formed at the first step and renewed only where a
 step stalls: a full-order segment's light torsion takes most of its inertia from the air, so the
 structure's tangent alone overshoots it about five times and the step does not converge at
-incidence. The predictor extrapolates the accelerations quadratically; a full-order nodal
-coordinate whose quadratic extrapolation missed twice as much as a lower degree takes that
-degree (the axial and torsional modes a step does not resolve alternate from step to step).
+incidence. The predictor extrapolates the accelerations quadratically, except for the modes a step
+does not resolve, which Newmark's rule leaves alternating from step to step: on routes, each of the
+structure's modes at the start of the run with ``omega dt > 1`` is extrapolated as a linear trend
+plus an alternation (:func:`pinflex.sim.solver._predictor`); a full-order nodal coordinate whose
+quadratic extrapolation missed twice as much as a lower degree takes that degree.
 Each step starts from the carried Jacobian with its leading term, the reduced mass ``T^T M T``, taken at the step's first iterate instead of where it was formed (a
 folding wing's inertia moves with the fold angles), and Broyden's rank-one updates correct it
 within the step. Where an iterate does not halve the residual, the step returns to its best iterate with the
@@ -67,12 +69,21 @@ on and no step is accepted on the estimate for the rest of the run
 (``summary.json``: ``coupling_steps_audited``, ``coupling_residual_audited_max``,
 ``coupling_estimation_stopped_at_s``). Without the safety factor the default run's audit found a
 step at 1.006 tolerances. A step of the paper's zero-incidence run (``folding_wing_level.urdf``)
-takes 1.6 evaluations on average, audits included (2.17 when every accepted iterate is evaluated;
-128 of its 200 steps are accepted on the estimate, 16 of them audited, the largest at 0.70 of the
+takes 1.7 evaluations on average, audits included (2.21 when every accepted iterate is evaluated;
+120 of its 200 steps are accepted on the estimate, 15 of them audited, the largest at 0.44 of the
 tolerance), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6 in the torques;
 the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs. The flying main job
-(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 5.1: an audit at
-t = 0.61 s found 2.2 tolerances and stopped the estimation for the rest of the run.
+(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 2.3
+(2.9 evaluating every accepted iterate; 4.9 with the quadratic predictor alone): an audit at
+t = 0.89 s found 1.6 tolerances and stopped the estimation for the rest of the run.
+
+Far wake. Every evaluation of a step solves its UVLM step on the same wake, whose rows from the
+eighth on do not move with the iterate: their velocity at the load sites is evaluated at the step's
+first evaluation and held (:class:`pinflex.aero.uvlm.FarWakeField`), so the other evaluations sum
+the eight newest rows alone. The iterates' position corrections (``dt^2/4`` times an acceleration
+correction, micrometres) move the sites through the far rows' velocity gradient: the default run
+stays within 3e-6 (wing tip) and 1.5e-4 (hinge torques) of the run with every row evaluated at
+every iterate converged to 1e-7, against 1.8e-5 and 1.2e-3 between tolerances 1e-6 and 1e-7.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);

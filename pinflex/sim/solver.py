@@ -5,7 +5,7 @@ See :mod:`pinflex.sim` (the module notes) for the scheme.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -48,6 +48,9 @@ __all__ = [
     "residual",
     "structural_jacobian",
     "reduced_mass",
+    "structural_matrices",
+    "PredictorModes",
+    "predictor_modes",
     "exact_jacobian",
     "corrected",
     "StepSolver",
@@ -82,12 +85,15 @@ class StepConvergenceError(NumericalFailure):
 @dataclass(frozen=True, eq=False)
 class StepContext:
     """What is fixed for every iterate of one step: its end time ``t1`` (s), the driven joints' motion
-    there (:func:`driven_motion`) and the caller's loads (:func:`external_rows`)."""
+    there (:func:`driven_motion`), the caller's loads (:func:`external_rows`) and the velocity of the
+    wake's far rows at the load sites, held from the step's first evaluation
+    (:class:`pinflex.aero.uvlm.FarWakeField`)."""
 
     t1: float
     motion: list
     external: np.ndarray | None = None
     law: object = None
+    far_wake: uv.FarWakeField = field(default_factory=uv.FarWakeField)
 
     def loads(self, model: SimulationModel, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         """The caller's generalized loads ``(nv + nr,)`` at an iterate's ``(q, v)`` (``None`` without any)."""
@@ -170,7 +176,7 @@ def evaluate(
                 return surface_states(model, state.extended, state.kinematics) if t <= half else s1
 
             ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options,
-                                  restart=state.wake_restart)  # fmt: skip
+                                  restart=state.wake_restart, far_wake=context.far_wake)  # fmt: skip
             Qz = aero_loads(model, kin, ur.loads[-1])
         res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin)
     except NumericalFailure:
@@ -196,17 +202,26 @@ def residual(
 
 def structural_jacobian(model: SimulationModel, it: Iterate) -> np.ndarray:
     """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent of the step)."""
-    nv, roffs, dt = model.nv, model.r_offsets, model.options.dt
-    T = it.extended.T
+    Mr, C, K = structural_matrices(model, it.extended, it.residual.mass)
+    dt = model.options.dt
+    return Mr + 0.5 * dt * C + 0.25 * dt**2 * K
+
+
+def structural_matrices(model: SimulationModel, extended, mass: np.ndarray) -> tuple:
+    """The structure's reduced mass ``T^T M T``, damping ``C`` and stiffness ``K`` on the unknown rows, at
+    the extended state ``extended`` with the system mass matrix ``mass`` (kg, N s, N per unit of each
+    unknown; the strain energy's Hessian without its gradient's curvature term, the joints' springs)."""
+    nv, roffs = model.nv, model.r_offsets
+    T = extended.T
     K = np.diag(np.concatenate([model.stiffness_v, np.zeros(model.nr)]))
     for k, ec in enumerate(model.comps):
-        Yk = it.extended.tangents[k]
+        Yk = extended.tangents[k]
         K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
-            Yk.T @ bm.coordinate_stiffness(ec.beam, it.extended.x[k]) @ Yk
+            Yk.T @ bm.coordinate_stiffness(ec.beam, extended.x[k]) @ Yk
         )
     C = np.diag(np.concatenate([model.damping_v, np.zeros(model.nr)]))
-    Jm = T.T @ it.residual.mass @ T + 0.5 * dt * C + 0.25 * dt**2 * K
-    return Jm[np.ix_(model.unknown, model.unknown)]
+    u = np.ix_(model.unknown, model.unknown)
+    return (T.T @ mass @ T)[u], C[u], K[u]
 
 
 def reduced_mass(model: SimulationModel, it: Iterate) -> np.ndarray:
@@ -352,6 +367,9 @@ class StepSolver:
         seen: the next step accepted on the estimate is audited.
     inputs : tuple of ndarray
         The last (up to three) steps' driven accelerations and loads, to detect such a change.
+    modes : PredictorModes, False or None
+        The structure's modes for the predictor, found once a run (``False``: none, at full order;
+        ``None``: not yet).
     """
 
     def __init__(self):
@@ -371,6 +389,7 @@ class StepSolver:
         self.estimation_stopped_at = None
         self.change_pending = False
         self.inputs: tuple = ()
+        self.modes: PredictorModes | bool | None = None
 
     def copy(self) -> StepSolver:
         """An independent solver with the same carried state (to step one state along two branches)."""
@@ -615,8 +634,58 @@ def _nodal_unknowns(model: SimulationModel) -> np.ndarray:
     return mask
 
 
-def _predictor(history: tuple, nodal: np.ndarray | None = None) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class PredictorModes:
+    """The structure's modes at the start of a run, for the predictor (:func:`_predictor`).
+
+    Attributes
+    ----------
+    shapes, inverse : ndarray (n_unknown, n_unknown)
+        The modes ``Phi`` of ``K Phi = M Phi Omega^2`` (the structure's stiffness and reduced mass on the
+        unknowns) as columns, and ``Phi^-1``.
+    unresolved : ndarray (n_unknown,), bool
+        Modes with ``omega dt > _UNRESOLVED_OMEGA_DT``.
+    """
+
+    shapes: np.ndarray
+    inverse: np.ndarray
+    unresolved: np.ndarray
+
+
+_UNRESOLVED_OMEGA_DT = 1.0  # a mode this fast (about six steps a period or fewer) is predicted as alternating
+
+
+def predictor_modes(model: SimulationModel, extended, mass: np.ndarray) -> PredictorModes | None:
+    """:class:`PredictorModes` at an iterate's extended state and mass matrix (``None`` where a component
+    is at full order: its nodal coordinates keep their own rule in :func:`_predictor`)."""
+    import scipy.linalg
+
+    if any(ec.route is None for ec in model.comps) or not len(model.unknown):
+        return None
+    Mr, _, K = structural_matrices(model, extended, mass)
+    try:
+        w2, shapes = scipy.linalg.eigh(0.5 * (K + K.T), 0.5 * (Mr + Mr.T))
+    except (np.linalg.LinAlgError, ValueError):  # a reduced mass that is not positive definite: no modes
+        return None
+    unresolved = np.sqrt(np.maximum(w2, 0.0)) * model.options.dt > _UNRESOLVED_OMEGA_DT
+    return PredictorModes(shapes, np.linalg.inv(shapes), unresolved)
+
+
+_ALTERNATING = (1.0, 1.0, -1.0)  # linear plus an alternation (-1)^n, from the last three instants (last first)
+
+
+def _predictor(history: tuple, nodal: np.ndarray | None = None, modes: PredictorModes | None = None) -> np.ndarray:
     """The accelerations extrapolated from the last instants: quadratic (exact for a quadratic history).
+
+    With ``modes`` (a system on routes), each of the structure's modes is extrapolated on its own: those
+    the step resolves quadratically, the unresolved ones (``omega dt > 1``) as a linear trend plus an
+    alternation, ``a_{n+1} = a_n + a_{n-1} - a_{n-2}`` (exact for ``c_0 + c_1 n + c_2 (-1)^n``).
+    Newmark's average-acceleration rule does not damp a mode it does not resolve: its acceleration
+    alternates from step to step about the forced response (a route's torsion mode and tip statics at
+    ``omega dt`` from 5 to 120 in the default run), which the quadratic extrapolation overshoots
+    sevenfold. Against the free oscillation alone the two rules cross at ``omega dt = 2``; with the air's
+    apparent mass lowering a light structure's frequencies, 1 is the measured best on the shipped models
+    (the default run's steps 4.9 -> 2.3 evaluations, the others within 10%).
 
     A full-order component's nodal coordinate (``nodal``) whose quadratic extrapolation would have
     missed its last accepted acceleration by more than twice the best lower degree's miss, and by
@@ -626,6 +695,11 @@ def _predictor(history: tuple, nodal: np.ndarray | None = None) -> np.ndarray:
     modes it resolves.
     """
     n = len(history)
+    if n > 3 and modes is not None and modes.unresolved.any():
+        eta = [modes.inverse @ h for h in history[-3:]]
+        smooth = modes.inverse @ _extrapolated(history, 2)
+        alternating = sum(c * eta[-1 - k] for k, c in enumerate(_ALTERNATING))
+        return modes.shapes @ np.where(modes.unresolved, alternating, smooth)
     if n <= 3 or nodal is None or not nodal.any():
         return _extrapolated(history, min(n, 3) - 1)
     past, last = history[:-1], history[-1]
@@ -748,11 +822,12 @@ def step(
         solver.refresh = True
         solver.contractions.clear()
     _note_input_change(model, solver, context)
-    it, count, failure, estimated = solver.solve(
-        model, state, context, _predictor(state.history, _nodal_unknowns(model)).copy()
-    )
+    predicted = _predictor(state.history, _nodal_unknowns(model), solver.modes or None)
+    it, count, failure, estimated = solver.solve(model, state, context, predicted.copy())
     if estimated and (solver.change_pending or solver.estimated_total % _AUDIT_EVERY == 1):
         it, count, failure, estimated = _audit(model, state, context, solver, it, count)
+    if solver.modes is None and it is not None and it.extended.T is not None:  # once a run, at its first step
+        solver.modes = predictor_modes(model, it.extended, it.residual.mass) or False
     if failure:
         raise StepConvergenceError(
             f"structure did not converge at step {state.n + 1} (t = {context.t1:.6g} s): {failure}",
