@@ -298,7 +298,9 @@ def bench_uvlm(options: UVLMBenchOptions = UVLMBenchOptions()) -> dict:
     sizes, times = [], []
     for rows in o.step_wake_rows:
         te = uv.lattice_geometry(lat).nodes[lat.te_nodes]
-        nodes = te[None] + (np.arange(rows + 1)[:, None, None] * V * dt) * np.array([np.cos(alpha), 0.0, np.sin(alpha)])
+        nodes = te[None] + (uv.wake_row_distances(rows)[:, None, None] * V * dt) * np.array(
+            [np.cos(alpha), 0.0, np.sin(alpha)]
+        )
         wake = uv.Wake(nodes=nodes, gamma=np.full((rows, len(lat.te_rings)), 0.1))
         gamma0 = np.full(lat.n_rings, 0.1)
 

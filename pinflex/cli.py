@@ -820,7 +820,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", help="model file (default: the main job, models/folding_wing.urdf)")
     p.add_argument("--t-end", type=_positive_seconds, default=1.0, help="length of each run (s)")
-    p.add_argument("--dt-levels", type=_positive_int, default=4, help="time steps: dt, dt/2, ... (default 4)")
+    p.add_argument("--dt-levels", type=_positive_int, default=5, help="time steps: dt, dt/2, ... (default 5)")
     p.add_argument("--panel-levels", type=_positive_int, default=3, help="panel factors 1, 2, 4, ... (default 3)")
     p.add_argument("--no-full-order", action="store_true", help="skip the route against full order")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")

@@ -415,10 +415,35 @@ def test_a_held_far_wake_is_the_superposition_of_its_rows_and_follows_only_its_o
     kin = lambda dz: lambda t: plunge(t + 30 * opts.dt, dz if t > 0 else 0.0)  # noqa: E731
     exact0 = uv.simulate_uvlm(lat, flight, kin(0.0), 1, opts, restart=restart)
     first = uv.simulate_uvlm(lat, flight, kin(0.0), 1, opts, restart=restart, far_wake=held)
-    np.testing.assert_allclose(first.force[-1], exact0.force[-1], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(first.force[-1], exact0.force[-1], rtol=1e-11, atol=1e-12)  # summation order apart
     errors = []
     for dz in (1e-6, 2e-6):
         exact = uv.simulate_uvlm(lat, flight, kin(dz), 1, opts, restart=restart)
         later = uv.simulate_uvlm(lat, flight, kin(dz), 1, opts, restart=restart, far_wake=held)
         errors.append(np.abs(later.force[-1] - exact.force[-1]).max() / np.abs(exact.force[-1]).max())
-    assert 0 < errors[0] < 5e-6 and errors[1] == pytest.approx(2 * errors[0], rel=0.05)  # 2.3e-6: a gradient
+    assert 0 < errors[0] < 2e-5 and errors[1] == pytest.approx(2 * errors[0], rel=0.05)  # 8.7e-6: a gradient
+
+
+def test_the_lattice_is_of_second_order_in_the_time_step_with_the_shed_vorticity_at_its_mean_time(monkeypatch):
+    """``SHED_LEAD``: the lift of a plunging wing at t = 0.8 s over dt = 10, 5 and 2.5 ms converges at order
+    1.70 (1.83 one halving further); with Katz and Plotkin's whole step (no lead) at order 1.03."""
+    lat = rectangular(8, 4, 8)
+    flight = uv.FlightCondition(velocity=(10.0, 0.0, 0.0), density=1.2)
+    h, w = 0.05, 6.0  # reduced frequency 0.3
+
+    def plunge(t):
+        B = np.eye(4)
+        B[2, 3] = h * np.sin(w * t)
+        return [uv.SurfaceState(B=B, V_B=np.array([0.0, 0.0, h * w * np.cos(w * t), 0.0, 0.0, 0.0]))]
+
+    def order():
+        lift = [uv.simulate_uvlm(lat, flight, plunge, round(0.8 / dt), uv.UVLMOptions(dt=dt)).force[-1][2]
+                for dt in (0.01, 0.005, 0.0025)]  # fmt: skip
+        return np.log2(abs(lift[0] - lift[1]) / abs(lift[1] - lift[2]))
+
+    assert uv.SHED_LEAD == 0.5 and 1.6 < order() < 2.3
+    monkeypatch.setattr(uv, "SHED_LEAD", 0.0)
+    assert 0.9 < order() < 1.2
+    np.testing.assert_array_equal(uv.wake_row_distances(3), [0.0, 1.0, 2.0, 3.0])
+    monkeypatch.undo()
+    np.testing.assert_array_equal(uv.wake_row_distances(3), [0.0, 1.5, 2.5, 3.0])  # truncated: 3 U dt long

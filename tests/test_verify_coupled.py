@@ -24,6 +24,8 @@ def test_no_order_outside_the_asymptotic_range():
     assert coupled.observed_order(1.0, 2.0, 1.0) == (None, 1.0)  # the differences change sign
     assert coupled.observed_order(1.0, 1.1, 1.3) == (None, 1.3)  # they grow
     assert coupled.observed_order(1.0, 1.0, 1.0) == (None, 1.0)  # converged to the last digit
+    # differences at round-off: a quantity the refinement does not change (a static start's peak) has no order
+    assert coupled.observed_order(17.0, 17.0 + 4e-14, 17.0 + 5e-14) == (None, 17.0 + 5e-14)
 
 
 def test_refined_model_text_multiplies_every_panel_count():

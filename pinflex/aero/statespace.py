@@ -6,8 +6,9 @@ Linearization point, wake law and Kutta map (stated with the model):
   given to :func:`linearize`), with the flight condition's free stream; the reference circulation
   ``Gamma_0`` is the steady solution there;
 * the wake is frozen: ``rows`` rows of rings laid from the trailing edge along the free stream,
-  one ``U dt`` each, as the prescribed wake of :func:`pinflex.aero.uvlm.simulate_uvlm` leaves a
-  fixed wing; each step shifts the wake circulation one row downstream and drops the last row
+  the first ``(1 + SHED_LEAD) U dt`` long and the others ``U dt``
+  (:func:`pinflex.aero.uvlm.wake_row_distances`), as the prescribed wake of
+  :func:`pinflex.aero.uvlm.simulate_uvlm` leaves a fixed wing; each step shifts the wake circulation one row downstream and drops the last row
   (the truncation of ``max_wake_rows``);
 * Kutta map: the new first row takes the trailing-edge strengths of the previous step.
 
@@ -62,6 +63,7 @@ from .uvlm import (
     pressure_velocity_points,
     solve_steady,
     surface_states,
+    wake_row_distances,
     wake_segments,
 )
 
@@ -200,7 +202,8 @@ def panel_pressure_outputs(lat: Lattice) -> OutputMap:
 def frozen_wake_aic(lat: Lattice, geom, U: np.ndarray, dt: float, rows: int) -> np.ndarray:
     """Influence ``A_w`` of unit-strength frozen wake rings at the operator sites (the wake of :func:`linearize`).
 
-    ``rows`` rows of rings laid from the trailing edge along the free stream, one ``U dt`` each.
+    ``rows`` rows of rings laid from the trailing edge along the free stream, node rows at
+    :func:`pinflex.aero.uvlm.wake_row_distances` times ``U dt``.
 
     Parameters
     ----------
@@ -222,7 +225,7 @@ def frozen_wake_aic(lat: Lattice, geom, U: np.ndarray, dt: float, rows: int) -> 
     """
     Nt = len(lat.te_nodes)
     te = geom.nodes[lat.te_nodes]
-    nodes = te[None] + (np.arange(rows + 1)[:, None, None] * dt) * U
+    nodes = te[None] + (wake_row_distances(rows)[:, None, None] * dt) * U
     p, q = lat.te_segment_nodes[:, 0], lat.te_segment_nodes[:, 1]
     r = np.arange(rows)[:, None]
     rings = np.stack([r * Nt + p, r * Nt + q, (r + 1) * Nt + q, (r + 1) * Nt + p], axis=-1).reshape(-1, 4)

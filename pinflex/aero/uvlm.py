@@ -9,7 +9,13 @@ Per time step (``t_n -> t_{n+1}``):
    *free* -- with the free stream plus the velocity induced by the bound and wake vorticity at
    ``t_n`` (explicit Euler; the induced velocity in single precision, see
    :func:`pinflex.aero.biot_savart.segment_velocity`); then a new row is shed from the current trailing edge (the wake's
-   first row spans the trailing edge at ``t_{n+1}`` and its own former position);
+   first row spans the trailing edge at ``t_{n+1}`` and its own former position). The trailing edge
+   of ``t_n`` convects one and a half steps in its first step (``SHED_LEAD``): the vorticity on it
+   was shed over ``[t_{n-1}, t_n]``, on average half a step before ``t_n``, so every shed vortex but
+   the newest lies where the flow has carried it since its mean shedding time. With a whole step,
+   as in Katz and Plotkin, the whole wake lags half a step and the lattice is of first order in
+   ``dt`` (the lift of a plunging wing converges at orders 1.03 and 1.06 over dt halvings, against
+   1.70 and 1.83 with the lead);
 3. no penetration at ``X_O`` (eq:no_penetration, eq:AIC), ``A_b Gamma = -n . (U_inf + u_wake -
    X_dot)`` (the wake's velocity on its structured rows, :func:`pinflex.aero.biot_savart.rows_velocity`):
    the new wake row carries the trailing-edge strengths of the previous step (Katz and
@@ -73,7 +79,9 @@ segment ``a -> b`` of strength ``Gamma`` runs ``M a -> M b`` with ``-Gamma``, so
 is ``M u(M x)``, ``u`` the velocity of the original segments: the image is evaluated at the
 mirrored targets by the same kernels. The free stream must lie in the plane (no ``y`` component).
 
-Wake truncation: with ``max_wake_rows`` the oldest rows are dropped. The steady VLM is the
+Wake truncation: with ``max_wake_rows`` the oldest rows are dropped, and the last node row is moved
+back by ``SHED_LEAD`` steps, so a truncated wake is ``max_wake_rows U dt`` long whatever the lead
+(:func:`wake_row_distances`; the static start's discrete steady wake is then the same at every ``dt``). The steady VLM is the
 special case of one wake row reaching ``steady_wake_length`` downstream along the free stream.
 """
 
@@ -108,6 +116,8 @@ __all__ = [
     "LatticeGeometry",
     "lattice_geometry",
     "Wake",
+    "SHED_LEAD",
+    "wake_row_distances",
     "FarWakeField",
     "AeroLoads",
     "solve_steady",
@@ -437,6 +447,19 @@ def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeome
         X_P=c.X_P @ R.T + p, n_P=c.n_P @ R.T, V_P=vel(c.X_P), dA=c.dA, X_u=c.X_u @ R.T, X_v=c.X_v @ R.T,
         dual=c.dual @ R.T, V_N=vel(c.nodes),
     )  # fmt: skip
+
+
+SHED_LEAD = 0.5
+"""The extra steps of free-stream convection a wake row takes in its first step (the module notes, 2)."""
+
+
+def wake_row_distances(rows: int) -> np.ndarray:
+    """``(rows + 1,)``: how far behind the trailing edge the node rows of a fixed wing's prescribed wake
+    truncated at ``rows`` rows lie, in units of ``U dt``: ``0, 1 + SHED_LEAD, 2 + SHED_LEAD, ...,
+    rows - 1 + SHED_LEAD, rows`` (the truncation keeps the wake's length, :func:`simulate_uvlm`)."""
+    d = np.arange(rows + 1, dtype=float)
+    d[1:-1] += SHED_LEAD
+    return d
 
 
 @dataclass
@@ -1318,20 +1341,26 @@ def simulate_uvlm(
         states = surface_states(lat, kinematics(t))
         rigid = len(lat.surfaces) == 1 and all(st.x is None and st.alpha == 0.0 for st in states)
         geom = _rigid_geometry(lat, states[0], rigid_cache) if rigid else lattice_geometry(lat, states)
-        # convect the wake (row 0 is the trailing edge of the previous step), then shed a new row that
-        # carries the previous trailing-edge strength (Katz-Plotkin): the vorticity shed in this step
-        # sits on the trailing-edge ring's rear segment
+        # convect the wake (row 0 is the trailing edge of the previous step, which goes 1 + SHED_LEAD
+        # steps), then shed a new row that carries the previous trailing-edge strength (Katz-Plotkin):
+        # the vorticity shed in this step sits on the trailing-edge ring's rear segment
         old = wake.nodes if wake.rows > 0 else geom_prev.nodes[lat.te_nodes][None]
+        steps = np.ones(old.shape[0])
+        steps[0] += SHED_LEAD  # the row leaving the trailing edge: its vorticity was shed half a step ago
         if options.wake is WakeModel.FREE:
             flat = old.reshape(-1, 3)
             parts = [bound_segments(lat, geom_prev, gamma), wake_segments(lat, wake)]
-            moved = old + dt * (U + lattice_induced_velocity(lat, flat, parts, single=True)).reshape(old.shape)
+            velocity = (U + lattice_induced_velocity(lat, flat, parts, single=True)).reshape(old.shape)
+            moved = old + (steps * dt)[:, None, None] * velocity
         else:
-            moved = old + dt * U
+            moved = old + (steps * dt)[:, None, None] * U
         nodes = np.concatenate([geom.nodes[lat.te_nodes][None], moved])
         gam = np.concatenate([gamma[lat.te_rings][None], wake.gamma])
         if options.max_wake_rows is not None and gam.shape[0] > options.max_wake_rows:
-            nodes, gam = nodes[: options.max_wake_rows + 1], gam[: options.max_wake_rows]
+            rows = options.max_wake_rows
+            nodes, gam = nodes[: rows + 1].copy(), gam[:rows]
+            # the truncated wake ends ``max_wake_rows U dt`` behind the edge, whatever the lead
+            nodes[-1] -= SHED_LEAD * dt * (velocity[rows - 1] if options.wake is WakeModel.FREE else U)
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked

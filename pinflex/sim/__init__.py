@@ -70,20 +70,21 @@ on and no step is accepted on the estimate for the rest of the run
 ``coupling_estimation_stopped_at_s``). Without the safety factor the default run's audit found a
 step at 1.006 tolerances. A step of the paper's zero-incidence run (``folding_wing_level.urdf``)
 takes 1.7 evaluations on average, audits included (2.21 when every accepted iterate is evaluated;
-120 of its 200 steps are accepted on the estimate, 15 of them audited, the largest at 0.44 of the
-tolerance), on the solution converged to 1e-9 to 5e-7 in the coordinates and 1e-6 in the torques;
-the free-flying wing and the HALE wing stay within 3e-7 and 4e-9 of theirs. The flying main job
-(``folding_wing.urdf``, whose routes retain a 324 Hz torsion mode and stiff tip statics) takes 2.3
-(2.9 evaluating every accepted iterate; 4.9 with the quadratic predictor alone): an audit at
-t = 0.89 s found 1.6 tolerances and stopped the estimation for the rest of the run.
+121 of its 200 steps are accepted on the estimate, 16 of them audited; the last, at t = 0.99 s,
+found 1.6 tolerances and stopped the estimation), on the solution converged to 1e-9 to 5e-7 in the
+coordinates and 1e-6 in the torques; the free-flying wing and the HALE wing stay within 3e-7 and
+4e-9 of theirs. The flying main job (``folding_wing.urdf``, whose routes retain a 324 Hz torsion
+mode and stiff tip statics) takes 2.5 (2.9 evaluating every accepted iterate; 4.9 with the quadratic
+predictor alone): an audit at t = 0.705 s found 1.06 tolerances and stopped the estimation for the
+rest of the run.
 
 Far wake. Every evaluation of a step solves its UVLM step on the same wake, whose rows from the
 eighth on do not move with the iterate: their velocity at the load sites is evaluated at the step's
 first evaluation and held (:class:`pinflex.aero.uvlm.FarWakeField`), so the other evaluations sum
 the eight newest rows alone. The iterates' position corrections (``dt^2/4`` times an acceleration
 correction, micrometres) move the sites through the far rows' velocity gradient: the default run
-stays within 3e-6 (wing tip) and 1.5e-4 (hinge torques) of the run with every row evaluated at
-every iterate converged to 1e-7, against 1.8e-5 and 1.2e-3 between tolerances 1e-6 and 1e-7.
+stays within 6e-7 (wing tip) and 1.6e-5 (hinge torques) of the run with every row evaluated at
+every iterate and converged to 1e-7.
 
 Energy bookkeeping: kinetic and strain energy against the work of the aerodynamic loads, gravity,
 the joints' springs and dampers and the actuators (trapezoidal in time);

@@ -104,7 +104,8 @@ def starts_static(model: SimulationModel) -> bool:
 
 def steady_wake(model: SimulationModel, states: list) -> tuple[uv.Wake, np.ndarray]:
     """The UVLM's discrete steady state on the surfaces' ``states``: the prescribed wake of
-    ``model.wake_rows`` rows of ``U dt`` from the trailing edge with the trailing-edge circulation,
+    ``model.wake_rows`` rows from the trailing edge (:func:`pinflex.aero.uvlm.wake_row_distances` times
+    ``U dt``) with the trailing-edge circulation,
     and the bound circulation ``Gamma_0 (R,)`` that solves the no-penetration condition with it."""
     lat, dt, rows = model.lattice, model.options.dt, int(model.wake_rows)
     U = np.asarray(model.flight.velocity, dtype=float)
@@ -116,7 +117,7 @@ def steady_wake(model: SimulationModel, states: list) -> tuple[uv.Wake, np.ndarr
     b = -np.einsum("ri,ri->r", geom.n_O, U - geom.V_O)
     gamma = np.linalg.solve(A, b)
     te = geom.nodes[lat.te_nodes]
-    nodes = te[None] + (np.arange(rows + 1)[:, None, None] * dt) * U
+    nodes = te[None] + (uv.wake_row_distances(rows)[:, None, None] * dt) * U
     return uv.Wake(nodes=nodes, gamma=np.tile(gamma[lat.te_rings], (rows, 1))), gamma
 
 

@@ -188,11 +188,17 @@ class AeroStudyOptions:
     steady_panels: tuple = ((4, 16), (8, 32), (16, 64))
     strip_AR: float = 200.0
     """Aspect ratio of the plate whose mid-span section stands in for the two-dimensional strip."""
-    strip_panels: tuple = (12, 40)
-    """Chordwise (half-cosine, clustered at the trailing edge) and spanwise (uniform) panels of the strip."""
+    strip_panels: tuple = (24, 40)
+    """Chordwise (half-cosine, clustered at the trailing edge) and spanwise (uniform) panels of the strip.
+
+    With the wake's vorticity at its mean shedding time (:data:`pinflex.aero.uvlm.SHED_LEAD`) the
+    plunge amplitude at ``k = 1`` converges to 2.5% above Theodorsen's (chordwise 6, 12, 24 panels at
+    80 steps a period: 1.0697, 1.0382, 1.0287); Katz and Plotkin's whole-step lag hid that behind a
+    first-order error in ``dt`` of the other sign (0.995 at 12 panels and 40 steps a period, rising
+    to 1.012 at 320 steps)."""
     wagner_s_end: float = 20.0
     theodorsen_k: tuple = (0.1, 0.5, 1.0)
-    theodorsen_steps_per_period: int = 40
+    theodorsen_steps_per_period: int = 80
     theodorsen_cycles: int = 3
     wake_length_chords: float = 40.0
     limits: AeroLimits | None = None

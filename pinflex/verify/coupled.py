@@ -1,8 +1,8 @@
 """`pinflex verify coupled`: convergence of the coupled aeroelastic answer in time step and panels.
 
 The aerodynamic mesh-convergence study of the main job (`models/folding_wing.urdf` by default): the
-run is repeated with the time step halved ``dt_levels - 1`` times (the wake keeps its length in
-chords, so its rows double with each halving) and with the panels doubled chordwise and spanwise
+run is repeated with the time step halved ``dt_levels - 1`` times (four by default; the wake keeps
+its length in chords, so its rows double with each halving) and with the panels doubled chordwise and spanwise
 ``panel_levels - 1`` times, each refinement alone. For each quantity -- the fold joints' peak torques,
 the peak wing-tip displacement (``z``, root frame) and the lift at ``probe_time`` -- the three finest
 levels of a sequence of ratio 2 give the observed order ``p = log2(|f_1 - f_2| / |f_2 - f_3|)`` and
@@ -13,11 +13,15 @@ force: the largest difference over the run relative to the largest full-order va
 costs per simulated second are compared.
 
 Orders the scheme should show: 2 in the time step (Newmark's average acceleration, the second-order
-backward difference of ``dGamma/dt``) and 2 in the panels (cosine spanwise spacing with mid-angle
-sites, each panel's load on its bound vortex). Measured on the main job: 1.12 in the time step (the
-lift at 0.5 s; the peaks sit at the static start, the same at every step), and 1.9 in the panels on
-the hinge torques and the wing tip (with the loads at the panel centres, before, 0.8: the pitching
-moment converged at first order and the default run was 30% from its converged hinge torques).
+backward difference of ``dGamma/dt``, the wake's vorticity at its mean shedding time:
+:data:`pinflex.aero.uvlm.SHED_LEAD`) and 2 in the panels (cosine spanwise spacing with mid-angle
+sites, each panel's load on its bound vortex). Measured on the main job: 1.74 in the time step on the
+lift at 0.5 s over five levels (1.49, 1.64 and 1.74 from the coarsest three, the middle three and the
+finest three: still rising; the hinge torques and the wing tip at 0.5 s show 1.64 to 1.66 on the
+finest three), with Katz and Plotkin's whole-step lag before, 1.12; the peaks sit at the static start,
+the same at every step (a difference at round-off has no order). In the panels 1.9 on the hinge
+torques and the wing tip (with the loads at the panel centres, before, 0.8: the pitching moment
+converged at first order and the default run was 30% from its converged hinge torques).
 """
 
 from __future__ import annotations
@@ -66,7 +70,7 @@ class CoupledStudyOptions:
     model: str = str(DEFAULT_MODEL)
     t_end: float = 1.0
     dt: float = 0.005
-    dt_levels: int = 4
+    dt_levels: int = 5
     panel_levels: int = 3
     probe_time: float = 0.5
     full_order: bool = True
@@ -77,7 +81,8 @@ def observed_order(f1: float, f2: float, f3: float) -> tuple[float | None, float
     """``(p, extrapolated)`` of a sequence refined by 2 from ``f1`` (coarsest) to ``f3`` (finest); ``(None,
     f3)`` where the differences do not shrink (no asymptotic range: the order is not defined)."""
     d12, d23 = f1 - f2, f2 - f3
-    if d23 == 0.0 or d12 == 0.0 or np.sign(d12) != np.sign(d23) or abs(d23) >= abs(d12):
+    noise = 1e-12 * max(abs(f1), abs(f2), abs(f3))  # differences at round-off: the quantity does not change
+    if abs(d23) <= noise or abs(d12) <= noise or np.sign(d12) != np.sign(d23) or abs(d23) >= abs(d12):
         return None, f3
     p = float(np.log2(abs(d12) / abs(d23)))
     return p, float(f3 + (f3 - f2) / (2.0**p - 1.0))

@@ -25,7 +25,7 @@ from ..aero import lattice as la
 from ..aero import statespace as ss
 from ..aero import uvlm as uv
 from ..planform import Planform, Spacing
-from .aero import SECTION, rectangular_wing, theodorsen_plunge
+from .aero import SECTION, AeroStudyOptions, rectangular_wing, theodorsen_plunge
 from .gates import Check, Relation, gate_entries
 
 __all__ = [
@@ -178,6 +178,46 @@ def _hinf(Gf, Dbd, red, omega, p_rows=None):
     return float(max(np.linalg.norm(a - b, 2) for a, b in zip(G, Gr))), float(peak)
 
 
+def _theodorsen_linear(o: RomStudyOptions, say) -> list:
+    """Theodorsen's function from the linear model of the two-dimensional strip (harmonic steady state), on
+    the aerodynamic study's strip and steps (:class:`pinflex.verify.aero.AeroStudyOptions`)."""
+    theo = []
+    aero = AeroStudyOptions()  # the strip and its steps as the aerodynamic study's
+    for k in o.theodorsen_k:
+        V, c = 10.0, 1.0
+        b_semi = c / 2
+        wk = k * V / b_semi
+        dtk = 2 * np.pi / wk / aero.theodorsen_steps_per_period
+        nu, nv = aero.strip_panels
+        strip = rectangular_wing(
+            aero.strip_AR, nu, nv, c, (Spacing.HALF_COSINE, Spacing.UNIFORM), te_offset=0.25 * V * dtk / c
+        )
+        fl = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0)
+        mid = [nv // 2 - 1, nv // 2]
+        sel = np.isin(strip.ring_col, mid)
+        width = np.diff(strip.surfaces[0].grid(0)[1][0])[mid].sum() * aero.strip_AR
+        geom = uv.lattice_geometry(strip)
+        Wm = np.zeros((1, strip.n_rings))
+        Wm[0, sel] = fl.density * geom.n_P[sel, 2] * geom.dA[sel] / width
+        z0 = 0.01 * b_semi
+        # plunge z = z0 e^{iwt}: normal-wash b = n . X_dot = i w z0 at every operator site
+        y = harmonic_response(
+            strip,
+            fl,
+            dtk,
+            int(np.ceil(aero.wake_length_chords * c / (V * dtk))),
+            Wm,
+            np.full(strip.n_rings, 1j * wk * z0),
+            wk,
+        )
+        H = y[0] / (fl.density * V**2 * b_semi) / (z0 / b_semi)
+        T = theodorsen_plunge(k)
+        theo.append({"k": k, "rel_error": float(abs(H / T - 1.0)), "amplitude_ratio": float(abs(H) / abs(T)),
+                     "phase_error_deg": float(np.rad2deg(np.angle(H / T)))})  # fmt: skip
+        say(f"Theodorsen (linear model) k {k}: |H/T - 1| = {theo[-1]['rel_error']:.4f}")
+    return theo
+
+
 def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -> dict:
     """Run the study; returns the JSON dictionary.
 
@@ -248,32 +288,7 @@ def run_rom_study(options: RomStudyOptions = RomStudyOptions(), progress=None) -
     lin_vs_nl = float(np.linalg.norm(y_lin[last] - y_nl[last]) / np.linalg.norm(y_nl[last]))
     red_vs_full = float(np.linalg.norm(y_red[last] - y_lin[last]) / np.linalg.norm(y_lin[last]))
     say(f"0.1 deg pitch oscillation: linear vs nonlinear {lin_vs_nl:.2e}, reduced vs full {red_vs_full:.2e}")
-    # Theodorsen from the linear model of the two-dimensional strip (harmonic steady state)
-    theo = []
-    for k in o.theodorsen_k:
-        V, c = 10.0, 1.0
-        b_semi = c / 2
-        wk = k * V / b_semi
-        dtk = 2 * np.pi / wk / 40
-        strip = rectangular_wing(200.0, 12, 40, c, (Spacing.HALF_COSINE, Spacing.UNIFORM), te_offset=0.25 * V * dtk / c)
-        fl = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0)
-        nv = 40
-        mid = [nv // 2 - 1, nv // 2]
-        sel = np.isin(strip.ring_col, mid)
-        width = np.diff(strip.surfaces[0].grid(0)[1][0])[mid].sum() * 200.0
-        geom = uv.lattice_geometry(strip)
-        Wm = np.zeros((1, strip.n_rings))
-        Wm[0, sel] = fl.density * geom.n_P[sel, 2] * geom.dA[sel] / width
-        z0 = 0.01 * b_semi
-        # plunge z = z0 e^{iwt}: normal-wash b = n . X_dot = i w z0 at every operator site
-        y = harmonic_response(
-            strip, fl, dtk, int(np.ceil(40.0 * c / (V * dtk))), Wm, np.full(strip.n_rings, 1j * wk * z0), wk
-        )
-        H = y[0] / (fl.density * V**2 * b_semi) / (z0 / b_semi)
-        T = theodorsen_plunge(k)
-        theo.append({"k": k, "rel_error": float(abs(H / T - 1.0)), "amplitude_ratio": float(abs(H) / abs(T)),
-                     "phase_error_deg": float(np.rad2deg(np.angle(H / T)))})  # fmt: skip
-        say(f"Theodorsen (linear model) k {k}: |H/T - 1| = {theo[-1]['rel_error']:.4f}")
+    theo = _theodorsen_linear(o, say)
     # output awareness: balance against panel pressures instead of generalized forces, same order
     pressure = ss.linearize(lat, flight, dt, rows, ss.panel_pressure_outputs(lat))
     r_cmp = max(2, r // 2)
