@@ -22,7 +22,7 @@
   <pinflex:beam name="spar1" link="segment1" section="spar" elements="6">
     <pinflex:point xyz="0.075 0 0"/>
     <pinflex:point xyz="0.075 0.6 0"/>
-    <pinflex:reduction route="H2" retained="3"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
   </pinflex:beam>
   <pinflex:surface name="wing1" beam="spar1" chordwise="4" spanwise="6" x_ref="0.25">
     <pinflex:station y="0" chord="0.3"/>
@@ -32,7 +32,7 @@
   <pinflex:beam name="spar2" link="segment2" section="spar" elements="6">
     <pinflex:point xyz="0.075 0 0"/>
     <pinflex:point xyz="0.075 0.6 0"/>
-    <pinflex:reduction route="H2" retained="3"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
   </pinflex:beam>
   <pinflex:surface name="wing2" beam="spar2" chordwise="4" spanwise="6" x_ref="0.25">
     <pinflex:station y="0" chord="0.3"/>
@@ -42,7 +42,7 @@
   <pinflex:beam name="spar3" link="segment3" section="spar" elements="6">
     <pinflex:point xyz="0.075 0 0"/>
     <pinflex:point xyz="0.075 0.6 0"/>
-    <pinflex:reduction route="H2" retained="3"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
   </pinflex:beam>
   <pinflex:surface name="wing3" beam="spar3" chordwise="4" spanwise="6" x_ref="0.25">
     <pinflex:station y="0" chord="0.3"/>

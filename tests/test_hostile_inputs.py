@@ -24,7 +24,9 @@ from pinflex.urdf import UrdfTreeError, check_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 WING_FILE = ROOT / "models" / "folding_wing_level.urdf"
-WING = WING_FILE.read_text()
+WING_TEXT = WING_FILE.read_text()
+# the cases edit the plain declaration of three flap modes on each segment
+WING = WING_TEXT.replace('retained="2" torsion="1" statics="tip"', 'retained="3"')
 CANTILEVER = ROOT / "models" / "cantilever.urdf"
 
 
@@ -435,7 +437,7 @@ def test_output_paths_that_would_overwrite_or_cannot_exist_exit_2(tmp_path, caps
         assert cli.main(["simulate", str(WING_FILE), "--t-end", "0.01", *flags]) == 2, flags
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, err
-    assert WING_FILE.read_text() == WING  # the model was not overwritten
+    assert WING_FILE.read_text() == WING_TEXT  # the model was not overwritten
 
 
 def test_a_subnormal_step_with_aerodynamics_runs_or_stops_by_name(tmp_path):

@@ -14,7 +14,10 @@ from pinflex import io
 from pinflex.aero.lattice import SymmetryPlane
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-WING = (MODELS / "folding_wing_level.urdf").read_text()
+# the level wing with the plain declaration of three flap modes on each segment (the cases edit it)
+WING = (
+    (MODELS / "folding_wing_level.urdf").read_text().replace('retained="2" torsion="1" statics="tip"', 'retained="3"')
+)
 
 
 @pytest.mark.parametrize("name", ["cantilever", "folding_wing", "folding_wing_free", "hale_wing"])

@@ -69,11 +69,12 @@ on and no step is accepted on the estimate for the rest of the run
 (``summary.json``: ``coupling_steps_audited``, ``coupling_residual_audited_max``,
 ``coupling_estimation_stopped_at_s``). Without the safety factor the default run's audit found a
 step at 1.006 tolerances. A step of the paper's zero-incidence run (``folding_wing_level.urdf``)
-takes 1.7 evaluations on average, audits included (2.21 when every accepted iterate is evaluated;
-121 of its 200 steps are accepted on the estimate, 16 of them audited; the last, at t = 0.99 s,
-found 1.6 tolerances and stopped the estimation), on the solution converged to 1e-9 to 5e-7 in the
-coordinates and 1e-6 in the torques; the free-flying wing and the HALE wing stay within 3e-7 and
-4e-9 of theirs. The flying main job (``folding_wing.urdf``, whose routes retain a 324 Hz torsion
+takes 2.2 evaluations on average, audits included (2.55 when every accepted iterate is evaluated;
+81 of its 200 steps are accepted on the estimate, 11 of them audited; one at t = 0.535 s found 1.2
+tolerances and stopped the estimation), on the solution converged to 1e-9 to 2e-7 in the
+coordinates and 3e-6 in the torques; the free-flying wing and the HALE wing stay within 2e-6 and
+4e-9 of theirs (with three flap modes on each segment instead of the main job's route, the level
+wing took 1.7 evaluations). The flying main job (``folding_wing.urdf``, whose routes retain a 324 Hz torsion
 mode and stiff tip statics) takes 2.5 (2.9 evaluating every accepted iterate; 4.9 with the quadratic
 predictor alone): an audit at t = 0.705 s found 1.06 tolerances and stopped the estimation for the
 rest of the run.
