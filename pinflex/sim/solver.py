@@ -685,7 +685,8 @@ def _predictor(history: tuple, nodal: np.ndarray | None = None, modes: Predictor
     ``omega dt`` from 5 to 120 in the default run), which the quadratic extrapolation overshoots
     sevenfold. Against the free oscillation alone the two rules cross at ``omega dt = 2``; with the air's
     apparent mass lowering a light structure's frequencies, 1 is the measured best on the shipped models
-    (the default run's steps 4.9 -> 2.3 evaluations, the others within 10%).
+    (the default run's steps 4.9 -> 2.3 evaluations, 2.5 once the wake's shed rows took their half-step
+    lead; the runs with three flap modes a segment within 10% of the quadratic rule's).
 
     A full-order component's nodal coordinate (``nodal``) whose quadratic extrapolation would have
     missed its last accepted acceleration by more than twice the best lower degree's miss, and by
