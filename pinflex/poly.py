@@ -248,6 +248,19 @@ class Poly:
         c[..., self.basis.offsets[min(degree, self.basis.degree) + 1] :] = 0.0
         return Poly(self.basis, c)
 
+    def on_basis(self, other: "MonomialBasis") -> "Poly":
+        """The same polynomial on a basis of the same variables and another degree: ``Pi_{<=other.degree}``
+        of it going down, zero terms above its own degree going up.
+
+        Exact because the graded order of a lower degree is a prefix of a higher one's.
+        """
+        if other.nvars != self.basis.nvars:
+            raise ValueError(f"cannot move a polynomial in {self.basis.nvars} variables onto {other}")
+        c = np.zeros(self.shape + (other.size,))
+        n = min(other.size, self.basis.size)
+        c[..., :n] = self.coeffs[..., :n]
+        return Poly(other, c)
+
     def constant_term(self) -> np.ndarray:
         return self.coeffs[..., 0]
 

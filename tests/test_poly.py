@@ -160,3 +160,21 @@ def test_mismatched_inputs_are_clear_errors():
         Poly.variables(basis(2, 2)).derivative(2)
     with pytest.raises(ValueError, match="int64"):
         MonomialBasis(40, 6)
+
+
+def test_a_polynomial_moves_between_degrees_of_one_basis_exactly(rng):
+    """Down: ``Pi_{<=d}``; up: the same polynomial; and a composition without a constant term truncated
+    before composing equals the composition truncated after (what the reduced potential relies on)."""
+    high, low = basis(3, 5), basis(3, 3)
+    f = random_poly(rng, high, (2,), constant=True)
+    z = rng.normal(size=(4, 3))
+    np.testing.assert_allclose(f.on_basis(low)(z), f.truncate(3)(z), rtol=1e-12)
+    np.testing.assert_allclose(f.on_basis(low).on_basis(high).coeffs, f.truncate(3).coeffs, rtol=0, atol=0)
+    np.testing.assert_array_equal(high.exponents[: low.size], low.exponents)
+    outer = random_poly(rng, basis(2, 4), (), constant=True)
+    inner = random_poly(rng, high, (2,), constant=False)
+    after = outer.compose(inner).truncate(3)
+    before = outer.compose(inner.on_basis(low)).on_basis(high)
+    np.testing.assert_allclose(before.coeffs, after.coeffs, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="in 3 variables"):
+        f.on_basis(basis(2, 3))
