@@ -496,10 +496,23 @@ def _beam(ctx: _Ctx, el, links, sections) -> BeamSpec:
         cap = {RouteKind.H2: lim.retained_quadratic, RouteKind.H2_H3: lim.retained_cubic}.get(route, lim.retained)
         band = _band(ctx, red, name, model)
         total = retained + torsion + chordwise + len(statics.components)
+        in_plane = chordwise + len(statics.in_plane_components)
         if band is not None:
-            total = len(rd.band_modes(model, band)) + len(statics.components)
-        if total > min(cap, free):
-            why = f"the limit of {cap} for route {route.value}" if free > cap else f"the beam's {free} free coordinates"
+            modes = rd.band_modes(model, band)
+            total = len(modes) + len(statics.components)
+            in_plane = len(rd.chordwise_modes(model, modes)) + len(statics.in_plane_components)
+        # on a static manifold the chordwise modes enter linearly: the manifold's directions (a static solve
+        # each) meet the route's cap, all of them (the chart's variables) the linear route's
+        on_manifold = total - in_plane if route in (RouteKind.H2, RouteKind.H2_H3) else total
+        if on_manifold > min(cap, free) or total > min(lim.retained, free):
+            if on_manifold > cap and free > cap:
+                why = f"the limit of {cap} for route {route.value}" + (
+                    f" ({on_manifold} on its static manifold, the in-plane directions besides)" if in_plane else ""
+                )
+            elif total > free:
+                why = f"the beam's {free} free coordinates"
+            else:
+                why = f"the limit of {lim.retained} directions of a route"
             extras = [f"{k}={v}" for k, v in (("torsion", torsion), ("chordwise", chordwise)) if v]
             extras += [f"statics={statics.value}"] if statics is not TipStatics.NONE else []
             parts = f"retained={retained}" + (

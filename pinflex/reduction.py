@@ -36,6 +36,8 @@ __all__ = [
     "reduction_bases",
     "natural_frequencies",
     "band_modes",
+    "chordwise_modes",
+    "mode_shapes",
     "bases_from_matrices",
     "StaticManifold",
     "static_manifold",
@@ -46,8 +48,10 @@ __all__ = [
     "RouteKind",
     "TipStatics",
     "tip_statics",
+    "in_plane_directions",
     "ReducedRoute",
     "reduced_route",
+    "with_linear_directions",
     "reduced_mass_polynomial",
     "ReducedResult",
     "ReducedDivergenceError",
@@ -100,23 +104,63 @@ class TipStatics(enum.Enum):
     unit moments about its section's ``y`` (flap) and ``x`` (torsion) axes at its tip node: what a
     segment loaded through its tip port by the segments beyond it needs (three modes carry only 87%
     of a segment's tip-rotation compliance under a tip moment)."""
+    TIP_IN_PLANE = "tip+in-plane"
+    """Those of ``TIP`` and the responses to a unit in-plane (section ``y``) force and a unit moment about
+    the section's ``z`` axis at the tip: a segment whose outboard neighbour is folded takes that
+    neighbour's torsion moment partly as an in-plane bending moment (``sin`` of the fold angle of it).
+    On a static-manifold route the in-plane pair enters the chart linearly (:func:`in_plane_directions`)."""
 
     @property
     def components(self) -> tuple[int, ...]:
         """The tip node's coordinates ``[v; w]`` that are loaded (section frame)."""
-        return (2, 4, 3) if self is TipStatics.TIP else ()
+        return {TipStatics.TIP: (2, 4, 3), TipStatics.TIP_IN_PLANE: (2, 4, 3, 1, 5)}.get(self, ())
+
+    @property
+    def in_plane_components(self) -> tuple[int, ...]:
+        """The in-plane ones among :attr:`components` (section ``y`` force, ``z`` moment)."""
+        return tuple(c for c in self.components if c in (1, 5))
+
+    @property
+    def out_of_plane(self) -> TipStatics:
+        """The statics without the in-plane pair: what a static manifold condenses on."""
+        return TipStatics.TIP if self is TipStatics.TIP_IN_PLANE else self
 
 
-def tip_statics(K: np.ndarray, which: TipStatics) -> np.ndarray | None:
+def tip_statics(K: np.ndarray, which: TipStatics, components: tuple[int, ...] | None = None) -> np.ndarray | None:
     """``K^-1 E (6 n, k)``: the static responses of the clamped beam to the unit tip loads of ``which``
-    (``None`` for none); ``K`` on the free nodal coordinates, the tip node last."""
-    comps = which.components
+    (or of the tip coordinates ``components``; ``None`` for none); ``K`` on the free nodal coordinates, the
+    tip node last."""
+    comps = which.components if components is None else components
     if not comps:
         return None
     E = np.zeros((K.shape[0], len(comps)))
     for j, c in enumerate(comps):
         E[K.shape[0] - 6 + c, j] = 1.0
     return np.linalg.solve(K, E)
+
+
+def _m_orthonormal(X: np.ndarray, against: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """The columns of ``X`` made M-orthonormal to the M-orthonormal ``against`` and to one another, in order."""
+    X = X - against @ (against.T @ (M @ X))
+    for j in range(X.shape[1]):
+        for i in range(j):
+            X[:, j] -= X[:, i] * (X[:, i] @ M @ X[:, j])
+        X[:, j] /= np.sqrt(X[:, j] @ M @ X[:, j])
+    return X
+
+
+def in_plane_directions(model: bm.BeamModel, modes, statics: TipStatics, phi: np.ndarray) -> np.ndarray:
+    """The directions a static-manifold route appends linearly (:func:`with_linear_directions`): the
+    chordwise ``modes`` (mass-normalized, :func:`mode_shapes`), then the in-plane tip statics of
+    ``statics``, M-orthonormal to the route's retained basis ``phi (6n, m)`` and to the modes;
+    ``(6n, k)``."""
+    D = mode_shapes(model, modes)
+    comps = statics.in_plane_components
+    if comps:
+        K, M = full_stiffness(model)
+        S = _m_orthonormal(tip_statics(K, statics, comps), np.column_stack([phi, D]), M)
+        D = np.column_stack([D, S])
+    return D
 
 
 class ReductionError(InputError):
@@ -203,6 +247,40 @@ def band_modes(model: bm.BeamModel, band: tuple) -> list[int]:
     return [int(i) for i in np.flatnonzero((omega >= low) & (omega <= high))]
 
 
+def _largest_components(V: np.ndarray, n_elements: int) -> np.ndarray:
+    """The largest magnitude of each nodal component over the free nodes, per mode column of ``V``
+    ``(6n, modes)``: ``(6, modes)``, rows axial, chordwise, flap translation, twist, flap and chordwise
+    rotation."""
+    return np.abs(V.reshape(n_elements, 6, -1)).max(axis=0)
+
+
+def _is_chordwise(Vr: np.ndarray) -> np.ndarray:
+    """Modes whose section-``y`` (in-plane) translation dominates the flap translation and the twist."""
+    return Vr[1] > np.maximum(Vr[2], Vr[3])
+
+
+def chordwise_modes(model: bm.BeamModel, indices=None) -> list[int]:
+    """The indices (ascending frequency, among ``indices`` when given) of the beam's chordwise (in-plane)
+    bending modes clamped at its root: those whose section-``y`` translation dominates the flap
+    translation and the twist, the test :func:`reduction_bases` selects ``chordwise`` modes by."""
+    import scipy.linalg as sla
+
+    K, M = full_stiffness(model)
+    _, V = sla.eigh(K, M)
+    lag = np.flatnonzero(_is_chordwise(_largest_components(V, model.n_elements)))
+    return [int(i) for i in lag if indices is None or i in set(indices)]
+
+
+def mode_shapes(model: bm.BeamModel, indices) -> np.ndarray:
+    """The beam's mass-normalized modes clamped at its root, columns ``indices`` (ascending frequency),
+    on the free nodal coordinates: ``(6n, len(indices))``."""
+    import scipy.linalg as sla
+
+    K, M = full_stiffness(model)
+    _, V = sla.eigh(K, M)
+    return V[:, list(indices)]
+
+
 def full_stiffness(model: bm.BeamModel) -> tuple[np.ndarray, np.ndarray]:
     """``(K, M)`` at the reference on the free nodal coordinates (node 0 clamped)."""
     free = _free(model)
@@ -267,15 +345,14 @@ def reduction_bases(
         idx = candidates[:retained_modes]
     else:
         idx = list(retained_modes)
+    Vr = _largest_components(V, model.n_elements)
     if torsion:
-        Vr = np.abs(V.reshape(model.n_elements, 6, -1)).max(axis=0)  # (6, modes): largest of each component
         twist = [i for i in range(nx) if Vr[3, i] > 10.0 * max(Vr[1, i], Vr[2, i]) and i not in idx]
         if torsion > len(twist):
             raise ReductionError(f"beam {model.name!r}: torsion={torsion} modes asked, the beam has {len(twist)}")
         idx = idx + twist[:torsion]
     if chordwise:
-        Vr = np.abs(V.reshape(model.n_elements, 6, -1)).max(axis=0)
-        lag = [i for i in range(nx) if Vr[1, i] > max(Vr[2, i], Vr[3, i]) and i not in idx]
+        lag = [int(i) for i in np.flatnonzero(_is_chordwise(Vr)) if i not in idx]
         if chordwise > len(lag):
             raise ReductionError(f"beam {model.name!r}: chordwise={chordwise} modes asked, the beam has {len(lag)}")
         idx = idx + lag[:chordwise]
@@ -285,13 +362,7 @@ def reduction_bases(
         raise ReductionError(f"beam {model.name!r}: no retained mode selected")
     phi = V[:, idx]
     if extra is not None:  # further retained directions (static responses): M-orthonormal to the modes
-        X = np.asarray(extra, dtype=float)
-        X = X - phi @ (phi.T @ (M @ X))
-        for j in range(X.shape[1]):
-            for i in range(j):
-                X[:, j] -= X[:, i] * (X[:, i] @ M @ X[:, j])
-            X[:, j] /= np.sqrt(X[:, j] @ M @ X[:, j])
-        phi = np.column_stack([phi, X])
+        phi = np.column_stack([phi, _m_orthonormal(np.asarray(extra, dtype=float), phi, M)])
     m = phi.shape[1]
     if condensed is None:
         condensed = m * (m + 1) // 2 + m * (m + 1) * (m + 2) // 6
@@ -514,7 +585,7 @@ def static_manifold(
     if not 2 <= degree <= 3:
         raise ReductionError(f"static manifold degree must be 2 or 3 with degree-{CARD_DEGREE} cards, got {degree}")
     m, p = bases.phi.shape[1], bases.psi.shape[1]
-    b = basis(m, 6)
+    b = basis(m, degree)  # h_n through ``degree`` needs nothing above it (h has no constant term)
     Kyy_inv = np.linalg.inv(bases.K_yy)
     h = Poly.zeros(b, (p,))
     linear = None
@@ -538,11 +609,23 @@ def static_manifold(
             float(max(np.linalg.norm(hn.transform(bases.K_yy).coeffs), np.linalg.norm(g_prev.coeffs), eps))
         )
         terms.append(hn)
-    return StaticManifold(bases=bases, terms=terms, residual_norms=numerators, denominators=denominators, linear=linear)
+    full = basis(m, 6)  # the routes' basis
+    return StaticManifold(
+        bases=bases,
+        terms=[t.on_basis(full) for t in terms],
+        residual_norms=numerators,
+        denominators=denominators,
+        linear=None if linear is None else linear.on_basis(full),
+    )
 
 
 def reduced_potential(model: bm.BeamModel, x: Poly, degree: int) -> Poly:
     """``Pi_{<=degree} U(x(q))`` (eq:Um) for a polynomial chart ``x(q)`` of the free coordinates."""
+    if degree < x.basis.degree and not np.any(x.constant_term()):
+        # without a constant term every factor of the chart has degree >= 1: its terms above ``degree`` cannot
+        # reach the potential's terms through ``degree``, so the algebra runs on the smaller basis
+        U, _ = _pullback(model, x.on_basis(basis(x.basis.nvars, degree)), with_gradient=False)
+        return U.on_basis(x.basis)
     U, _ = _pullback(model, x, with_gradient=False)
     return U.truncate(degree)
 
@@ -691,6 +774,51 @@ def reduced_route(
         tangent=chart.jacobian(),
         potential=reduced_potential(model, chart, degree),
         name=name,
+    )
+
+
+def with_linear_directions(route: ReducedRoute, directions: np.ndarray) -> ReducedRoute:
+    """``route`` with further coordinates ``r`` that enter its chart linearly, outside its static manifold:
+    ``X'(q, r) = X(q) + D r``.
+
+    For the chordwise (in-plane) bending modes of a wing spar. Condensed on a static manifold as masters,
+    their second-order modal derivatives with the flap modes carry twist and flap bending with
+    coefficients of order ``EI_chord / GJ`` (400 on the HALE wing): the manifold is only second-order
+    right, and at a finite flap deflection its error in these stiff directions locks the bent wing (the
+    HALE wing under its steady air: tip 1.27 against 1.62 m at full order). Entering linearly, the chart
+    at ``r = 0`` is ``route``'s, so a route that holds the statics keeps them, and the coupling of the
+    in-plane bending with flap and twist comes from the exact potential on the chart (its cubic terms
+    ``kappa_flap kappa_chord twist``), truncated at ``route``'s degree like the rest.
+
+    Parameters
+    ----------
+    route : ReducedRoute
+        On ``basis(m, 6)``; its potential of degree 2, 4 or 6 (eq:Um).
+    directions : ndarray, shape (6n, k)
+        The further directions on the free nodal coordinates (m and rad per unit coordinate).
+
+    Returns
+    -------
+    ReducedRoute
+        On ``basis(m + k, 6)``: coordinates ``(q, r)``, the potential ``Pi_{<=N} U(X'(q, r))`` of
+        ``route``'s degree ``N``.
+    """
+    D = np.asarray(directions, dtype=float)
+    m, k = route.chart.basis.nvars, (D.shape[1] if D.ndim == 2 else 0)
+    if D.ndim != 2 or D.shape[0] != route.chart.shape[0] or k < 1:
+        raise ReductionError(
+            f"beam {route.model.name!r}: linear directions of shape {D.shape}, expected ({route.chart.shape[0]}, k >= 1)"
+        )
+    b = basis(m + k, 6)
+    embed = Poly.linear(b, np.eye(m, m + k))  # q as the first m of (q, r)
+    chart = route.chart.compose(embed) + Poly.linear(b, np.column_stack([np.zeros((D.shape[0], m)), D]))
+    degree = 2 * RouteKind(route.name).degree  # the complete degree of Appendix C, as reduced_route
+    return ReducedRoute(
+        model=route.model,
+        chart=chart,
+        tangent=chart.jacobian(),
+        potential=reduced_potential(route.model, chart, degree),
+        name=route.name,
     )
 
 

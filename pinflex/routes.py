@@ -214,6 +214,47 @@ def route_kernel(pred, var, chart, tangent, r, rd, x, xd, J, c):
                 c[i, a] = cur
 
 
+def _build_route(beam, kind, retained, condensed, torsion, statics, chordwise, band) -> rd.ReducedRoute:
+    """The route of :func:`component_coordinates`, built. On ``H2`` and ``H2+H3`` the in-plane directions,
+    the chordwise modes (declared, or in the band) and the in-plane tip statics, enter the chart linearly
+    outside the static manifold of the others (:func:`pinflex.reduction.with_linear_directions`; the design
+    notes' *Chordwise coordinates on a static manifold*)."""
+    upto = kind.degree
+    modes = rd.band_modes(beam, band) if band is not None else None
+    in_plane: list[int] = []
+    linear_statics = statics
+    if upto > 1:
+        linear_statics, statics = statics, statics.out_of_plane
+        if modes is not None:
+            in_plane = rd.chordwise_modes(beam, modes)
+            modes = [i for i in modes if i not in in_plane]
+        elif chordwise:
+            in_plane = rd.chordwise_modes(beam)[:chordwise]
+            if len(in_plane) < chordwise:
+                raise rd.ReductionError(
+                    f"beam {beam.name!r}: chordwise={chordwise} modes asked, the beam has {len(in_plane)}"
+                )
+            chordwise = 0
+    if modes is not None and not modes:
+        raise rd.ReductionError(
+            f"beam {beam.name!r}: the band {band[0]:g} to {band[1]:g} rad/s holds only chordwise modes; a "
+            f"{kind.value} route needs a flap or torsion mode for its static manifold (widen the band)"
+        )
+    extended = torsion > 0 or chordwise > 0 or band is not None or statics is not rd.TipStatics.NONE
+    if extended and condensed is None and kind is rd.RouteKind.H2:
+        m = (len(modes) if modes is not None else retained + torsion + chordwise) + len(statics.components)
+        condensed = m * (m + 1) // 2
+    if modes is not None:
+        bases = rd.reduction_bases(beam, modes, condensed, statics=statics)
+    else:
+        bases = rd.reduction_bases(beam, retained, condensed, torsion=torsion, statics=statics, chordwise=chordwise)
+    manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
+    route = rd.reduced_route(beam, manifold, bases, upto)
+    if upto > 1 and (in_plane or linear_statics.in_plane_components):
+        route = rd.with_linear_directions(route, rd.in_plane_directions(beam, in_plane, linear_statics, bases.phi))
+    return route
+
+
 # routes built in this process, by the beam's content and the declaration: identical segments share one
 _BUILT: dict = {}
 
@@ -249,25 +290,13 @@ def component_coordinates(
     """
     if kind is rd.RouteKind.FULL:
         return ElasticCoordinates(name, beam, None)
-    extended = torsion > 0 or chordwise > 0 or band is not None or statics is not rd.TipStatics.NONE
     key = route_cache.route_key(
         beam, kind.value, retained, condensed, torsion=torsion, statics=statics.value, chordwise=chordwise, band=band
     )
     if key not in _BUILT:
         route = route_cache.load_route(key, beam)
         if route is None:
-            upto = kind.degree
-            modes = rd.band_modes(beam, band) if band is not None else None
-            if extended and condensed is None and kind is rd.RouteKind.H2:
-                m = (len(modes) if modes is not None else retained + torsion + chordwise) + len(statics.components)
-                condensed = m * (m + 1) // 2
-            if modes is not None:
-                bases = rd.reduction_bases(beam, modes, condensed, statics=statics)
-            else:
-                bases = rd.reduction_bases(beam, retained, condensed, torsion=torsion, statics=statics,
-                                           chordwise=chordwise)  # fmt: skip
-            manifold = rd.static_manifold(beam, bases, degree=upto) if upto > 1 else None
-            route = rd.reduced_route(beam, manifold, bases, upto)
+            route = _build_route(beam, kind, retained, condensed, torsion, statics, chordwise, band)
             route_cache.store_route(key, route)
         _BUILT[key] = (route, route_tables(route))
     route, tables = _BUILT[key]

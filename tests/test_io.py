@@ -287,10 +287,21 @@ def test_a_reduction_declares_torsion_modes_and_tip_statics():
         io.loads_model(WING).beams["spar2"].statics.value == "none" and io.loads_model(WING).beams["spar2"].torsion == 0
     )
     bad = {
-        'retained="2" statics="root"': "statics must be one of none, tip, got 'root'",
+        'retained="2" statics="root"': "statics must be one of none, tip, tip+in-plane, got 'root'",
         'retained="2" torsion="-1"': "torsion must be a whole number of modes >= 0, got -1",
         'retained="3" torsion="1" statics="tip"': "retained=3 with torsion=1 and statics=tip (7 directions) is above the limit of 6",
+        # the in-plane directions enter a static manifold's chart linearly: its cap counts the others, the
+        # linear route's limit of 8 all of them
+        'retained="2" torsion="1" chordwise="1" statics="tip+in-plane"': "(9 directions) is above the limit of 8 directions of a route",
+        'retained="4" chordwise="1" statics="tip"': "(8 directions) is above the limit of 6 for route H2 (7 on its "
+        "static manifold, the in-plane directions besides)",
     }
+    b = io.loads_model(
+        WING.replace(red, '<pinflex:reduction route="H2" retained="2" torsion="1" statics="tip+in-plane"/>')
+    )
+    s = b.beams["spar1"].statics
+    assert s.value == "tip+in-plane" and s.components == (2, 4, 3, 1, 5) and s.in_plane_components == (1, 5)
+    assert s.out_of_plane.value == "tip" and s.out_of_plane.in_plane_components == ()
     for attrs, message in bad.items():
         with pytest.raises(io.ModelFileError, match=re.escape(message)) as exc:
             io.loads_model(WING.replace(red, f'<pinflex:reduction route="H2" {attrs}/>'), "w.urdf")

@@ -330,7 +330,7 @@ def test_a_band_retains_every_mode_of_its_frequencies_whatever_its_type():
 
     path = Path(__file__).resolve().parents[1] / "models" / "hale_wing.urdf"
     text = path.read_text()
-    declared = '<pinflex:reduction route="H2" retained="3" torsion="2"/>'
+    declared = '<pinflex:reduction route="H2" retained="3" torsion="2" chordwise="1"/>'
     spec = io.loads_model(text.replace(declared, '<pinflex:reduction route="H2" band="0 35"/>'), str(path))
     beam_spec = spec.beams["spar"]
     assert beam_spec.band == (0.0, 35.0)
@@ -346,3 +346,72 @@ def test_a_band_retains_every_mode_of_its_frequencies_whatever_its_type():
                      ('band="0 300"', "with its 14 modes is above the limit of 6"), ('band="5 1"', "0 <= LOW < HIGH")):  # fmt: skip
         with pytest.raises(io.ModelFileError, match=why):
             io.loads_model(text.replace(declared, f'<pinflex:reduction route="H2" {bad}/>'), str(path))
+
+
+def test_chordwise_modes_enter_an_H2_route_linearly_outside_its_static_manifold():
+    # the HALE spar (EI_chord / GJ = 400): its first chordwise mode, appended to the flap-torsion H2 route as a
+    # coordinate of the chart's linear part alone (pinflex.reduction.with_linear_directions)
+    from pathlib import Path
+
+    from pinflex import io
+
+    model = io.load_model(Path(__file__).resolve().parents[1] / "models" / "hale_wing.urdf").beams["spar"].model
+    bases = rd.reduction_bases(model, 3, 15, torsion=2)
+    plain = rd.reduced_route(model, rd.static_manifold(model, bases, degree=2), bases, 2)
+    lag = rd.chordwise_modes(model)
+    assert lag[0] == 3 and rd.chordwise_modes(model, [0, 1, 2]) == []  # 2.24, 14.1 flap, 31.1 twist, 31.6 in-plane
+    D = rd.mode_shapes(model, lag[:1])
+    route = rd.with_linear_directions(plain, D)
+    assert route.chart.basis.nvars == 6 and route.name == "H2"
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=5) * np.array([2.0, 0.3, 0.05, 0.05, 0.02])  # a bent wing: flap 2 (about 1.5 m of tip)
+    # at r = 0 the chart, its tangent on q and the potential are the flap-torsion route's
+    z0 = np.r_[q, 0.0]
+    assert np.abs(route.chart(z0) - plain.chart(q)).max() < 1e-12 * np.abs(plain.chart(q)).max()
+    assert np.abs(route.tangent(z0)[:, :5] - plain.tangent(q)).max() < 1e-12 * np.abs(plain.tangent(q)).max()
+    assert route.potential(z0) == pytest.approx(plain.potential(q), rel=1e-12)
+    # linear in r: the tangent's last column is the mode at every point
+    for r in (0.3, -1.0):
+        assert np.abs(route.tangent(np.r_[q, r])[:, 5] - D[:, 0]).max() < 1e-12
+    # the in-plane mode's own stiffness: 1/2 omega^2 r^2 with the clamped beam's 31.6 rad/s
+    U = route.potential
+    assert 2.0 * U(np.r_[np.zeros(5), 1e-3]) / 1e-6 == pytest.approx(31.59**2, rel=1e-3)
+    # the potential is the Taylor polynomial of degree 4 of the exact energy on the chart (relative error
+    # O(h^3)), the in-plane coordinate included
+    zbar = np.array([1.0, -0.5, 0.2, 0.3, -0.1, 0.4])
+    zbar /= np.abs(route.chart(zbar)).max()
+    hs = np.array([0.04, 0.02, 0.01])
+    exact = [beam.strain_energy(model, route.poses(h * zbar)) for h in hs]
+    err = [abs(U(h * zbar) - e) / e for h, e in zip(hs, exact)]
+    assert max(err) < 1e-4 and np.polyfit(np.log(hs), np.log(err), 1)[0] > 2.8  # measured 3.0
+    with pytest.raises(rd.ReductionError, match="linear directions of shape"):
+        rd.with_linear_directions(plain, D[:-1])
+
+
+def test_in_plane_tip_statics_enter_a_static_manifold_route_linearly_and_span_the_in_plane_tip_response():
+    # a segment whose outboard neighbour is folded takes part of its torsion moment as an in-plane tip moment;
+    # statics="tip+in-plane" appends the clamped beam's responses to a unit in-plane tip force and moment
+    model = beam.straight_beam("table1", 1.0, 8, table1_section())
+    st = rd.TipStatics.TIP_IN_PLANE
+    assert st.components == (2, 4, 3, 1, 5) and st.out_of_plane is rd.TipStatics.TIP
+    bases = rd.reduction_bases(model, 2, 10, torsion=1, statics=st.out_of_plane)
+    route = rd.reduced_route(model, None, bases, 1)  # the chart's linear part is the manifold route's
+    D = rd.in_plane_directions(model, [], st, bases.phi)
+    assert D.shape == (bases.phi.shape[0], 2)
+    assert (
+        np.abs(np.column_stack([bases.phi, D]).T @ bases.M @ np.column_stack([bases.phi, D]) - np.eye(8)).max() < 1e-9
+    )
+    aug = rd.with_linear_directions(route, D)
+    J0 = aug.tangent(np.zeros(8))
+    for c in (1, 5, 2, 4, 3):  # every unit tip load's linear static response lies in the chart's linear part
+        e = np.zeros(bases.K.shape[0])
+        e[-6 + c] = 1.0
+        u = np.linalg.solve(bases.K, e)
+        fit = J0 @ np.linalg.lstsq(J0, u, rcond=None)[0]
+        assert np.linalg.norm(fit - u) < 1e-9 * np.linalg.norm(u)
+    # without them the in-plane tip moment's response is far outside it
+    J1 = route.tangent(np.zeros(6))
+    e = np.zeros(bases.K.shape[0])
+    e[-1] = 1.0
+    u = np.linalg.solve(bases.K, e)
+    assert np.linalg.norm(J1 @ np.linalg.lstsq(J1, u, rcond=None)[0] - u) > 0.5 * np.linalg.norm(u)
