@@ -760,11 +760,12 @@ def _cmd_fold_map(args: argparse.Namespace, system, opts) -> int:
         "  angle (deg)  flutter (m/s)  at (rad/s)  divergence (m/s)"
         + ("  | sprung: flutter  at  divergence" if sprung else "")
     )
+    below = lambda col, k: ("<" if col["flutter_below_swept"][k] else "") + fmt(col["flutter_speed"][k])  # noqa: E731
     failed = 0
     for k, a in enumerate(s["angles"]):
-        row = f"  {a:11.4g}  {fmt(s['flutter_speed'][k]):>13}  {fmt(s['flutter_frequency_rad_s'][k]):>10}  {fmt(s['divergence_speed'][k]):>16}"
+        row = f"  {a:11.4g}  {below(s, k):>13}  {fmt(s['flutter_frequency_rad_s'][k]):>10}  {fmt(s['divergence_speed'][k]):>16}"
         if sprung:
-            row += f"  | {fmt(sprung['flutter_speed'][k])}  {fmt(sprung['flutter_frequency_rad_s'][k])}  {fmt(sprung['divergence_speed'][k])}"
+            row += f"  | {below(sprung, k)}  {fmt(sprung['flutter_frequency_rad_s'][k])}  {fmt(sprung['divergence_speed'][k])}"
         print(row)
         for col in [s["locked"]] + ([sprung["points"]] if sprung else []):
             if "failed" in col[k]:
@@ -805,7 +806,8 @@ def _cmd_stability(args: argparse.Namespace) -> int:
     if args.plot:
         viz.plot_stability(result, args.plot)
     flutter = "no flutter in the sweep" if s["flutter_speed"] is None else (
-        f"flutter {s['flutter_speed']:.4g} m/s at {s['flutter_frequency_rad_s']:.4g} rad/s"
+        f"flutter {'below ' if s['flutter_below_swept'] else ''}{s['flutter_speed']:.4g} m/s "
+        f"at {s['flutter_frequency_rad_s']:.4g} rad/s"
     )  # fmt: skip
     divergence = "no divergence" if s["divergence_speed"] is None else f"divergence {s['divergence_speed']:.4g} m/s"
     print(

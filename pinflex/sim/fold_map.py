@@ -78,9 +78,10 @@ FOLD_MAP_KEYS: dict[str, str] = {
     "flutter_speed": "per angle, the locked hinge's flutter speed (m/s) or null",
     "flutter_frequency_rad_s": "per angle, its frequency (rad/s) or null",
     "divergence_speed": "per angle, the locked hinge's divergence speed (m/s) or null",
+    "flutter_below_swept": "per angle, true where the first speed is unstable already (flutter_speed then bounds it)",
     "locked": "per angle, the locked hinge's analysis (pinflex.sim.stability.STABILITY_KEYS), or {'failed': reason}",
     "spring": "null, or the sprung hinge's stiffness_Nm_rad, damping_Nm_s_rad and per angle flutter_speed, "
-    "flutter_frequency_rad_s, divergence_speed and the analysis",
+    "flutter_frequency_rad_s, flutter_below_swept, divergence_speed and the analysis",
 }
 """The keys of ``pinflex stability --fold ... --json`` and :meth:`FoldMapResult.summary`."""
 
@@ -104,6 +105,7 @@ class FoldMapResult:
             return {
                 "flutter_speed": [r.get("flutter_speed") for r in rows],
                 "flutter_frequency_rad_s": [r.get("flutter_frequency_rad_s") for r in rows],
+                "flutter_below_swept": [bool(r.get("flutter_below_swept")) for r in rows],
                 "divergence_speed": [r.get("divergence_speed") for r in rows],
                 "points": rows,
             }
@@ -124,6 +126,7 @@ class FoldMapResult:
             "speeds": [float(s) for s in self.speeds],
             "flutter_speed": locked["flutter_speed"],
             "flutter_frequency_rad_s": locked["flutter_frequency_rad_s"],
+            "flutter_below_swept": locked["flutter_below_swept"],
             "divergence_speed": locked["divergence_speed"],
             "locked": locked["points"],
             "spring": spring,

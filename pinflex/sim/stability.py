@@ -155,6 +155,8 @@ STABILITY_KEYS: dict[str, str] = {
     "angles_deg": "the held joint angles (deg)",
     "flutter_speed": "the least speed (m/s) at which an oscillatory eigenvalue crosses into the right half plane, or null",
     "flutter_frequency_rad_s": "the crossing eigenvalue's frequency (rad/s), or null",
+    "flutter_below_swept": "true where the first speed is unstable already: flutter_speed is then that speed, an "
+    "upper bound",
     "divergence_speed": "the least speed (m/s) at which the quasi-steady stiffness is singular, or null",
     "speeds": "the swept speeds (m/s)",
     "eigenvalues": "per speed, the oscillatory eigenvalues [sigma, omega] (1/s, rad/s), omega > 0, by frequency",
@@ -497,6 +499,11 @@ class StabilityResult:
     coordinates: int
     stopped_because: str | None = None
 
+    @property
+    def flutter_below_swept(self) -> bool:
+        """The first speed swept is unstable already (``flutter_speed`` is that speed, an upper bound)."""
+        return self.flutter_speed is not None and len(self.speeds) > 0 and self.flutter_speed == float(self.speeds[0])
+
     def summary(self) -> dict:
         """The :data:`STABILITY_KEYS` of the analysis."""
         osc = [lam[lam.imag > 0] for lam in self.eigenvalues]
@@ -510,6 +517,7 @@ class StabilityResult:
             "angles_deg": {k: float(np.rad2deg(v)) for k, v in self.options.angles.items()},
             "flutter_speed": self.flutter_speed,
             "flutter_frequency_rad_s": self.flutter_frequency,
+            "flutter_below_swept": self.flutter_below_swept,
             "divergence_speed": self.divergence_speed,
             "speeds": [float(s) for s in self.speeds],
             "eigenvalues": [[[float(x.real), float(x.imag)] for x in lam] for lam in osc],

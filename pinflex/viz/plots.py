@@ -168,12 +168,14 @@ def plot_fold_map(result, path) -> Path:
     angles = np.asarray(s["angles"])
     top = s["speeds"][-1]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
-    cases = [("locked", s["flutter_speed"], s["flutter_frequency_rad_s"], s["divergence_speed"], "C0")]
+    cases = [("locked", s, "C0")]
     if s["spring"] is not None:
-        sp = s["spring"]
-        cases.append((f"spring {sp['stiffness_Nm_rad']:.4g} N m/rad", sp["flutter_speed"],
-                      sp["flutter_frequency_rad_s"], sp["divergence_speed"], "C1"))  # fmt: skip
-    for label, flutter, freq, divergence, colour in cases:
+        cases.append((f"spring {s['spring']['stiffness_Nm_rad']:.4g} N m/rad", s["spring"], "C1"))
+    for label, col, colour in cases:
+        flutter, freq, divergence = col["flutter_speed"], col["flutter_frequency_rad_s"], col["divergence_speed"]
+        below = np.asarray(col["flutter_below_swept"], dtype=bool)
+        if below.any():  # unstable at the first speed: an upper bound, drawn pointing down
+            axes[0].plot(angles[below], np.full(below.sum(), s["speeds"][0]), "v", ms=9, color=colour)
         for values, marker, what in ((flutter, "o", "flutter"), (divergence, "s", "divergence")):
             v = np.array([np.nan if x is None else x for x in values], dtype=float)
             ls = "-" if what == "flutter" else ":"
@@ -184,7 +186,7 @@ def plot_fold_map(result, path) -> Path:
         f = np.array([np.nan if x is None else x for x in freq], dtype=float)
         axes[1].plot(angles, f, "-o", color=colour, label=label)
     axes[0].set_ylabel("speed (m/s)")
-    axes[0].set_title(f"open markers: none up to {top:.4g} m/s", fontsize=9)
+    axes[0].set_title(f"open markers: none up to {top:.4g} m/s; triangles: below {s['speeds'][0]:.4g} m/s", fontsize=9)
     axes[1].set_ylabel("flutter frequency (rad/s)")
     for ax in axes:
         ax.set_xlabel(f"fold angle of {', '.join(s['joints'])} (deg)")
