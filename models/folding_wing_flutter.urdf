@@ -5,6 +5,9 @@
      = 0.00438 kg m about the spar), EI 280 N m^2 flap (the main job's spar), 1400 chordwise, GJ 150 N m^2; axial and
      shear stiffness effectively rigid. Clamped at zero incidence on a wind-tunnel wall (the symmetry plane y = 0), gravity
      on; strip theory about the undeformed wing: flutter 44.0 m/s (102.7 rad/s) with the folds at 0, divergence 57.45 m/s.
+     Each segment's route keeps the static responses to in-plane tip loads (statics="tip+in-plane"): folded, a
+     segment takes its outboard neighbour's torsion moment partly as in-plane bending, and without them the route's
+     flutter speed at 15 deg of fold was 40.1 m/s against full order's 20.4 m/s.
      Its fold-angle stability map (flutter and divergence against the outer fold) is in the README. -->
 <robot name="folding_wing_flutter" xmlns:pinflex="https://pinflex.dev/schema/1">
   <pinflex:units length="m" angle="deg"/>
@@ -29,7 +32,7 @@
   <pinflex:beam name="spar1" link="segment1" section="spar" elements="6">
     <pinflex:point xyz="0.105 0 0"/>
     <pinflex:point xyz="0.105 0.6 0"/>
-    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip+in-plane"/>
   </pinflex:beam>
   <pinflex:surface name="wing1" beam="spar1" chordwise="4" spanwise="6" x_ref="0.35">
     <pinflex:station y="0" chord="0.3"/>
@@ -39,7 +42,7 @@
   <pinflex:beam name="spar2" link="segment2" section="spar" elements="6">
     <pinflex:point xyz="0.105 0 0"/>
     <pinflex:point xyz="0.105 0.6 0"/>
-    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip+in-plane"/>
   </pinflex:beam>
   <pinflex:surface name="wing2" beam="spar2" chordwise="4" spanwise="6" x_ref="0.35">
     <pinflex:station y="0" chord="0.3"/>
@@ -49,7 +52,7 @@
   <pinflex:beam name="spar3" link="segment3" section="spar" elements="6">
     <pinflex:point xyz="0.105 0 0"/>
     <pinflex:point xyz="0.105 0.6 0"/>
-    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip"/>
+    <pinflex:reduction route="H2" retained="2" torsion="1" statics="tip+in-plane"/>
   </pinflex:beam>
   <pinflex:surface name="wing3" beam="spar3" chordwise="4" spanwise="6" x_ref="0.35">
     <pinflex:station y="0" chord="0.3"/>

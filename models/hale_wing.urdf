@@ -15,7 +15,7 @@
   <pinflex:beam name="spar" link="wing" section="hale" elements="16">
     <pinflex:point xyz="0.5 0 0"/>
     <pinflex:point xyz="0.5 16 0"/>
-    <pinflex:reduction route="H2" retained="3" torsion="2"/>
+    <pinflex:reduction route="H2" retained="3" torsion="2" chordwise="1"/>
   </pinflex:beam>
   <pinflex:surface name="wing" beam="spar" chordwise="6" spanwise="16" x_ref="0.5">
     <pinflex:station y="0" chord="1"/>

@@ -1,6 +1,7 @@
 """Stability maps over fold angle (pinflex.sim.fold_map, ``pinflex stability --fold``)."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ def _strip_divergence(span: float) -> float:
 @pytest.fixture(scope="module")
 def strip_map():
     system = asm.build_system(io.load_model(WING))
-    speeds = np.linspace(30.0, 95.0, 14)
+    speeds = np.linspace(15.0, 95.0, 17)
     return fm.fold_map(system, speeds, fm.FoldMapOptions(("fold2",), (0.0, np.pi / 2), fm.HingeSpring(20.0), REFERENCE))
 
 
@@ -41,8 +42,11 @@ def test_the_folded_wings_divergence_is_the_clamped_wings_of_its_unfolded_span(s
     assert s["divergence_speed"][1] == pytest.approx(_strip_divergence(1.2), rel=5e-3)
     # the mass centre behind the spar: bending-torsion flutter below divergence at both angles
     for k in range(2):
-        assert 20.0 < s["flutter_speed"][k] < s["divergence_speed"][k]
-    assert s["flutter_speed"][1] < s["flutter_speed"][0]  # folding the tip lowers the flutter speed (README map)
+        assert 20.0 < s["flutter_speed"][k] < s["divergence_speed"][k] and not s["flutter_below_swept"][k]
+    # folding the tip lowers the flutter speed (README map): measured 44.0 and 25.8 m/s
+    assert (
+        s["flutter_speed"][0] == pytest.approx(44.0, rel=3e-3) and s["flutter_speed"][1] < 0.7 * s["flutter_speed"][0]
+    )
 
 
 def test_a_sprung_hinge_is_one_more_coordinate_and_a_stiff_spring_flutters_as_the_locked_hinge(strip_map):
@@ -90,6 +94,7 @@ def test_the_fold_map_command_writes_its_keys_and_plot_and_refuses_bad_input(tmp
     s = json.loads(out.read_text())
     assert set(fm.FOLD_MAP_KEYS) <= set(s) and s["angles"] == [0.0, 90.0] and s["spring"] is None
     assert set(sb.STABILITY_KEYS) <= set(s["locked"][0])
+    assert s["flutter_below_swept"] == [False, True]  # folded, it flutters at 25.8 m/s, below the sweep's 30
     assert png.stat().st_size > 10_000
     assert "fold map of fold2" in capsys.readouterr().out
     assert cli.main(["stability", str(WING), "--speeds", "30:60:4", "--hinge-stiffness", "20"]) == 2
@@ -104,3 +109,20 @@ def test_the_fold_map_command_writes_its_keys_and_plot_and_refuses_bad_input(tmp
         cli.main(["stability", str(WING), "--speeds", "30:60:4", "--fold", "fold2=90:0:3"])
     with pytest.raises(InputError, match="stiffness must be positive"):
         fm.HingeSpring(0.0)
+
+
+def test_a_folded_segments_route_keeps_its_in_plane_tip_response_and_flutters_with_full_order():
+    """Folded by 15 degrees, the outer segments' in-plane bending couples into the flutter: the shipped routes
+    (statics="tip+in-plane") flutter about the bent equilibrium within 1% of full order (20.4 m/s), while the
+    same routes with the out-of-plane tip statics alone flutter about twice as fast, a locking error."""
+    options = sb.StabilityOptions(angles={"fold1": 0.0, "fold2": np.radians(15.0)}, refine=2e-3)
+    speeds = np.linspace(15.0, 45.0, 7)
+    spec = io.load_model(WING)
+    full = sb.stability(asm.build_system(spec), speeds, replace(options, full_order=True)).summary()
+    route = sb.stability(asm.build_system(spec), speeds, options).summary()
+    out_of_plane = io.loads_model(WING.read_text().replace('statics="tip+in-plane"', 'statics="tip"'), str(WING))
+    locking = sb.stability(asm.build_system(out_of_plane), speeds, options).summary()
+    assert 19.0 < full["flutter_speed"] < 22.0
+    assert route["flutter_speed"] == pytest.approx(full["flutter_speed"], rel=0.01)
+    assert route["flutter_frequency_rad_s"] == pytest.approx(full["flutter_frequency_rad_s"], rel=0.01)
+    assert locking["flutter_speed"] is None or locking["flutter_speed"] > 1.5 * full["flutter_speed"]

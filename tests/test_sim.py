@@ -496,7 +496,7 @@ def test_the_other_models_routes_follow_full_order_within_one_percent_over_a_sec
     # the main job's route on the paper's zero-incidence wing and on its free-flying version: with three
     # flap modes alone they stayed 10 to 16% (level) and 16 to 23% (free) from full order; measured now
     # 0.10% / 0.33% / 0.33% (level: wing tip z, hinge torques, air force) and 0.37% / 0.39% / 0.52% (free);
-    # the HALE wing from its static start (384 wake rows, 1.5 spans): 0.034% on the tip, 0.055% on the air
+    # the HALE wing from its static start (384 wake rows, 1.5 spans): 0.033% on the tip, 0.055% on the air
     # force (7.2% on the tip before its full-order start renewed the static tangent)
     system = asm.build_system(io.load_model(MODELS / f"{name}.urdf"))
     runs = {fo: sim.simulate(system, sim.SimulationOptions(full_order=fo, t_end=1.0)) for fo in (False, True)}

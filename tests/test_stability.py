@@ -137,7 +137,13 @@ def test_the_stability_command_writes_every_key_and_refuses_bad_speeds(tmp_path,
     assert s["aero"] == "strip" and s["panels"] == 16 and len(s["eigenvalues"]) == 6
     assert s["flutter_speed"] == pytest.approx(32.68, rel=2e-3)  # the sweep's bracket refined to 0.1%
     assert (tmp_path / "hale.png").stat().st_size > 10_000
-    assert "flutter 32.6" in capsys.readouterr().out
+    assert "flutter 32.6" in capsys.readouterr().out and s["flutter_below_swept"] is False
+    # a sweep that starts past the flutter speed says so: the first speed is an upper bound
+    assert main(["stability", str(MODELS / "hale_wing.urdf"), "--speeds", "34:40:2", "--about", "reference",
+                 "--json", str(out)]) == 0  # fmt: skip
+    s = json.loads(out.read_text())
+    assert s["flutter_below_swept"] is True and s["flutter_speed"] == 34.0
+    assert "flutter below 34 m/s" in capsys.readouterr().out
     with pytest.raises(SystemExit) as exc:
         main(["stability", str(MODELS / "hale_wing.urdf"), "--speeds", "0:40:6"])
     assert exc.value.code == 2
@@ -145,13 +151,26 @@ def test_the_stability_command_writes_every_key_and_refuses_bad_speeds(tmp_path,
     assert "needs a lifting surface" in capsys.readouterr().err
 
 
-def test_linearized_about_its_equilibrium_a_deflected_hale_wing_flutters_earlier():
+def test_linearized_about_its_equilibrium_a_deflected_hale_wing_flutters_earlier_and_its_route_with_full_order():
     # Patil, Hodges and Cesnik: the flutter speed falls as the wing bends up; here without gravity at its
-    # file's 2 degrees the equilibrium's tip rises with speed and flutter comes below the undeformed 32.7 m/s
-    system = asm.build_system(io.load_model(MODELS / "hale_wing.urdf"))
-    s = sb.stability(system, np.linspace(15.0, 32.0, 7), sb.StabilityOptions()).summary()
-    assert s["about"] == "equilibrium"
-    assert s["flutter_speed"] is not None and s["flutter_speed"] < 0.9 * 32.68
+    # file's 2 degrees the equilibrium's tip rises with speed and flutter comes below the undeformed 32.7 m/s.
+    # Measured (strip theory): full order 19.98 m/s at 15.1 rad/s; the file's route (three flap, two torsion
+    # modes and the chordwise mode, which enters linearly) 19.93 m/s at 15.6 rad/s; the same route without
+    # the chordwise coordinate 20.7 m/s at 15.9 rad/s: the bent wing's flutter moves its in-plane bending,
+    # which that route holds on its static manifold without inertia
+    path = MODELS / "hale_wing.urdf"
+    system = asm.build_system(io.load_model(path))
+    s = sb.stability(system, np.array([19.0, 21.0]), sb.StabilityOptions(refine=2e-3)).summary()
+    full = sb.stability(system, np.array([19.0, 21.0]), sb.StabilityOptions(refine=2e-3, full_order=True)).summary()
+    text = path.read_text()
+    assert ' chordwise="1"' in text
+    flap_torsion = asm.build_system(io.loads_model(text.replace(' chordwise="1"', ""), str(path)))
+    no_lag = sb.stability(flap_torsion, np.array([19.0, 21.0]), sb.StabilityOptions(refine=2e-3)).summary()
+    assert s["about"] == "equilibrium" and (s["coordinates"], no_lag["coordinates"]) == (6, 5)
+    assert full["flutter_speed"] < 0.9 * 32.68
+    assert s["flutter_speed"] == pytest.approx(full["flutter_speed"], rel=0.01)
+    assert s["flutter_frequency_rad_s"] == pytest.approx(full["flutter_frequency_rad_s"], rel=0.05)
+    assert no_lag["flutter_speed"] > 1.025 * full["flutter_speed"]
 
 
 def _level_hale(speed: float | None = None):
@@ -187,8 +206,10 @@ def test_the_lattice_linearization_predicts_the_nonlinear_runs_growth_and_decay_
         lin = sb.linearize_lattice(_level_hale(), opts, factor * U_F, (1.0, 0.0, 0.0))
         lam = lin.eigenvalues()
         osc = lam[lam.imag > 1.0]
-        k = np.argmin(-osc.real / np.abs(osc))
-        twist = np.zeros(5)
+        # the flutter branch: the chordwise mode is as lightly damped (undamped: the level wing's air does not
+        # move it) but at 31.6 rad/s
+        k = np.argmin(np.abs(osc.imag - res.flutter_frequency))
+        twist = np.zeros(6)
         twist[3] = 0.01  # the route's first torsion coordinate
         so = sim.SimulationOptions(dt=lin.dt, t_end=round(3.0 / lin.dt) * lin.dt, wake_rows=lin.rows, gravity=False,
                                    initial_coordinates={"spar": twist})  # fmt: skip

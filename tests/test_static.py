@@ -229,6 +229,24 @@ def test_the_lattice_divergence_pressure_converges_at_second_order_to_its_finite
     assert converged > Q_D  # the finite wing diverges later than its strips
 
 
+def test_the_hale_wings_route_with_its_chordwise_coordinate_holds_the_bent_wing_of_full_order():
+    # strip theory at 25 m/s with gravity: the tip 1.62 m up (10% of the span) and 1.97 degrees of twist.
+    # Measured: route 1.6187 m, 1.969 deg; full order 1.6166 m, 1.968 deg. The chordwise mode enters the
+    # route's chart linearly (pinflex.reduction.with_linear_directions); condensed as one more master of
+    # the quadratic manifold it locked the bent wing at 1.27 m and 1.57 deg
+    system = asm.build_system(io.load_model(ROOT / "models" / "hale_wing.urdf"))
+    s = [
+        st.static_equilibrium(
+            system, st.StaticOptions(full_order=fo, aero=st.StaticAero.STRIP, velocity=(25.0, 0.0, 0.0))
+        ).summary()
+        for fo in (False, True)
+    ]
+    assert s[1]["wing_tip_displacement_m"][2] == pytest.approx(1.6166, rel=2e-3)  # regression guard
+    assert s[0]["wing_tip_displacement_m"][2] == pytest.approx(s[1]["wing_tip_displacement_m"][2], rel=3e-3)
+    assert s[0]["tip_twist_deg"] == pytest.approx(s[1]["tip_twist_deg"], rel=3e-3)
+    assert s[0]["lift_N"] == pytest.approx(s[1]["lift_N"], rel=1e-3)
+
+
 def test_full_newton_steps_reach_the_bent_hale_wing_at_full_order_where_damped_ones_stall():
     # full order from rest: the damped iteration left 1e3 N in the stiff rows and took 112 iterations
     # and 76 tangents through load continuation; Newton with full steps takes 15 iterations. The
