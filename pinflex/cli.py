@@ -355,6 +355,21 @@ def _number_type(accept, what: str):
 
 
 _positive_speed = _number_type(lambda v: v > 0, "a positive, finite speed in m/s")
+_positive_length = _number_type(lambda v: v > 0, "a positive, finite length in m")
+_finite_number = _number_type(lambda v: True, "a finite number")
+
+
+def _at_least_zero(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
 _finite_degrees = _number_type(lambda v: abs(v) < 90, "an angle in degrees between -90 and 90")
 
 
@@ -473,7 +488,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         opts = sim.SimulationOptions(
             dt=args.dt, t_end=args.t_end, aero=not args.no_aero, gravity=not args.no_gravity,
             full_order=args.full_order, start=sim.StartKind(args.start),
-            aero_model=sim.AeroModel(args.aero), rom_order=args.rom,
+            aero_model=sim.AeroModel(args.aero), rom_order=args.rom, gust=_gust_option(args, spec),
         )  # fmt: skip
     except InputError as exc:  # a model file, system or options that cannot run, named
         print(f"pinflex simulate: {exc}", file=sys.stderr)
@@ -485,6 +500,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             return _run_and_report(args, spec.name, system, opts, scene)
         except _Terminated:  # after the run (during it, SIGTERM ends the run at a step boundary)
             return _SIGNAL_EXIT["SIGTERM"]
+
+
+def _gust_option(args: argparse.Namespace, spec):
+    """The ``--gust`` options as a :class:`pinflex.aero.gust.Gust` (``None`` without ``--gust``); raises
+    :class:`pinflex.aero.gust.GustError` for options that make none."""
+    from .aero import gust as gu
+
+    given = [f"--gust-{n}" for n in ("velocity", "length") if getattr(args, f"gust_{n}") is not None]
+    if args.gust is None:
+        if given:
+            raise gu.GustError(f"{', '.join(given)} without --gust: give the gust's kind")
+        return None
+    if args.gust_velocity is None:
+        raise gu.GustError(f"--gust {args.gust} needs --gust-velocity (m/s)")
+    velocity = spec.flight.velocity if np.any(spec.flight.velocity) else (1.0, 0.0, 0.0)  # checked by the run
+    return gu.Gust(args.gust, args.gust_velocity, args.gust_length, start=args.gust_start, seed=args.gust_seed,
+                   free_stream=tuple(velocity))  # fmt: skip
 
 
 def _run_and_report(args: argparse.Namespace, name: str, system, opts, scene) -> int:
@@ -860,6 +892,9 @@ def _stability_parser(sub) -> None:
     p.set_defaults(func=_cmd_stability)
 
 
+GUST_KINDS = ("sharp-edged", "one-minus-cosine", "sinusoidal", "von-karman")
+"""``pinflex simulate --gust``'s choices: the values of :class:`pinflex.aero.gust.GustKind`."""
+
 AERO_MODELS = ("uvlm", "linear", "rom")
 """``pinflex simulate --aero``'s choices: the values of :class:`pinflex.sim.AeroModel` (the parser is built
 without importing the simulator)."""
@@ -900,6 +935,15 @@ def _simulate_parser(sub) -> None:
     p.add_argument(
         "--full-order", action="store_true", help="ignore the reduction routes: every beam in nodal coordinates"
     )
+    g = p.add_argument_group("gust (in place of the model file's <pinflex:gust>; SI, carried by the flight velocity)")
+    g.add_argument("--gust", choices=GUST_KINDS, help="a frozen gust of this kind")
+    g.add_argument("--gust-velocity", type=_finite_number, metavar="W",
+                   help="amplitude (m/s): the one-minus-cosine peak, the von Karman intensity")  # fmt: skip
+    g.add_argument("--gust-length", type=_positive_length, metavar="M",
+                   help="one-minus-cosine gradient H, sinusoid wavelength, von Karman scale (m)")  # fmt: skip
+    g.add_argument("--gust-start", type=_finite_number, default=0.0, metavar="S",
+                   help="when the front reaches the world origin (s, default 0)")  # fmt: skip
+    g.add_argument("--gust-seed", type=_at_least_zero, default=0, metavar="N", help="von Karman sample seed")
     p.add_argument(
         "--start",
         choices=["auto", "static", "rest"],

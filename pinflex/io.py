@@ -27,6 +27,13 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
     The flight condition (air velocity in the world frame, m/s; kg/m^3; m/s^2); ``symmetry="xz"``
     makes the plane ``y = 0`` of the world frame a mirror for the aerodynamics (a half model on a
     wind-tunnel wall, or one half of a symmetric aircraft: :mod:`pinflex.aero.lattice`).
+``<pinflex:gust kind="sharp-edged|one-minus-cosine|sinusoidal|von-karman" velocity= [length= start= origin="x y z" direction="x y z" seed= extent= reference_velocity= alleviation=]/>``
+    A frozen gust carried by the flight velocity (:mod:`pinflex.aero.gust`; SI like the flight condition:
+    m/s, m, s): ``velocity`` its amplitude (the one-minus-cosine peak, the von Karman intensity), ``length``
+    the one-minus-cosine gradient H, the sinusoid's wavelength or the von Karman scale, ``start`` when the
+    front reaches ``origin`` (default 0 and the world origin), ``direction`` default up (``0 0 1``); a
+    one-minus-cosine gust may give ``reference_velocity`` (and ``alleviation``, default 1) instead of
+    ``velocity``: the CS-25.341(a) design velocity for its gradient.
 
 The file is parsed with :mod:`defusedxml` (no DTDs, no entity expansion, no external
 references). Every mistake is a :class:`ModelFileError` naming the file, the element and the
@@ -43,6 +50,7 @@ import numpy as np
 from . import attachment as at
 from . import beam as bm
 from . import reduction as rd
+from .aero.gust import Gust, GustError, GustKind
 from .errors import InputError
 from .planform import Camber, Planform, PlanformError, Spacing
 from .spec import (
@@ -82,12 +90,12 @@ _NS = "{" + NAMESPACE + "}"
 _LENGTH = {"m": 1.0, "mm": 1e-3}
 _ANGLE = {"rad": 1.0, "deg": np.pi / 180.0}
 _LIMIT = 1e15  # no physical input of a model file comes near this; larger values would overflow squares
-_KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight"}
+_KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight", "gust"}
 _FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)", re.ASCII | re.IGNORECASE)
 _INT = re.compile(r"[+-]?\d+", re.ASCII)
 _NAME = re.compile(r"""\b(?:name|link|joint|beam|section)\s*=\s*(["'])(.*?)\1""", re.DOTALL)
 _PREFIX = re.compile(r"""xmlns:pinflex\s*=\s*(["'])(.*?)\1""")
-_SINGLE = ("units", "root", "flight")  # at most one each: a second would silently replace the first
+_SINGLE = ("units", "root", "flight", "gust")  # at most one each: a second would silently replace the first
 _CHILDREN = {"beam": {"point", "reduction"}, "surface": {"station"}}
 _ENGINEERING = {"E", "G", "nu", "A", "Iy", "Iz", "J", "rho", "ky", "kz"}
 _STIFFNESS = {"EA", "GAy", "GAz", "GJ", "EIy", "EIz", "m", "Ixx", "Iyy", "Izz", "mass_centre"}
@@ -102,6 +110,18 @@ _ATTRIBUTES = {
     "station": {"y", "chord", "twist", "camber"},
     "joint": {"name", "law", "from", "to", "start", "duration", "stiffness", "damping", "rest"},
     "flight": {"velocity", "density", "gravity", "symmetry"},
+    "gust": {
+        "kind",
+        "velocity",
+        "length",
+        "start",
+        "origin",
+        "direction",
+        "seed",
+        "extent",
+        "reference_velocity",
+        "alleviation",
+    },
 }
 _LAW_ATTRIBUTES = {  # what each law reads besides name and law; anything else would be ignored
     JointLawKind.PRESCRIBED: {"from", "to", "start", "duration"},
@@ -276,8 +296,45 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
             gravity=ctx.vector(el, "gravity", 3, np.zeros(3)),
             symmetry=_symmetry(ctx, el),
         )
+    gust = None
+    for el in pf("gust"):
+        gust = _gust(ctx, el, flight)
     return ModelSpec(name=name, path=path, pin_model=pin_model, root=root_type, sections=sections, beams=beams,
-                     surfaces=surfaces, joint_laws=laws, flight=flight)  # fmt: skip
+                     surfaces=surfaces, joint_laws=laws, flight=flight, gust=gust)  # fmt: skip
+
+
+def _gust(ctx: _Ctx, el, flight: FlightSpec) -> Gust:
+    """``<pinflex:gust>``: a :class:`pinflex.aero.gust.Gust` carried by the flight velocity (SI)."""
+    kind_text = ctx.text(el, "kind", required=True)
+    try:
+        kind = GustKind(kind_text)
+    except ValueError:
+        ctx.fail(el, f"kind must be one of {', '.join(k.value for k in GustKind)}, got {kind_text!r}")
+    velocity = ctx.number(el, "velocity")
+    reference = ctx.number(el, "reference_velocity")
+    alleviation = ctx.number(el, "alleviation", positive=True)
+    if reference is not None and kind is not GustKind.ONE_MINUS_COSINE:
+        ctx.fail(el, f"reference_velocity is the CS-25 design velocity of a one-minus-cosine gust, not of {kind.value}")
+    if alleviation is not None and reference is None:
+        ctx.fail(el, "alleviation scales reference_velocity: give reference_velocity")
+    if (velocity is None) == (reference is None):
+        ctx.fail(el, "give velocity (m/s) or, for a one-minus-cosine gust, reference_velocity: exactly one")
+    if not np.any(flight.velocity):
+        ctx.fail(el, "a frozen gust is carried by the flight velocity: <pinflex:flight velocity=...> is zero")
+    common = dict(
+        start=ctx.number(el, "start", 0.0),
+        origin=tuple(ctx.vector(el, "origin", 3, np.zeros(3))),
+        direction=tuple(ctx.vector(el, "direction", 3, np.array([0.0, 0.0, 1.0]))),
+        free_stream=tuple(flight.velocity),
+        seed=ctx.number(el, "seed", 0, integer=True, nonneg=True),
+        extent=ctx.number(el, "extent", None, positive=True),
+    )
+    try:
+        if reference is not None:
+            return Gust.cs25(ctx.number(el, "length", required=True), reference, alleviation or 1.0, **common)
+        return Gust(kind, velocity, ctx.number(el, "length", None, positive=True), **common)
+    except GustError as exc:
+        ctx.fail(el, str(exc))
 
 
 def _symmetry(ctx: _Ctx, el) -> SymmetryPlane:

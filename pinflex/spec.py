@@ -17,6 +17,7 @@ import numpy as np
 
 from . import attachment as at
 from . import beam as bm
+from .aero.gust import Gust
 from .aero.lattice import SymmetryPlane
 from .reduction import RouteKind, TipStatics
 
@@ -160,6 +161,8 @@ class ModelSpec:
     joint_laws : dict of str -> JointLaw
         By joint name; a joint without a law is locked at its neutral angle.
     flight : FlightSpec
+    gust : pinflex.aero.gust.Gust or None
+        The file's ``<pinflex:gust>``, carried by the flight velocity; ``None`` without one.
     """
 
     name: str
@@ -171,6 +174,7 @@ class ModelSpec:
     surfaces: dict
     joint_laws: dict
     flight: FlightSpec = field(default_factory=FlightSpec)
+    gust: Gust | None = None
 
 
 @dataclass(frozen=True)

@@ -79,6 +79,11 @@ segment ``a -> b`` of strength ``Gamma`` runs ``M a -> M b`` with ``-Gamma``, so
 is ``M u(M x)``, ``u`` the velocity of the original segments: the image is evaluated at the
 mirrored targets by the same kernels. The free stream must lie in the plane (no ``y`` component).
 
+Gusts (:mod:`pinflex.aero.gust`): a frozen gust's velocity joins the free stream at every operator,
+pressure and force site at its own position and time (so ``u_bar``, the normal wash and the
+Kutta-Joukowski velocity all see it), and in step 2 every wake node convects with it as well, at the
+node's position at ``t_n``. A gust must lie in a symmetry plane (it is uniform across the stream).
+
 Wake truncation: with ``max_wake_rows`` the oldest rows are dropped, and the last node row is moved
 back by ``SHED_LEAD`` steps, so a truncated wake is ``max_wake_rows U dt`` long whatever the lead
 (:func:`wake_row_distances`; the static start's discrete steady wake is then the same at every ``dt``). The steady VLM is the
@@ -103,6 +108,7 @@ from ..errors import InputError, NumericalFailure
 from ..kernels import kernel
 from ..kernels.biot_savart import rows_velocity_kernel, segment_velocity_kernel
 from .biot_savart import segment_normalwash_matrix, segment_velocity
+from .gust import Gust
 from .lattice import Lattice, ring_segments
 
 __all__ = [
@@ -1087,6 +1093,18 @@ def _check_symmetry(lat: Lattice, U: np.ndarray, geom: LatticeGeometry | None = 
         )
 
 
+def _check_gust(lat: Lattice, gust) -> None:
+    """A gust the lattice can take: with a symmetry plane, one whose velocity lies in the plane (a frozen gust
+    is uniform across the stream, so it is then its own mirror image)."""
+    if gust is None or not lat.symmetric:
+        return
+    if abs(gust.direction[1]) > 1e-12:
+        raise AeroError(
+            f"symmetry plane y = 0: the gust's direction {list(gust.direction)} crosses it (a y component); a "
+            "mirrored flow needs the gust in the plane"
+        )
+
+
 def _lu_factor(A):
     """``scipy.linalg.lu_factor(A, check_finite=False)`` without its wrapper's overhead (LAPACK getrf, the
     same factors): a singular matrix is not an error here, its solution is checked for finiteness."""
@@ -1272,6 +1290,8 @@ def simulate_uvlm(
     keep_loads: bool = False,
     restart: tuple | None = None,
     far_wake: FarWakeField | None = None,
+    gust: Gust | None = None,
+    t_start: float = 0.0,
 ) -> UVLMResult:
     """Run the UVLM for ``n_steps`` steps of ``options.dt``, from rest (no wake) or from a restart.
 
@@ -1290,6 +1310,12 @@ def simulate_uvlm(
     far_wake : FarWakeField, optional
         For the first step: its far rows' velocity held from the first run given this field (a
         coupled step solves its one UVLM step on every iterate from the same restart).
+    gust : pinflex.aero.gust.Gust, optional
+        A frozen gust (m/s) added to the free stream at every operator, pressure and force site at its own
+        position and at every wake node it convects (explicit Euler at the step's start, as the free wake);
+        the run's time ``t`` is the gust's ``t_start + t``.
+    t_start : float
+        s: the time of the run's ``t = 0`` in the gust's clock (a coupled step passes its own start).
 
     Raises
     ------
@@ -1302,6 +1328,7 @@ def simulate_uvlm(
     dt, complete = options.dt, options.force is ForceForm.COMPLETE
     U = np.asarray(flight.velocity, dtype=float)
     _check_symmetry(lat, U)
+    _check_gust(lat, gust)
     T = lat.te_segment_nodes.shape[0]
     Nt = len(lat.te_nodes)
     wake = Wake(nodes=np.zeros((1, Nt, 3)), gamma=np.zeros((0, T)))
@@ -1351,21 +1378,26 @@ def simulate_uvlm(
             flat = old.reshape(-1, 3)
             parts = [bound_segments(lat, geom_prev, gamma), wake_segments(lat, wake)]
             velocity = (U + lattice_induced_velocity(lat, flat, parts, single=True)).reshape(old.shape)
-            moved = old + (steps * dt)[:, None, None] * velocity
         else:
-            moved = old + (steps * dt)[:, None, None] * U
+            velocity = np.broadcast_to(U, old.shape)
+        if gust is not None:  # the gust at the nodes where the step starts (explicit Euler)
+            velocity = velocity + gust.velocity_at(old, t_start + t - dt)
+        moved = old + (steps * dt)[:, None, None] * velocity
         nodes = np.concatenate([geom.nodes[lat.te_nodes][None], moved])
         gam = np.concatenate([gamma[lat.te_rings][None], wake.gamma])
         if options.max_wake_rows is not None and gam.shape[0] > options.max_wake_rows:
             rows = options.max_wake_rows
             nodes, gam = nodes[: rows + 1].copy(), gam[:rows]
             # the truncated wake ends ``max_wake_rows U dt`` behind the edge, whatever the lead
-            nodes[-1] -= SHED_LEAD * dt * (velocity[rows - 1] if options.wake is WakeModel.FREE else U)
+            nodes[-1] -= SHED_LEAD * dt * velocity[rows - 1]
         wake = Wake(nodes=nodes, gamma=gam)
         if rigid and lu is None:  # a rigid lattice keeps its influence matrix: factor it once
             lu = _lu_factor(bound_aic(lat, geom))  # finite geometry; the solution is checked
         sites = [geom.X_O, pressure_velocity_points(lat, geom)] + ([_bound_ends(lat, geom)[3]] if complete else [])
-        u_w = _wake_velocity(lat, wake, np.concatenate(sites), far_wake if n == 0 else None)
+        site_points = np.concatenate(sites)
+        u_w = _wake_velocity(lat, wake, site_points, far_wake if n == 0 else None)
+        if gust is not None:  # the air's velocity besides the free stream: the wake's and the gust's
+            u_w = u_w + gust.velocity_at(site_points, t_start + t)
         step_lu = lu if rigid else _lu_factor(bound_aic(lat, geom))  # the solution is checked
         g_new, loads = _solve_and_load(
             lat, flight, options, geom, states, u_w, step_lu, gamma, gamma_old, n < first_order, _first_row(wake)

@@ -410,13 +410,15 @@ def write_history(path: Path, lin: LinearRunModel, result) -> None:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J", "work_actuators_J",
                     "work_gravity_J", "work_joints_J", *[f"torque_{r_.name}_Nm" for r_ in model.one_dof],
-                    "work_external_J", "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm"])  # fmt: skip
+                    "work_external_J", "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm",
+                    "lift_N", "gust_velocity_m_s"])  # fmt: skip
         idx = [tree.joints[r_.joint].idx_v for r_ in model.one_dof]
         for k, t in enumerate(result.t):
             tau = result.joint_torques[k]
             row = [f"{t:.10g}", *(f"{v_:.10g}" for v_ in result.q_pin[k]), f"{result.tip_deflection[k]:.10g}",
                    "", "", "", "", "", "", *(f"{tau[i]:.10g}" for i in idx), "",
-                   *(f"{v_:.10g}" for v_ in result.wing_tip_displacement[k]), f"{result.root_bending_moment[k]:.10g}"]  # fmt: skip
+                   *(f"{v_:.10g}" for v_ in result.wing_tip_displacement[k]), f"{result.root_bending_moment[k]:.10g}",
+                   f"{result.lift[k]:.10g}", "0"]  # fmt: skip
             w.writerow(row)
 
 
@@ -444,6 +446,8 @@ def result_from(lin: LinearRunModel, times: np.ndarray, y: np.ndarray, result) -
         result.joint_torques.append(rec.torques + y[k, o["torques"]])
         result.generalized_aero.append(rec.generalized_aero + y[k, o["aero"]])
         result.aero_force.append(np.asarray(rec.aero_force) + y[k, o["force"]])
+        result.lift.append(float(result.aero_force[-1] @ model.lift))
+        result.gust_velocity.append(0.0)
         result.root_bending_moment.append(float(obs[0]))
         result.wing_tip_displacement.append(obs[1:4])
         tips = obs[4:].reshape(-1, 3)

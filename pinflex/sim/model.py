@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import enum
 import warnings as _warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from .. import reduction as rd
 from .. import routes
 from ..aero import lattice as la
 from ..aero import uvlm as uv
+from ..aero.gust import Gust
 from ..errors import InputError, InputWarning
 from ..routes import ElasticCoordinates, expand_all
 from ..spec import JointLawKind
@@ -34,6 +35,7 @@ __all__ = [
     "initial_tree",
     "initial_coordinates",
     "input_warnings",
+    "lift_direction",
     "MAX_STEPS",
     "MACH_LIMIT",
     "MOTION_STEPS",
@@ -123,6 +125,9 @@ class SimulationOptions:
     rom_order : int or None
         The wake states an :attr:`AeroModel.ROM` run keeps; default those whose Hankel singular values
         are above :data:`pinflex.sim.linear.ROM_TOLERANCE` of the largest.
+    gust : pinflex.aero.gust.Gust or None
+        A frozen gust for the run, in place of the model file's ``<pinflex:gust>`` (carried by the file's
+        flight velocity whatever its own ``free_stream``); ``None`` runs the file's, if any.
     """
 
     dt: float = 0.005
@@ -138,6 +143,7 @@ class SimulationOptions:
     start: StartKind = StartKind.AUTO
     aero_model: AeroModel = AeroModel.UVLM
     rom_order: int | None = None
+    gust: Gust | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -211,6 +217,11 @@ class SimulationModel:
     surface_components : tuple of int
         The component of each surface (the lattice's order).
     flight : pinflex.aero.uvlm.FlightCondition
+    gust : pinflex.aero.gust.Gust or None
+        The run's gust (the options', else the file's), carried by ``flight``'s velocity.
+    gust_point : ndarray (3,)
+        Where the history's ``gust_velocity_m_s`` is read: the lattice's node the gust's front reaches
+        first, at the start (m, world frame).
     wake_rows : int or None
     uvlm_options : pinflex.aero.uvlm.UVLMOptions
     tips : tuple of ndarray (4, 4)
@@ -259,6 +270,14 @@ class SimulationModel:
     warnings: tuple = ()
     outermost: int | None = None
     rigid_data: object = None
+    gust: Gust | None = None
+    gust_point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def lift(self) -> np.ndarray:
+        """The run's lift direction ``(3,)``: upward (against the file's gravity, else ``z``) and normal to the
+        flight velocity (:func:`lift_direction`)."""
+        return lift_direction(self.flight.velocity, self.system.spec.flight.gravity)
 
     @property
     def tree(self):
@@ -436,6 +455,8 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     out = dict(lattice=None, surface_components=tuple(comp_of[s.beam] for s in surf), flight=flight,
                wake_rows=o.wake_rows, uvlm_options=None)  # fmt: skip
     if not (o.aero and surf):
+        if o.gust is not None:
+            raise SimulationError(f"{spec.path}: a gust needs the air: the run has no aerodynamics (or no surface)")
         return out
     q, v, _ = initial_tree(system.tree, roles)
     r = np.concatenate(initial_coordinates(spec.path, comps, o)) if comps else np.zeros(0)
@@ -464,7 +485,44 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
         length = max(WAKE_CHORDS * chord, WAKE_SPANS * span)
         rows = int(np.ceil(length / (np.linalg.norm(flight.velocity) * o.dt) - 1e-9))
     out.update(lattice=lat, wake_rows=rows, uvlm_options=uv.UVLMOptions(dt=o.dt, max_wake_rows=rows))
+    out.update(_gust(spec, o, lat, flight))
     return out
+
+
+def lift_direction(velocity, gravity) -> np.ndarray:
+    """The unit lift direction ``(3,)``: upward (against ``gravity``, else world ``z``) and normal to the air's
+    ``velocity`` (m/s, world frame); the upward direction itself where the air is still."""
+    g = np.asarray(gravity, dtype=float)
+    z = -g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, 1.0])
+    V = np.asarray(velocity, dtype=float)
+    if not np.any(V):
+        return z
+    v = V / np.linalg.norm(V)
+    e = z - (z @ v) * v
+    return e / np.linalg.norm(e)
+
+
+def _gust(spec, o: SimulationOptions, lat, flight: uv.FlightCondition) -> dict:
+    """The run's gust carried by its flight velocity and the point its history column reads (the lattice's
+    node the front reaches first); refused where its front is on the lattice at the start (the run starts
+    from a gust-free state) or where the run is a linear one."""
+    gust = o.gust if o.gust is not None else spec.gust
+    if gust is None:
+        return dict(gust=None)
+    gust = replace(gust, free_stream=tuple(float(u) for u in flight.velocity))
+    if o.aero_model is not AeroModel.UVLM:
+        raise SimulationError(
+            f"{spec.path}: --aero {o.aero_model.value} runs without gusts (the linear runs take the structure's "
+            "inputs only): run the gust with --aero uvlm"
+        )
+    nodes = uv.lattice_geometry(lat).nodes
+    s0 = gust.penetration(nodes, 0.0)
+    if s0.max() > 0:
+        raise SimulationError(
+            f"{spec.path}: the {gust.kind.value} gust's front is {s0.max():.6g} m into the lattice at the start "
+            "(t = 0): start it later or further upstream (the gust's start and origin); a run starts gust-free"
+        )
+    return dict(gust=gust, gust_point=np.array(nodes[int(np.argmax(s0))], dtype=float))
 
 
 def initial_coordinates(path: str, comps, o: SimulationOptions) -> list[np.ndarray]:

@@ -69,6 +69,11 @@ class SimulationResult:
     root_bending_moment: list = field(default_factory=list)
     """The flap bending moment at the first component's root section per step, from its strain (N m, tip
     up positive; :func:`pinflex.sim.state.root_bending_moment`)."""
+    lift: list = field(default_factory=list)
+    """The panel forces' resultant along the run's lift direction per step (N; up, normal to the flight
+    velocity)."""
+    gust_velocity: list = field(default_factory=list)
+    """The gust's magnitude at the run's gust point per step (m/s; zeros without a gust)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -85,6 +90,8 @@ SUMMARY_KEYS: dict[str, str] = {
     "max_tip_deflection_m": "largest elastic tip displacement of a component in its own root frame, over the components and the run (m)",
     "wing_tip_displacement_m": "the outermost section's displacement [x, y, z] in the model's root frame at its largest over the run (m)",
     "root_bending_moment_peak_Nm": "the largest |flap bending moment| at the first component's root section over the run, from its strain (N m)",
+    "lift_peak_N": "the largest |lift| over the run: the panel forces' resultant along the lift direction (up, normal to the flight velocity; N)",
+    "gust": "the run's gust (kind, velocity_m_s, length_m, start_s, origin_m, direction), or null",
     "energy_residual_rel": "largest |E - E_0 - W| over the run, relative to the largest energy or work",
     "joint_torque_peak_Nm": "per 1-DoF joint, the largest |actuator or spring-damper torque| (N m)",
     "stopped_because": "'t_end reached', or why the run stopped early",
@@ -128,13 +135,15 @@ class HistoryWriter:
         self._csv.writerow(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J",
                             "work_actuators_J", "work_gravity_J", "work_joints_J",
                             *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J",
-                            "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm"])  # fmt: skip
+                            "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm",
+                            "lift_N", "gust_velocity_m_s"])  # fmt: skip
 
     def __call__(self, rec: StepRecord) -> None:
         W, tree = rec.works, self.model.tree
         torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
         row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
-               *torques, W.external, *rec.wing_tip_displacement, rec.root_bending_moment]  # fmt: skip
+               *torques, W.external, *rec.wing_tip_displacement, rec.root_bending_moment, rec.lift,
+               rec.gust_velocity]  # fmt: skip
         self._csv.writerow([f"{v_:.10g}" for v_ in row])
         self._file.flush()
 
@@ -167,6 +176,8 @@ def collect(result: SimulationResult, rec: StepRecord) -> None:
     result.tip_deflection.append(rec.tip_deflection)
     result.wing_tip_displacement.append(np.asarray(rec.wing_tip_displacement, dtype=float))
     result.root_bending_moment.append(float(rec.root_bending_moment))
+    result.lift.append(float(rec.lift))
+    result.gust_velocity.append(float(rec.gust_velocity))
 
 
 class EnergyLedger:
@@ -212,6 +223,8 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "max_tip_deflection_m": float(np.max(result.tip_deflection)) if result.tip_deflection else 0.0,
         "wing_tip_displacement_m": _peak(result.wing_tip_displacement),
         "root_bending_moment_peak_Nm": float(np.abs(result.root_bending_moment).max(initial=0.0)),
+        "lift_peak_N": float(np.abs(result.lift).max(initial=0.0)),
+        "gust": _gust_summary(model.gust),
         "energy_residual_rel": energy.relative,
         "joint_torque_peak_Nm": {
             r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof
@@ -241,6 +254,14 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "aero_model": model.options.aero_model.value,
         "linear": None,
     }
+
+
+def _gust_summary(gust) -> dict | None:
+    """The run's gust as plain values (``None`` without one)."""
+    if gust is None:
+        return None
+    return {"kind": gust.kind.value, "velocity_m_s": gust.velocity, "length_m": gust.length, "start_s": gust.start,
+            "origin_m": list(gust.origin), "direction": list(gust.direction)}  # fmt: skip
 
 
 def _peak(vectors: list) -> list:

@@ -177,7 +177,8 @@ def evaluate(
                 return surface_states(model, state.extended, state.kinematics) if t <= half else s1
 
             ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options,
-                                  restart=state.wake_restart, far_wake=context.far_wake)  # fmt: skip
+                                  restart=state.wake_restart, far_wake=context.far_wake, gust=model.gust,
+                                  t_start=state.t)  # fmt: skip
             Qz = aero_loads(model, kin, ur.loads[-1])
         res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin)
     except NumericalFailure:
@@ -576,6 +577,9 @@ def _record(model: SimulationModel, it: Iterate, t: float, works: WorkLedger, ta
         evaluations=evaluations, estimated=estimated, extended=ext, root_poses=B, loads=loads,
         wake=None if it.uvlm is None else it.uvlm.wake, wing_tip_displacement=wing_tip,
         root_bending_moment=root_bending_moment(model, ext.x[0]) if model.comps else 0.0,
+        lift=0.0 if loads is None else float(np.asarray(loads.total_force) @ model.lift),
+        gust_velocity=0.0 if model.gust is None else model.gust.profile(
+            model.gust.penetration(model.gust_point, t)).item(),
     )  # fmt: skip
 
 
@@ -714,20 +718,22 @@ def _predictor(history: tuple, nodal: np.ndarray | None = None, modes: Predictor
     return np.stack([_extrapolated(history, p) for p in range(3)])[order, index]
 
 
-def _step_inputs(model: SimulationModel, context: StepContext) -> tuple[np.ndarray, np.ndarray]:
-    """The step's driven accelerations and the caller's loads (zero without any)."""
+def _step_inputs(model: SimulationModel, context: StepContext) -> tuple[np.ndarray, ...]:
+    """The step's driven accelerations, the caller's loads (zero without any) and the gust's velocity at the
+    run's gust point at the step's end (empty without a gust)."""
     loads = np.zeros(model.nv + model.nr) if context.external is None else np.asarray(context.external, dtype=float)
-    return np.array([m[4] for m in context.motion], dtype=float), loads
+    gust = np.zeros(0) if model.gust is None else model.gust.velocity_at(model.gust_point, context.t1)
+    return np.array([m[4] for m in context.motion], dtype=float), loads, gust
 
 
 def _note_input_change(model: SimulationModel, solver: StepSolver, context: StepContext) -> None:
-    """Flag ``solver.change_pending`` where the step's driven accelerations or loads leave their quadratic
-    extrapolation by more than ``_INPUT_JUMP`` of their own size: the start or end of a prescribed
-    motion, a load switched on."""
+    """Flag ``solver.change_pending`` where the step's driven accelerations, loads or gust leave their
+    quadratic extrapolation by more than ``_INPUT_JUMP`` of their own size: the start or end of a
+    prescribed motion, a load switched on, a gust's front."""
     u = _step_inputs(model, context)
     past = solver.inputs
     if len(past) == 3:
-        for k in range(2):
+        for k in range(len(u)):
             h = np.stack([p[k] for p in past] + [u[k]])
             if h.size and np.abs(h[3] - (3 * h[2] - 3 * h[1] + h[0])).max() > _INPUT_JUMP * np.abs(h).max():
                 solver.change_pending = True

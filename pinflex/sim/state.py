@@ -208,6 +208,10 @@ class StepRecord:
         where it would be with every component undeformed at the same joint angles (m).
     root_bending_moment : float
         :func:`root_bending_moment` (N m).
+    lift : float
+        The panel forces' resultant along the run's lift direction (N; :attr:`SimulationModel.lift`).
+    gust_velocity : float
+        The gust's magnitude at the run's gust point (m/s, along the gust's direction; 0 without one).
     aero_force : ndarray (3,)
         World resultant of the panel forces (N).
     generalized_aero : ndarray (nv + nr,)
@@ -242,6 +246,8 @@ class StepRecord:
     wake: object = None
     wing_tip_displacement: np.ndarray = field(default_factory=lambda: np.zeros(3))
     root_bending_moment: float = 0.0
+    lift: float = 0.0
+    gust_velocity: float = 0.0
 
     def snapshot(self) -> StepSnapshot:
         """The :class:`StepSnapshot` an observer of :func:`simulate` sees (nodal states with their root node)."""

@@ -37,7 +37,7 @@ from ..aero import strip as sp
 from ..aero import uvlm as uv
 from ..errors import InputWarning, NumericalFailure
 from ..spec import RootKind
-from .model import SimulationError, SimulationModel, SimulationOptions, build_model, initial_tree
+from .model import SimulationError, SimulationModel, SimulationOptions, build_model, initial_tree, lift_direction
 from .state import aero_loads, assemble_residual, extended_state, surface_states
 
 __all__ = [
@@ -623,13 +623,7 @@ def _hinge_moments(problem: StaticProblem, ev: StaticEvaluation) -> dict:
 
 def _up(model: SimulationModel, V: np.ndarray) -> np.ndarray:
     """Upward (against gravity, else world z) normal to the free stream."""
-    g = model.system.spec.flight.gravity
-    z = -g / np.linalg.norm(g) if np.any(g) else np.array([0.0, 0.0, 1.0])
-    if not np.any(V):
-        return z
-    v = V / np.linalg.norm(V)
-    e = z - (z @ v) * v
-    return e / np.linalg.norm(e)
+    return lift_direction(V, model.system.spec.flight.gravity)
 
 
 def _planform_area(planform) -> float:
