@@ -1,5 +1,7 @@
 """Frozen gust fields (pinflex.aero.gust) and the vortex lattice in them."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy import integrate, signal
@@ -199,3 +201,18 @@ def test_the_model_file_declares_a_gust_and_the_command_line_replaces_it(tmp_pat
     ]:
         assert cli.main(["simulate", str(MODELS / "folding_wing.urdf"), *argv]) == 2
         assert __import__("re").search(message, capsys.readouterr().err)
+
+
+def test_a_turbulence_sample_shorter_than_the_run_is_refused_before_it_starts():
+    from pinflex import assembly as asm
+    from pinflex import io, sim
+
+    system = asm.build_system(io.load_model(MODELS / "folding_wing.urdf"))
+    short = gu.Gust("von-karman", 0.5, 1.0, start=0.1, extent=10.0)  # 10 m of air; the run flies 20 m in 1 s
+    assert short.sample_extent == pytest.approx(10.0, abs=0.05)
+    with pytest.raises(
+        sim.SimulationError, match="sample ends at 10 m of penetration, the run reaches 17.98\\d* m by t_end = 1 s"
+    ):
+        sim.build_model(system, sim.SimulationOptions(t_end=1.0, gust=short))
+    long = sim.build_model(system, sim.SimulationOptions(t_end=1.0, gust=replace(short, extent=40.0)))
+    assert long.gust.free_stream == (20.0, 0.0, 0.0) and long.gust.sample_extent >= 40.0

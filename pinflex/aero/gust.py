@@ -169,6 +169,14 @@ class Gust:
         """|U| (m/s), the speed the gust is carried at."""
         return float(np.linalg.norm(self.free_stream))
 
+    @property
+    def sample_extent(self) -> float | None:
+        """m: the penetration up to which the von Karman sample reaches (``None`` for the other kinds)."""
+        if not self._sample:
+            return None
+        ds, values = self._sample
+        return ds * (len(values) - 1)
+
     def penetration(self, points, t: float) -> np.ndarray:
         """``s(x, t)`` (m) at ``points (..., 3)`` (module notes), shape ``(...)``."""
         U = np.asarray(self.free_stream, dtype=float)

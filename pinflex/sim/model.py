@@ -522,6 +522,12 @@ def _gust(spec, o: SimulationOptions, lat, flight: uv.FlightCondition) -> dict:
             f"{spec.path}: the {gust.kind.value} gust's front is {s0.max():.6g} m into the lattice at the start "
             "(t = 0): start it later or further upstream (the gust's start and origin); a run starts gust-free"
         )
+    reach = float(np.max(gust.penetration(nodes, o.t_end)))
+    if gust.sample_extent is not None and reach > gust.sample_extent:
+        raise SimulationError(
+            f"{spec.path}: the von-karman gust's sample ends at {gust.sample_extent:.6g} m of penetration, the run "
+            f"reaches {reach:.6g} m by t_end = {o.t_end:g} s: give the gust a longer extent"
+        )
     return dict(gust=gust, gust_point=np.array(nodes[int(np.argmax(s0))], dtype=float))
 
 
