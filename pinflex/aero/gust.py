@@ -47,9 +47,9 @@ CS25_GRADIENTS_M = (9.0, 107.0)
 
 VON_KARMAN_FILTER = ((0.3398, 2.7478, 1.0), (0.1539, 1.9754, 2.9958, 1.0))
 """Numerator and denominator (descending powers of ``L p``, ``p`` the Laplace variable in distance, 1/m) of
-the third-order rational approximation of the vertical von Karman gust filter (Campbell's; used by
-MIL-HDBK-1797 implementations); its gain is set so that the sample's variance is ``sigma^2`` exactly in the
-continuum."""
+the third-order rational approximation of the vertical von Karman gust filter (Campbell's); its shape is
+within 4.4% of the spectrum up to ``L omega = 10`` (``tests/test_gust.py``), and its gain is set so that the
+sample's variance is ``sigma^2`` exactly in the continuum."""
 
 
 class GustError(InputError):
