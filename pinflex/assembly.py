@@ -202,7 +202,9 @@ class JointRole:
 
     ``driven``: its motion is imposed (prescribed law, locked, or no law: locked at its neutral angle)
     and its row gives the actuator torque; otherwise its accelerations are unknowns, with a
-    spring-damper ``stiffness`` (N m/rad), ``damping`` (N m s/rad) about ``rest`` (rad) when declared.
+    spring-damper ``stiffness`` (N m/rad), ``damping`` (N m s/rad) about ``rest`` (rad) when declared,
+    and rotation stops at ``lower`` and ``upper`` (rad; infinite: none) with their own stiffness and
+    damping (:meth:`stop_torque`).
     """
 
     joint: int
@@ -212,11 +214,51 @@ class JointRole:
     stiffness: float = 0.0
     damping: float = 0.0
     rest: float = 0.0
+    lower: float = -np.inf
+    upper: float = np.inf
+    stop_stiffness: float = 0.0
+    stop_damping: float = 0.0
 
     @property
     def spring(self) -> bool:
         """Whether the joint carries a spring or a damper."""
         return self.stiffness > 0 or self.damping > 0
+
+    @property
+    def stopped(self) -> bool:
+        """Whether the joint has a rotation stop (an unknown joint with a finite ``lower`` or ``upper``)."""
+        return not self.driven and bool(np.isfinite(self.lower) or np.isfinite(self.upper))
+
+    def stop_torque(self, angle: float, rate: float) -> tuple[float, float, float]:
+        """The stops' torque on the joint at ``angle`` (rad) and ``rate`` (rad/s): a penalty stop, zero inside
+        ``[lower, upper]``; at a depth ``d`` past a stop the spring's magnitude is ``k_s d^2 / (2 w)`` up to the
+        onset ``w`` (:data:`STOP_ONSET`) and ``k_s (d - w / 2)`` beyond, pushing back inside, and the damping
+        ``-c_s min(d / w, 1) rate``.
+
+        Returns
+        -------
+        torque : float
+            N m (positive along the joint's axis).
+        stiffness, damping : float
+            ``-d torque / d angle`` (N m/rad; the damping's change with depth left out) and
+            ``-d torque / d rate`` (N m s/rad) there: ``k_s`` and ``c_s`` times ``min(d / w, 1)``, zero inside.
+        """
+        past = angle - self.upper if angle > self.upper else (angle - self.lower if angle < self.lower else 0.0)
+        if past == 0.0:
+            return 0.0, 0.0, 0.0
+        d, w, k = abs(past), STOP_ONSET, self.stop_stiffness
+        ramp = min(d / w, 1.0)  # the stiffness rises linearly over the onset: the torque is smooth at contact
+        spring = k * (0.5 * d * d / w if d < w else d - 0.5 * w)
+        c = self.stop_damping * ramp
+        return -np.sign(past) * spring - c * rate, k * ramp, c
+
+
+STOP_ONSET = 0.01
+"""rad: the depth past a rotation stop over which the stop's stiffness (and damping) rises from zero to its
+full value (:meth:`JointRole.stop_torque`): the torque is continuously differentiable in the angle, so the
+step's Newton iteration sees a continuous tangent at contact. A hard stop still needs short steps: a stop's
+impact excites the wing's fast modes (the work-energy balance of a wingtip dropped onto a stop from 20 deg,
+``tests/test_hinge.py``, is 1.4e-4 at 2 ms with 50 N m/rad, 4.4e-3 with 200 N m/rad and 1.4e-3 at 1 ms)."""
 
 
 def joint_roles(system: System) -> tuple[JointRole, ...]:
@@ -248,10 +290,12 @@ def joint_roles(system: System) -> tuple[JointRole, ...]:
             raise AssemblyError(f"{spec.path}: joint {name!r}: only 1-DoF joints and a free-flying root are supported")
         elif law is None or law.kind.driven:
             roles.append(JointRole(j, name, driven=True, law=law))
-        elif law.kind is JointLawKind.SPRING_DAMPER:
-            roles.append(JointRole(j, name, False, law, law.stiffness, law.damping, law.rest))
         else:
-            roles.append(JointRole(j, name, driven=False, law=law))
+            sprung = law.kind is JointLawKind.SPRING_DAMPER
+            roles.append(
+                JointRole(j, name, False, law, law.stiffness if sprung else 0.0, law.damping if sprung else 0.0,
+                          law.rest if sprung else 0.0, law.lower, law.upper, law.stop_stiffness, law.stop_damping)
+            )  # fmt: skip
     return tuple(roles)
 
 

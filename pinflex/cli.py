@@ -328,6 +328,49 @@ def _cmd_bench_rom(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify_gust(args: argparse.Namespace) -> int:
+    from .verify.gust import HINGE_CASES, GustStudyOptions, plot_gust_study, run_gust_study
+
+    o = GustStudyOptions()
+    if args.model:
+        o = dataclasses.replace(o, model=args.model)
+    if args.gradients:
+        o = dataclasses.replace(o, gradients=tuple(args.gradients))
+    if args.spring is not None:
+        o = dataclasses.replace(o, spring_stiffness=args.spring)
+    data = run_gust_study(o, progress=lambda m: print(f"[verify gust] {m}", file=sys.stderr))
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_gust_study(data, args.plot)
+    _write_json(data, args.json)
+    print(f"pinflex verify gust ({data['wall_s']:.1f} s, {Path(data['model']).name}, hinge {data['hinge']!r}, "
+          f"spring {data['spring_stiffness_Nm_rad']:g} N m/rad)")  # fmt: skip
+    print("  H (m)   W (m/s) " + "".join(f"  dM {c:>6} (N m)" for c in HINGE_CASES) + "   ratio free  ratio sprung")
+    dM = data["peak_incremental_root_bending_moment_Nm"]
+    for i, H in enumerate(data["gradients_m"]):
+        print(f"  {H:5.3g}   {data['gust_velocity_m_s'][i]:7.3f} " + "".join(f"  {dM[c][i]:15.3f}" for c in HINGE_CASES)
+              + f"   {data['alleviation_ratio']['free'][i]:10.3f}  {data['alleviation_ratio']['sprung'][i]:12.3f}")  # fmt: skip
+    qs = data["quasi_steady"]
+    print(f"  locked, longest gust: peak {qs['locked_peak_Nm']:.3f} N m against the quasi-steady {qs['increment_Nm']:.3f} N m "
+          f"({qs['rel']:+.2%})")  # fmt: skip
+    return _verify_exit(data, "gust")
+
+
+def _verify_gust_parser(verify) -> None:
+    """`pinflex verify gust`'s arguments."""
+    p = verify.add_parser(
+        "gust", help="gust load alleviation by a flared hinged wingtip: locked, free and sprung, several gradients"
+    )
+    p.add_argument("--model", help="model file (default: models/hinged_wingtip.urdf)")
+    p.add_argument("--gradients", type=_positive_length, nargs="+", metavar="H",
+                   help="gust gradients (m; default 0.5 1 2 4 8)")  # fmt: skip
+    p.add_argument("--spring", type=_positive_stiffness, metavar="K",
+                   help="the sprung hinge's stiffness (N m/rad; default 10)")  # fmt: skip
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
+    p.set_defaults(func=_cmd_verify_gust)
+
+
 def _positive_seconds(text: str) -> float:
     """An argparse type: a positive, finite time in seconds."""
     try:
@@ -357,6 +400,7 @@ def _number_type(accept, what: str):
 _positive_speed = _number_type(lambda v: v > 0, "a positive, finite speed in m/s")
 _positive_length = _number_type(lambda v: v > 0, "a positive, finite length in m")
 _finite_number = _number_type(lambda v: True, "a finite number")
+_positive_stiffness = _number_type(lambda v: v > 0, "a positive, finite stiffness in N m/rad")
 
 
 def _at_least_zero(text: str) -> int:
@@ -1066,6 +1110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="PATH", help="write the figure (PNG)")
     p.set_defaults(func=_cmd_verify_coupled)
+
+    _verify_gust_parser(verify)
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     _bench_stability_parser(bench)

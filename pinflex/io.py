@@ -20,9 +20,13 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
 ``<pinflex:surface name= beam= chordwise= spanwise= [x_ref= sweep= dihedral= origin=]>`` with ``<pinflex:station y= chord= [twist= camber=]/>``
     A lifting surface (:class:`pinflex.planform.Planform`, link frame) attached to a beam; ``sweep`` and
     ``dihedral`` (one value, or one per patch between stations) and ``twist`` in the declared angle unit.
-``<pinflex:joint name= law="prescribed|locked|free|spring_damper" [from= to= start= duration= stiffness= damping= rest=]/>``
+``<pinflex:joint name= law="prescribed|locked|free|spring_damper" [from= to= start= duration= stiffness= damping= rest= stop_stiffness= stop_damping=]/>``
     A joint's morphing law: a prescribed fold-angle history (smooth step from ``from`` to ``to``
-    over ``duration`` starting at ``start``), locked, free, or a spring-damper.
+    over ``duration`` starting at ``start``), locked, free, or a spring-damper. A free or spring joint
+    stops at the URDF joint's ``<limit lower= upper=>`` (rad, as URDF; a bound not given is no stop): past
+    a stop it feels a penalty torque of stiffness ``stop_stiffness`` and damping ``stop_damping`` (N m/rad,
+    default :data:`pinflex.spec.STOP_STIFFNESS`; N m s/rad, default 0; both rise over the first
+    0.01 rad, :meth:`pinflex.assembly.JointRole.stop_torque`); ``from`` and ``rest`` lie inside.
 ``<pinflex:flight velocity="vx vy vz" [density= gravity="gx gy gz" symmetry="none|xz"]/>``
     The flight condition (air velocity in the world frame, m/s; kg/m^3; m/s^2); ``symmetry="xz"``
     makes the plane ``y = 0`` of the world frame a mirror for the aerodynamics (a half model on a
@@ -55,6 +59,7 @@ from .errors import InputError
 from .planform import Camber, Planform, PlanformError, Spacing
 from .spec import (
     LIMITS,
+    STOP_STIFFNESS,
     BeamSpec,
     FlightSpec,
     JointLaw,
@@ -108,7 +113,19 @@ _ATTRIBUTES = {
     "reduction": {"route", "retained", "condensed", "torsion", "statics", "chordwise", "band"},
     "surface": {"name", "beam", "link", "chordwise", "spanwise", "x_ref", "sweep", "dihedral", "origin"},
     "station": {"y", "chord", "twist", "camber"},
-    "joint": {"name", "law", "from", "to", "start", "duration", "stiffness", "damping", "rest"},
+    "joint": {
+        "name",
+        "law",
+        "from",
+        "to",
+        "start",
+        "duration",
+        "stiffness",
+        "damping",
+        "rest",
+        "stop_stiffness",
+        "stop_damping",
+    },
     "flight": {"velocity", "density", "gravity", "symmetry"},
     "gust": {
         "kind",
@@ -126,8 +143,8 @@ _ATTRIBUTES = {
 _LAW_ATTRIBUTES = {  # what each law reads besides name and law; anything else would be ignored
     JointLawKind.PRESCRIBED: {"from", "to", "start", "duration"},
     JointLawKind.LOCKED: {"from"},
-    JointLawKind.FREE: {"from"},
-    JointLawKind.SPRING_DAMPER: {"from", "stiffness", "damping", "rest"},
+    JointLawKind.FREE: {"from", "stop_stiffness", "stop_damping"},
+    JointLawKind.SPRING_DAMPER: {"from", "stiffness", "damping", "rest", "stop_stiffness", "stop_damping"},
 }
 
 
@@ -284,7 +301,7 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
         surfaces[sn] = _surface(ctx, el, beams, links)
     laws = {}
     for el in pf("joint"):
-        law = _joint_law(ctx, el, joints)
+        law = _joint_law(ctx, el, joints, root)
         if law.joint in laws:
             ctx.fail(el, "a second law for the same joint")
         laws[law.joint] = law
@@ -683,7 +700,33 @@ def _surface(ctx: _Ctx, el, beams, links) -> SurfaceSpec:
     return SurfaceSpec(att, beam)
 
 
-def _joint_law(ctx: _Ctx, el, joints) -> JointLaw:
+def _urdf_stops(ctx: _Ctx, robot, name: str) -> tuple[float, float]:
+    """``(lower, upper)`` (rad) of the URDF joint ``name``'s ``<limit>`` (infinite where it has none: a
+    continuous joint, a revolute joint without ``<limit>`` or without the bound)."""
+    for joint in robot.findall("joint"):
+        if joint.get("name") != name or joint.get("type") != "revolute":
+            continue
+        limit = joint.find("limit")
+        if limit is None:
+            break
+        bounds = []
+        for attr, default in (("lower", -np.inf), ("upper", np.inf)):
+            text = limit.get(attr)
+            try:
+                value = default if text is None else float(text)
+            except ValueError:
+                value = np.nan
+            if np.isnan(value) or (text is not None and not np.isfinite(value)):
+                ctx.fail(limit, f"joint {name!r}: <limit {attr}=> must be a finite angle (rad), got {text!r}")
+            bounds.append(value)
+        if not bounds[0] < bounds[1]:
+            ctx.fail(limit, f"joint {name!r}: <limit> lower {bounds[0]:g} rad is not below upper {bounds[1]:g} rad")
+        return bounds[0], bounds[1]
+    return -np.inf, np.inf
+
+
+def _joint_law(ctx: _Ctx, el, joints, robot) -> JointLaw:
+    """A ``<pinflex:joint>``; a free or spring joint takes its rotation stops from the URDF ``<limit>``."""
     jn = ctx.text(el, "name", required=True)
     if jn not in joints:
         ctx.fail(el, f"no URDF <joint> named {jn!r}")
@@ -700,6 +743,12 @@ def _joint_law(ctx: _Ctx, el, joints) -> JointLaw:
                      f"{', '.join(sorted(_LAW_ATTRIBUTES[kind]))})")  # fmt: skip
     A = ctx.angle
     start_angle = ctx.number(el, "from", 0.0, scale=A)
+    rest = ctx.number(el, "rest", 0.0, scale=A)
+    lower, upper = (-np.inf, np.inf) if kind.driven else _urdf_stops(ctx, robot, jn)
+    held = [("from", start_angle)] + ([("rest", rest)] if kind is JointLawKind.SPRING_DAMPER else [])
+    for what, angle in held:
+        if not lower <= angle <= upper:
+            ctx.fail(el, f"{what}={angle:.6g} rad lies outside the joint's <limit> [{lower:g}, {upper:g}] rad")
     return JointLaw(
         joint=jn,
         kind=kind,
@@ -709,5 +758,9 @@ def _joint_law(ctx: _Ctx, el, joints) -> JointLaw:
         duration=ctx.number(el, "duration", 1.0, positive=True),
         stiffness=ctx.number(el, "stiffness", 0.0, nonneg=True),
         damping=ctx.number(el, "damping", 0.0, nonneg=True),
-        rest=ctx.number(el, "rest", 0.0, scale=A),
+        rest=rest,
+        lower=lower,
+        upper=upper,
+        stop_stiffness=ctx.number(el, "stop_stiffness", STOP_STIFFNESS, positive=True),
+        stop_damping=ctx.number(el, "stop_damping", 0.0, nonneg=True),
     )

@@ -27,6 +27,7 @@ __all__ = [
     "TipStatics",
     "JointLawKind",
     "JointLaw",
+    "STOP_STIFFNESS",
     "BeamSpec",
     "SurfaceSpec",
     "FlightSpec",
@@ -58,12 +59,21 @@ class JointLawKind(enum.Enum):
         return self in (JointLawKind.PRESCRIBED, JointLawKind.LOCKED)
 
 
+STOP_STIFFNESS = 1.0e3
+"""A rotation stop's default stiffness (N m/rad): ``stop_stiffness=`` of ``<pinflex:joint>`` sets it per joint."""
+
+
 @dataclass(frozen=True)
 class JointLaw:
     """The morphing law of a joint (angles in rad, times in s, N m/rad, N m s/rad).
 
     ``PRESCRIBED``: ``q(t) = a + (b - a) S((t - start) / duration)`` with the quintic smooth step
     ``S(s) = 10 s^3 - 15 s^4 + 6 s^5`` (zero rate and acceleration at both ends).
+
+    ``lower``, ``upper`` (rad): the rotation stops of a ``FREE`` or ``SPRING_DAMPER`` joint (the URDF
+    joint's ``<limit>``; infinite without one). Past a stop the joint feels a penalty torque of stiffness
+    ``stop_stiffness`` and damping ``stop_damping``, both rising over the first
+    :data:`pinflex.assembly.STOP_ONSET` past the stop (:meth:`pinflex.assembly.JointRole.stop_torque`).
     """
 
     joint: str
@@ -75,6 +85,10 @@ class JointLaw:
     stiffness: float = 0.0
     damping: float = 0.0
     rest: float = 0.0
+    lower: float = -np.inf
+    upper: float = np.inf
+    stop_stiffness: float = STOP_STIFFNESS
+    stop_damping: float = 0.0
 
     def angle(self, t: float) -> tuple[float, float, float]:
         """``(q, q_dot, q_ddot)`` of a prescribed law at time ``t`` (rad, rad/s, rad/s^2); constant

@@ -479,7 +479,7 @@ def test_urdf_content_pinflex_does_not_apply_and_a_cut_end_are_warned_of():
     system = asm.build_system(io.loads_model(text, "x.urdf"))
     assert sim.input_warnings(system, sim.SimulationOptions(t_end=0.0149, dt=0.01)) == (
         "x.urdf: <joint name='fold1'>: the law reaches 120 deg, outside its URDF <limit> [-91.6732, 91.6732] deg, "
-        "which pinflex does not enforce",
+        "which a driven law is not held to",
         "x.urdf: <joint name='fold1'>: URDF <dynamics damping= friction=> is not applied (give the joint a "
         "spring_damper law)",
         "t_end = 0.0149 s is not a whole number of steps of dt = 0.01 s: the run ends at 0.01 s",
@@ -532,5 +532,11 @@ def test_static_verify_and_floating_cases_of_a_second_suite(tmp_path, capsys):
         sim.build_model(slow, sim.SimulationOptions(t_end=0.01))
     spring = _edit(WING, 'law="prescribed" from="0" to="60" start="0" duration="1"/>\n  <pinflex:flight',
                    'law="spring_damper" stiffness="5" rest="1e6"/>\n  <pinflex:flight')  # fmt: skip
-    warned = sim.input_warnings(asm.build_system(io.loads_model(spring, "r.urdf")), sim.SimulationOptions())
-    assert any("<joint name='fold2'>: the law reaches 1e+06 deg, outside its URDF <limit>" in w for w in warned)
+    with pytest.raises(io.ModelFileError, match=r"r.urdf: <pinflex:joint name='fold2'>: rest=17453.3 rad lies "
+                                                r"outside the joint's <limit> \[-1.6, 1.6\] rad"):  # fmt: skip
+        io.loads_model(spring, "r.urdf")
+    # a driven law is not held to the stops: it is warned about
+    driven = _edit(WING, 'law="prescribed" from="0" to="60" start="0" duration="1"/>\n  <pinflex:flight',
+                   'law="prescribed" from="0" to="100" start="0" duration="1"/>\n  <pinflex:flight')  # fmt: skip
+    warned = sim.input_warnings(asm.build_system(io.loads_model(driven, "r.urdf")), sim.SimulationOptions())
+    assert any("<joint name='fold2'>: the law reaches 100 deg, outside its URDF <limit>" in w for w in warned)

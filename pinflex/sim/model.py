@@ -210,6 +210,8 @@ class SimulationModel:
         The 1-DoF joints (the history's and summary's torque columns).
     springs : tuple of JointRole
         The joints with a spring or a damper.
+    stops : tuple of JointRole
+        The unknown joints with a rotation stop (a finite URDF ``<limit>`` on a free or spring joint).
     gravity : ndarray (3,) or None
         Gravity (m/s^2) where the run applies it.
     lattice : pinflex.aero.lattice.Lattice or None
@@ -272,6 +274,7 @@ class SimulationModel:
     rigid_data: object = None
     gust: Gust | None = None
     gust_point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    stops: tuple = ()
 
     @property
     def lift(self) -> np.ndarray:
@@ -351,6 +354,7 @@ def build_model(system: asm.System, options: SimulationOptions = SimulationOptio
         unknown=np.concatenate([free_v, nv + np.arange(nr)]).astype(int), stiffness_v=k_v, damping_v=c_v,
         one_dof=tuple(r_ for r_ in roles if model.joints[r_.joint].nv == 1),
         springs=tuple(r_ for r_ in roles if r_.spring),
+        stops=tuple(r_ for r_ in roles if r_.stopped),
         gravity=g_vec if (o.gravity and np.any(g_vec)) else None,
         tips=tuple(ec.beam.reference_poses[-1] for ec in comps),
         # the elastic forces' round-off floor: a strain of one ulp times the largest stiffness (N)
@@ -415,7 +419,8 @@ def input_warnings(system: asm.System, options: SimulationOptions) -> tuple[str,
 
 
 def _urdf_warnings(system: asm.System) -> list:
-    """URDF content pinflex does not apply: a prescribed or initial angle outside the joint's ``<limit>``, and
+    """URDF content pinflex does not apply: a driven law's angle outside the joint's ``<limit>`` (the stops act on
+    free and spring joints only, and the model file refuses those outside), and
     ``<dynamics damping= friction=>`` (joint damping is a ``spring_damper`` law)."""
     spec, tree = system.spec, system.tree
     out = []
@@ -434,7 +439,7 @@ def _urdf_warnings(system: asm.System) -> list:
         if bad and np.isfinite([lo, hi]).all() and hi > lo:
             out.append(
                 f"{spec.path}: <joint name={law.joint!r}>: the law reaches {np.rad2deg(bad[0]):.6g} deg, outside its "
-                f"URDF <limit> [{np.rad2deg(lo):.6g}, {np.rad2deg(hi):.6g}] deg, which pinflex does not enforce"
+                f"URDF <limit> [{np.rad2deg(lo):.6g}, {np.rad2deg(hi):.6g}] deg, which a driven law is not held to"
             )
     for j in range(1, tree.njoints):
         sl = slice(tree.joints[j].idx_v, tree.joints[j].idx_v + tree.joints[j].nv)

@@ -27,6 +27,7 @@ from .state import (
     external_rows,
     joint_loads,
     root_bending_moment,
+    stop_tangent,
     surface_states,
 )
 
@@ -204,24 +205,29 @@ def residual(
 
 def structural_jacobian(model: SimulationModel, it: Iterate) -> np.ndarray:
     """``T^T M T + dt/2 C + dt^2/4 K`` on the unknown rows (the structure's own tangent of the step)."""
-    Mr, C, K = structural_matrices(model, it.extended, it.residual.mass)
+    Mr, C, K = structural_matrices(model, it.extended, it.residual.mass, it.q, it.v)
     dt = model.options.dt
     return Mr + 0.5 * dt * C + 0.25 * dt**2 * K
 
 
-def structural_matrices(model: SimulationModel, extended, mass: np.ndarray) -> tuple:
+def structural_matrices(model: SimulationModel, extended, mass: np.ndarray, q=None, v=None) -> tuple:
     """The structure's reduced mass ``T^T M T``, damping ``C`` and stiffness ``K`` on the unknown rows, at
     the extended state ``extended`` with the system mass matrix ``mass`` (kg, N s, N per unit of each
-    unknown; the strain energy's Hessian without its gradient's curvature term, the joints' springs)."""
+    unknown; the strain energy's Hessian without its gradient's curvature term, the joints' springs, and
+    the rotation stops engaged at the tree state ``q, v`` where given)."""
     nv, roffs = model.nv, model.r_offsets
     T = extended.T
-    K = np.diag(np.concatenate([model.stiffness_v, np.zeros(model.nr)]))
+    k_v, c_v = model.stiffness_v, model.damping_v
+    if q is not None and model.stops:
+        k_s, c_s = stop_tangent(model, q, v)
+        k_v, c_v = k_v + k_s, c_v + c_s
+    K = np.diag(np.concatenate([k_v, np.zeros(model.nr)]))
     for k, ec in enumerate(model.comps):
         Yk = extended.tangents[k]
         K[nv + roffs[k] : nv + roffs[k + 1], nv + roffs[k] : nv + roffs[k + 1]] = (
             Yk.T @ bm.coordinate_stiffness(ec.beam, extended.x[k]) @ Yk
         )
-    C = np.diag(np.concatenate([model.damping_v, np.zeros(model.nr)]))
+    C = np.diag(np.concatenate([c_v, np.zeros(model.nr)]))
     u = np.ix_(model.unknown, model.unknown)
     return (T.T @ mass @ T)[u], C[u], K[u]
 

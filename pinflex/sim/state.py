@@ -26,6 +26,7 @@ __all__ = [
     "SimulationState",
     "extended_state",
     "joint_loads",
+    "stop_tangent",
     "assemble_residual",
     "surface_states",
     "root_bending_moment",
@@ -138,11 +139,13 @@ class Residual:
 
     def torques(self, model: SimulationModel) -> np.ndarray:
         """``(nv,)``: the actuator torque of the driven joints and the spring-damper torque
-        ``k (theta - rest) + c theta_dot`` of spring joints (zero on free ones), N m."""
+        ``k (theta - rest) + c theta_dot`` of spring joints with their stops' (zero on free ones inside
+        their stops), N m."""
         tau = np.zeros(model.nv)
         tau[model.driven_v] = self.rows[model.driven_v]
-        springs = model.stiffness_v + model.damping_v > 0
-        tau[springs] = -self.joints[springs]
+        held = model.stiffness_v + model.damping_v > 0
+        held[[model.tree.joints[r_.joint].idx_v for r_ in model.stops]] = True
+        tau[held] = -self.joints[held]
         return tau
 
 
@@ -342,12 +345,26 @@ def extended_state(model: SimulationModel, q, v, r, r_dot, *, state_only: bool =
 
 
 def joint_loads(model: SimulationModel, q, v) -> np.ndarray:
-    """The spring-damper joints' torques ``-k (theta - rest) - c theta_dot`` (nv,), N m."""
+    """The spring-damper joints' torques ``-k (theta - rest) - c theta_dot`` and the rotation stops' torques
+    past a stop (:meth:`pinflex.assembly.JointRole.stop_torque`), (nv,), N m."""
     S = np.zeros(model.nv)
     for r_ in model.springs:
         i = model.tree.joints[r_.joint].idx_v
         S[i] = -r_.stiffness * (asm.joint_angle(model.tree, q, r_.joint) - r_.rest) - r_.damping * v[i]
+    for r_ in model.stops:
+        i = model.tree.joints[r_.joint].idx_v
+        S[i] += r_.stop_torque(asm.joint_angle(model.tree, q, r_.joint), float(v[i]))[0]
     return S
+
+
+def stop_tangent(model: SimulationModel, q, v) -> tuple[np.ndarray, np.ndarray]:
+    """The engaged rotation stops' stiffness (N m/rad) and damping (N m s/rad) by velocity index, ``(nv,)``
+    each: zero on a joint inside its limits."""
+    K, C = np.zeros(model.nv), np.zeros(model.nv)
+    for r_ in model.stops:
+        i = model.tree.joints[r_.joint].idx_v
+        _, K[i], C[i] = r_.stop_torque(asm.joint_angle(model.tree, q, r_.joint), float(v[i]))
+    return K, C
 
 
 def assemble_residual(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None) -> Residual:
