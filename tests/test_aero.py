@@ -462,3 +462,35 @@ def test_the_span_across_the_flow_counts_the_mirror_image_and_ignores_the_chord(
     B = np.eye(4)
     B[:3, :3] = [[1.0, 0.0, 0.0], [0.0, np.cos(0.5), -np.sin(0.5)], [0.0, np.sin(0.5), np.cos(0.5)]]  # dihedral
     assert la.span_across(la.build_lattice(att, root_poses=[B]), (1.0, 0.0, 0.0)) == pytest.approx(3.0, rel=1e-12)
+
+
+def test_kussner_and_sears_references_are_the_thin_aerofoil_theory():
+    from scipy import integrate
+    from scipy.special import hankel2
+
+    from pinflex.verify import aero as va
+
+    # Sears' function: quasi-steady at low frequency, |S| -> 1 / sqrt(2 pi k) at high frequency
+    assert abs(va.sears_function(1e-4) - 1.0) < 1e-3
+    assert abs(va.sears_function(50.0)) * np.sqrt(2 * np.pi * 50.0) == pytest.approx(1.0, abs=1e-4)
+
+    # the synthesis behind Kussner's function, applied to Theodorsen's C(k), gives Wagner's function
+    # (Jones' approximation is within 0.006 of it)
+    def wagner(s):
+        def re(k):
+            return float(np.real(hankel2(1, k) / (hankel2(1, k) + 1j * hankel2(0, k)))) / k
+
+        head = integrate.quad(lambda k: re(k) * np.sin(k * s), 1e-12, 60.0, limit=2000)[0]
+        return 2 / np.pi * (head + integrate.quad(re, 60.0, np.inf, weight="sin", wvar=s, limlst=200)[0])
+
+    s = np.array([0.5, 2.0, 5.0, 20.0])
+    assert np.abs([wagner(x) for x in s] - va.jones_wagner(s)).max() < 0.006
+    # Kussner's function: zero before the front, one long after; Sears and Sparks' fit and Jones' approximation
+    s = np.array([0.25, 0.5, 1.0, 2.0, 5.0, 12.0, 20.0, 40.0])
+    psi = va.kussner_function(s)
+    sears_sparks = 1 - 0.236 * np.exp(-0.058 * s) - 0.513 * np.exp(-0.364 * s) - 0.171 * np.exp(-2.42 * s)
+    jones = 1 - 0.5 * np.exp(-0.13 * s) - 0.5 * np.exp(-s)
+    assert np.abs(psi - sears_sparks).max() < 0.015 and np.abs(psi - jones)[s >= 1].max() < 0.04
+    assert va.kussner_function([-1.0, 0.0]).tolist() == [0.0, 0.0]
+    assert va.kussner_function([200.0])[0] == pytest.approx(1.0, abs=0.01)
+    assert np.all(np.diff(psi) > 0)

@@ -34,10 +34,12 @@ __all__ = [
     "AeroLimits",
     "AeroStudyOptions",
     "jones_wagner",
+    "kussner_function",
     "lifting_surface_reference",
     "plot_aero_study",
     "rectangular_wing",
     "run_aero_study",
+    "sears_function",
     "theodorsen_plunge",
 ]
 
@@ -139,6 +141,45 @@ def theodorsen_plunge(k: float) -> complex:
 
     C = hankel2(1, k) / (hankel2(1, k) + 1j * hankel2(0, k))
     return complex(np.pi * k**2 - 2j * np.pi * k * C)
+
+
+def sears_function(k) -> np.ndarray:
+    """Sears' function ``S(k) = (J0(k) - i J1(k)) C(k) + i J1(k)``, the thin aerofoil's lift in a sinusoidal
+    gust referred to the gust at mid-chord: ``L = 2 pi rho U b w0 S(k) e^{i omega t}`` for the upwash
+    ``w0 e^{i omega (t - x / U)}`` with ``x`` from mid-chord, ``k = omega b / U`` (``k > 0``; ``S -> 1`` as
+    ``k -> 0``)."""
+    from scipy.special import hankel2, j0, j1
+
+    k = np.asarray(k, dtype=float)
+    C = hankel2(1, k) / (hankel2(1, k) + 1j * hankel2(0, k))
+    return (j0(k) - 1j * j1(k)) * C + 1j * j1(k)
+
+
+def kussner_function(s) -> np.ndarray:
+    """Küssner's function ``psi(s)``: the thin aerofoil's lift after a sharp-edged gust's front passed its
+    leading edge ``s`` semichords ago, over the steady lift at the gust's incidence.
+
+    Computed here, not approximated: the step response of the causal transfer function ``S(k) e^{-ik}``
+    (Sears' function referred to the leading edge), ``psi(s) = (2 / pi) int_0^inf Re[S(k) e^{-ik}] sin(ks) / k dk``
+    (the same synthesis from Theodorsen's ``C(k)`` gives Wagner's function within 0.006 of Jones'
+    approximation, ``tests/test_aero.py``); Sears and Sparks' exponential fit is within 0.015 of it for
+    ``s >= 0.25``, Jones' ``1 - 0.5 e^{-0.13 s} - 0.5 e^{-s}`` within 0.04 for ``s >= 1`` (0.09 at 0.25).
+    """
+    from scipy import integrate
+
+    def re(k):
+        k = max(k, 1e-14)
+        return float(np.real(sears_function(k) * np.exp(-1j * k))) / k
+
+    out = []
+    for si in np.atleast_1d(np.asarray(s, dtype=float)):
+        if si <= 0:
+            out.append(0.0)
+            continue
+        head = integrate.quad(lambda k: re(k) * np.sin(k * si), 0.0, 60.0, limit=2000)[0]
+        tail = integrate.quad(re, 60.0, np.inf, weight="sin", wvar=si, limlst=200)[0]
+        out.append(2.0 / np.pi * (head + tail))
+    return np.array(out)
 
 
 # --------------------------------------------------------------------------------------------
