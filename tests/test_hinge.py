@@ -75,12 +75,16 @@ def test_a_free_wingtip_hangs_on_its_stop_where_the_holding_torque_compresses_it
     law = spec.joint_laws["hinge"]
     hanging = static.static_equilibrium(system, static.StaticOptions(aero=static.StaticAero.NONE))
     angle = np.deg2rad(hanging.summary()["angles_deg"]["hinge"])
-    held = static.static_equilibrium(system, static.StaticOptions(aero=static.StaticAero.NONE,
-                                                                  angles={"hinge": law.lower}))  # fmt: skip
+    unstopped = dataclasses.replace(law, lower=-np.inf)  # held at the same angle without the stop
+    system = asm.build_system(dataclasses.replace(spec, joint_laws={"hinge": unstopped}))
+    with pytest.warns(Warning, match=r"--angle hinge: -21.5\d* deg is outside the joint's URDF <limit>"):
+        held = static.static_equilibrium(system, static.StaticOptions(aero=static.StaticAero.NONE,
+                                                                      angles={"hinge": angle}))  # fmt: skip
     tau = held.summary()["hinge_moments_Nm"]["hinge"]
     assert tau > 0.5  # the tip's weight about the flared axis, about 1.1 N m
     depth = tau / law.stop_stiffness + 0.5 * asm.STOP_ONSET  # past the onset: k (d - w / 2) = tau
-    assert angle == pytest.approx(law.lower - depth, abs=0.01 * depth)
+    assert depth == pytest.approx(np.deg2rad(1.525), rel=0.01)
+    assert law.lower - angle == pytest.approx(depth, rel=1e-4)
 
 
 def test_a_wingtip_dropped_onto_its_stop_bounces_off_it_and_keeps_the_energy_balance():
