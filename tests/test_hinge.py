@@ -161,3 +161,13 @@ def test_the_gust_alleviation_study_runs_from_one_command_and_the_locked_wing_me
     assert ratio["free"][1] == pytest.approx(0.537, abs=0.02) and ratio["sprung"][1] == pytest.approx(0.758, abs=0.02)
     assert ratio["free"][1] < ratio["sprung"][1] < 0.85 < 1.0 < ratio["free"][0]
     assert max(r["energy_residual_rel"] for case in data["runs"].values() for r in case) < 1e-3
+
+
+def test_a_segment_too_short_for_its_route_is_named_once_in_the_error():
+    text = HINGED.read_text().replace('name="tip_spar" link="tip" section="spar" elements="6"',
+                                      'name="tip_spar" link="tip" section="spar" elements="4"')  # fmt: skip
+    with pytest.raises(sim.SimulationError) as err:
+        sim.build_model(asm.build_system(io.loads_model(text, "h.urdf")), sim.SimulationOptions(t_end=0.01))
+    message = str(err.value)
+    assert message.startswith("h.urdf: beam 'tip_spar': route H2: condensed=21 directions asked, between 1 and the 18")
+    assert message.count("tip_spar") == 1

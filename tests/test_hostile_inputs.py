@@ -212,7 +212,7 @@ def test_retained_above_the_beams_bending_modes_is_an_error_not_a_cut():
     text = _edit(text, 'retained="3"', 'retained="5"')
     spec = io.loads_model(text, "few.urdf")
     with pytest.raises(
-        InputError, match=r"beam 'spar1': retained=5 modes asked, the beam has \d thickness-bending modes"
+        InputError, match=r"beam 'spar1': route H2: retained=5 modes asked, the beam has \d thickness-bending modes"
     ):
         sim.build_model(asm.build_system(spec), sim.SimulationOptions(t_end=0.01))
 

@@ -168,7 +168,8 @@ def elastic_coordinates(system: asm.System, *, full_order: bool = False) -> tupl
             out.append(routes.component_coordinates(c.name, spec.model, kind, spec.retained, spec.condensed,
                                                     spec.torsion, spec.statics, spec.chordwise, spec.band))  # fmt: skip
         except rd.ReductionError as exc:
-            raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {exc}") from exc
+            said = str(exc).removeprefix(f"beam {c.name!r}: ")  # the route's own message names the beam
+            raise SimulationError(f"{system.spec.path}: beam {c.name!r}: route {kind.value}: {said}") from exc
         except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:  # the beam's own matrices refuse
             hint = "; a reduced route needs a beam with mass and well-conditioned stiffness" if isinstance(
                 exc, np.linalg.LinAlgError) else ""  # fmt: skip
