@@ -218,6 +218,11 @@ def _cmd_verify_aero(args: argparse.Namespace) -> int:
         print(
             f"  Theodorsen k {r['k']}: amplitude ratio {r['amplitude_ratio']:.4f}, phase error {r['phase_error_deg']:+.2f} deg"
         )
+    print(f"  Küssner: max |CL/CL_ss - psi(s)| for s >= 2: {data['kussner_max_abs_error']:.4f}")
+    for r in data["sears"]:
+        print(
+            f"  Sears k {r['k']}: amplitude ratio {r['amplitude_ratio']:.4f}, phase error {r['phase_error_deg']:+.2f} deg"
+        )
     print(
         f"  bernoulli_vs_kp_rigid {data['bernoulli_vs_kp_rigid']:.1e}, deformed {data['bernoulli_vs_kp_deformed']:.3f}; "
         f"power_identity_rel_error {data['power_identity_rel_error']:.1e}"

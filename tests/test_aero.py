@@ -265,6 +265,13 @@ def test_verify_aero_study_meets_the_issue_gates():
     assert data["wagner"]["max_abs_error_s_ge_2"] < 0.02
     for r in data["theodorsen"]:
         assert abs(r["amplitude_ratio"] - 1) < 0.03 and abs(r["phase_error_deg"]) < 3.0
+    assert data["kussner"]["max_abs_error_s_ge_2"] < 0.02
+    for r in data["sears"]:
+        assert abs(r["amplitude_ratio"] - 1) < 0.03 and abs(r["phase_error_deg"]) < 3.0
+    assert [r["k"] for r in data["sears"]] == [0.1, 0.5, 1.0]
+    for key in ("kussner_max_abs_error", "sears_amplitude_max_rel", "sears_phase_max_deg"):
+        assert data["checks"][key]["passed"] and data["checks"][key]["value"] == data[key]
+    assert data["passed"]
     assert data["bernoulli_vs_kp_rigid"] < 1e-8 and data["power_identity_rel_error"] < 1e-10
     ref = data["steady_reference"]["values"]
     assert ref["4"] == pytest.approx(3.612, abs=2e-3) and ref["16"] == pytest.approx(5.271, abs=3e-3)
@@ -424,14 +431,21 @@ def test_a_held_far_wake_is_the_superposition_of_its_rows_and_follows_only_its_o
     assert 0 < errors[0] < 2e-5 and errors[1] == pytest.approx(2 * errors[0], rel=0.05)  # 8.7e-6: a gradient
 
 
-def test_the_lattice_is_of_second_order_in_the_time_step_with_the_shed_vorticity_at_its_mean_time(monkeypatch):
-    """``SHED_LEAD``: the lift of a plunging wing at t = 0.8 s over dt = 10, 5 and 2.5 ms converges at order
-    1.70 (1.83 one halving further); with Katz and Plotkin's whole step (no lead) at order 1.03."""
+def test_the_wake_is_shed_where_the_quarter_point_lattice_continues_and_that_beats_a_half_step_lead(monkeypatch):
+    """``SHED_LEAD = 0`` (Katz and Plotkin): with the trailing-edge rings closing ``U dt / 4`` behind the edge
+    and ``U dt`` equal to the chordwise panel, every wake ring's front segment lies a quarter panel into it, as
+    the bound rings' do. The lift is then of first order in ``dt`` at fixed panels (a half-step lead makes it
+    second order, the knob is checked both ways), and the 2-D plunge at ``U dt = dx`` is closer to Theodorsen's
+    function than with the lead, whose second order converges to a limit several per cent high."""
+    from pinflex.verify import aero as va
+
+    assert uv.SHED_LEAD == 0.0
+    np.testing.assert_array_equal(uv.wake_row_distances(3), [0.0, 1.0, 2.0, 3.0])
     lat = rectangular(8, 4, 8)
     flight = uv.FlightCondition(velocity=(10.0, 0.0, 0.0), density=1.2)
     h, w = 0.05, 6.0  # reduced frequency 0.3
 
-    def plunge(t):
+    def plunge(t, h=h, w=w):
         B = np.eye(4)
         B[2, 3] = h * np.sin(w * t)
         return [uv.SurfaceState(B=B, V_B=np.array([0.0, 0.0, h * w * np.cos(w * t), 0.0, 0.0, 0.0]))]
@@ -441,12 +455,28 @@ def test_the_lattice_is_of_second_order_in_the_time_step_with_the_shed_vorticity
                 for dt in (0.01, 0.005, 0.0025)]  # fmt: skip
         return np.log2(abs(lift[0] - lift[1]) / abs(lift[1] - lift[2]))
 
-    assert uv.SHED_LEAD == 0.5 and 1.6 < order() < 2.3
-    monkeypatch.setattr(uv, "SHED_LEAD", 0.0)
+    def theodorsen_amplitude(k, nu=8):
+        V, b = 10.0, 0.5
+        dt = 2 * b / (nu * V)  # U dt = dx
+        strip = va.rectangular_wing(200.0, nu, 8, 1.0, (Spacing.UNIFORM, Spacing.UNIFORM), te_offset=0.25 * V * dt)
+        wk = k * V / b
+        z0 = 0.01 * b
+        n = int(np.ceil(3 * 2 * np.pi / wk / dt))
+        res = uv.simulate_uvlm(strip, uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0),
+                               lambda t: plunge(t, z0, wk), n, uv.UVLMOptions(dt=dt), keep_loads=True)  # fmt: skip
+        sec = va._midspan_lift(strip, np.array([L.forces for L in res.loads]), np.array([0.0, 0.0, 1.0]), 200.0)
+        last = res.t > res.t[-1] - 4 * np.pi / wk
+        basis = np.column_stack([np.sin(wk * res.t[last]), np.cos(wk * res.t[last]), np.ones(last.sum())])
+        cs, cc, _ = np.linalg.lstsq(basis, sec[last] / (V**2 * b), rcond=None)[0]
+        return abs(complex(cs, cc) / (z0 / b)) / abs(va.theodorsen_plunge(k))
+
     assert 0.9 < order() < 1.2
-    np.testing.assert_array_equal(uv.wake_row_distances(3), [0.0, 1.0, 2.0, 3.0])
-    monkeypatch.undo()
+    quarter = theodorsen_amplitude(0.5)
+    monkeypatch.setattr(uv, "SHED_LEAD", 0.5)
+    assert 1.6 < order() < 2.3
+    half = theodorsen_amplitude(0.5)
     np.testing.assert_array_equal(uv.wake_row_distances(3), [0.0, 1.5, 2.5, 3.0])  # truncated: 3 U dt long
+    assert abs(quarter - 1.0) < 0.02 and half - 1.0 > 2 * abs(quarter - 1.0), (quarter, half)
 
 
 def test_the_span_across_the_flow_counts_the_mirror_image_and_ignores_the_chord():

@@ -6,7 +6,7 @@ Linearization point, wake law and Kutta map (stated with the model):
   given to :func:`linearize`), with the flight condition's free stream; the reference circulation
   ``Gamma_0`` is the steady solution there;
 * the wake is frozen: ``rows`` rows of rings laid from the trailing edge along the free stream,
-  the first ``(1 + SHED_LEAD) U dt`` long and the others ``U dt``
+  the first ``(1 + SHED_LEAD) U dt`` long and the others ``U dt`` (all ``U dt`` with no lead)
   (:func:`pinflex.aero.uvlm.wake_row_distances`), as the prescribed wake of
   :func:`pinflex.aero.uvlm.simulate_uvlm` leaves a fixed wing; each step shifts the wake circulation one row downstream and drops the last row
   (the truncation of ``max_wake_rows``);

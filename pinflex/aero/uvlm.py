@@ -9,13 +9,18 @@ Per time step (``t_n -> t_{n+1}``):
    *free* -- with the free stream plus the velocity induced by the bound and wake vorticity at
    ``t_n`` (explicit Euler; the induced velocity in single precision, see
    :func:`pinflex.aero.biot_savart.segment_velocity`); then a new row is shed from the current trailing edge (the wake's
-   first row spans the trailing edge at ``t_{n+1}`` and its own former position). The trailing edge
-   of ``t_n`` convects one and a half steps in its first step (``SHED_LEAD``): the vorticity on it
-   was shed over ``[t_{n-1}, t_n]``, on average half a step before ``t_n``, so every shed vortex but
-   the newest lies where the flow has carried it since its mean shedding time. With a whole step,
-   as in Katz and Plotkin, the whole wake lags half a step and the lattice is of first order in
-   ``dt`` (the lift of a plunging wing converges at orders 1.03 and 1.06 over dt halvings, against
-   1.70 and 1.83 with the lead);
+   first row spans the trailing edge at ``t_{n+1}`` and its own former position), as in Katz and
+   Plotkin. With the trailing-edge rings closing ``U dt / 4`` behind the edge and ``U dt`` equal to
+   the chordwise panel, every wake ring's front segment then lies a quarter panel into the ring, so
+   the wake continues the bound lattice's quarter-point arrangement (the 1/4-3/4 rule) uniformly
+   downstream. The lattice is then of first order in ``dt`` at fixed panels (the lift of a plunging
+   wing converges at order 1.03 over dt halvings). ``SHED_LEAD`` (0 here) moves the row leaving the
+   trailing edge that many extra steps downstream, to where the flow carried its vorticity since its
+   mean shedding time: a lead of 0.5 makes the lattice of second order in ``dt`` at fixed panels, but
+   breaks that arrangement, and the limit it converges to is several per cent off the 2-D references
+   (plunge at ``k = 1`` on 24 panels: amplitude 1.065, 1.113, 1.130 of Theodorsen's at 80, 160, 320
+   steps a period; at ``U dt = dx`` Küssner's function is missed by 0.057 against 0.024 without the
+   lead, Theodorsen's amplitude at ``k = 0.5`` by 4.1% against 0.6%);
 3. no penetration at ``X_O`` (eq:no_penetration, eq:AIC), ``A_b Gamma = -n . (U_inf + u_wake -
    X_dot)`` (the wake's velocity on its structured rows, :func:`pinflex.aero.biot_savart.rows_velocity`):
    the new wake row carries the trailing-edge strengths of the previous step (Katz and
@@ -455,7 +460,7 @@ def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeome
     )  # fmt: skip
 
 
-SHED_LEAD = 0.5
+SHED_LEAD = 0.0
 """The extra steps of free-stream convection a wake row takes in its first step (the module notes, 2)."""
 
 
@@ -1373,7 +1378,7 @@ def simulate_uvlm(
         # the vorticity shed in this step sits on the trailing-edge ring's rear segment
         old = wake.nodes if wake.rows > 0 else geom_prev.nodes[lat.te_nodes][None]
         steps = np.ones(old.shape[0])
-        steps[0] += SHED_LEAD  # the row leaving the trailing edge: its vorticity was shed half a step ago
+        steps[0] += SHED_LEAD  # the row leaving the trailing edge (module notes, 2; no lead by default)
         if options.wake is WakeModel.FREE:
             flat = old.reshape(-1, 3)
             parts = [bound_segments(lat, geom_prev, gamma), wake_segments(lat, wake)]

@@ -1,4 +1,5 @@
-"""`pinflex verify aero`: the vortex lattice against lifting-surface theory, Wagner and Theodorsen (paper Sec. 6).
+"""`pinflex verify aero`: the vortex lattice against lifting-surface theory, Wagner, Theodorsen, Küssner and Sears
+(paper Sec. 6).
 
 * steady: flat rectangular wings (AR 4, 8, 16; alpha 2 and 5 deg) on a sequence of panelings, the
   lift slope against linear lifting-surface theory computed here independently of the lattice
@@ -9,6 +10,11 @@
   section lift over its steady value against Jones' approximation of Wagner's function;
 * Theodorsen: harmonic plunge of the same plate at reduced frequencies 0.1, 0.5, 1.0, the first
   harmonic of the mid-span section lift against Theodorsen's function (apparent mass included);
+* Küssner: the plate in a sharp-edged gust (uniform panels, the front passing one collocation point a
+  step), the mid-span section lift over its steady value at the gust's incidence against Küssner's
+  function (:func:`kussner_function`, synthesized from Sears' function);
+* Sears: the plate in sinusoidal gusts at reduced frequencies 0.1, 0.5, 1.0, the first harmonic of the
+  mid-span section lift, referred to the gust at mid-chord, against Sears' function;
 * the moving-surface Bernoulli pressure against the Katz-Plotkin panel form on a rigid planar
   wing (equal on an orthogonal grid) and on a curved deforming wing (the metric terms);
 * the power identity: generalized-force power of the pulled-back panel forces against the
@@ -24,6 +30,7 @@ import numpy as np
 
 from .. import attachment as at
 from .. import beam as bm
+from ..aero import gust as gu
 from ..aero import lattice as la
 from ..aero import uvlm as uv
 from ..planform import Planform, Spacing
@@ -203,6 +210,12 @@ class AeroLimits:
         Largest ``|amplitude ratio - 1|`` of the harmonic-plunge lift against Theodorsen's function.
     theodorsen_phase_deg : float
         Largest ``|phase error|`` against Theodorsen's function (deg).
+    kussner : float
+        Largest ``|CL / CL_ss - psi(s)|`` for ``s >= 2`` against Küssner's function (sharp-edged gust).
+    sears_amplitude : float
+        Largest ``|amplitude ratio - 1|`` of the sinusoidal-gust lift against Sears' function.
+    sears_phase_deg : float
+        Largest ``|phase error|`` against Sears' function (deg).
     bernoulli_vs_kp_rigid : float
         Largest relative difference of the Bernoulli and Katz-Plotkin pressures on the rigid planar wing.
     power_identity : float
@@ -214,6 +227,9 @@ class AeroLimits:
     wagner: float = 0.02
     theodorsen_amplitude: float = 0.03
     theodorsen_phase_deg: float = 3.0
+    kussner: float = 0.02
+    sears_amplitude: float = 0.03
+    sears_phase_deg: float = 3.0
     bernoulli_vs_kp_rigid: float = 1e-8
     power_identity: float = 1e-10
 
@@ -232,15 +248,24 @@ class AeroStudyOptions:
     strip_panels: tuple = (24, 40)
     """Chordwise (half-cosine, clustered at the trailing edge) and spanwise (uniform) panels of the strip.
 
-    With the wake's vorticity at its mean shedding time (:data:`pinflex.aero.uvlm.SHED_LEAD`) the
-    plunge amplitude at ``k = 1`` converges to 2.5% above Theodorsen's (chordwise 6, 12, 24 panels at
-    80 steps a period: 1.0697, 1.0382, 1.0287); Katz and Plotkin's whole-step lag hid that behind a
-    first-order error in ``dt`` of the other sign (0.995 at 12 panels and 40 steps a period, rising
-    to 1.012 at 320 steps)."""
+    The wake is shed as in Katz and Plotkin (:data:`pinflex.aero.uvlm.SHED_LEAD` = 0); with the shed
+    vorticity moved half a step further, to its mean shedding time, the lattice is of second order in
+    ``dt`` at fixed panels but the plunge amplitude at ``k = 1`` converges to several per cent above
+    Theodorsen's (1.065, 1.113, 1.130 at 80, 160, 320 steps a period on 24 panels)."""
     wagner_s_end: float = 20.0
+    """Semichords travelled in the impulsive start and after the sharp-edged gust's front."""
     theodorsen_k: tuple = (0.1, 0.5, 1.0)
     theodorsen_steps_per_period: int = 80
     theodorsen_cycles: int = 3
+    gust_strip_panels: tuple = (48, 8)
+    """Chordwise and spanwise panels (both uniform) of the strip in the sharp-edged gust, run at ``U dt`` equal
+    to the chordwise panel: the front then passes one collocation point a step. On the half-cosine strip the
+    front crosses the large leading-edge panels over several steps and the lift jumps each time it passes a
+    collocation point (the ratio swings by 0.5 for ``s < 1.2`` and is 0.049 off Küssner's at ``s = 2``). The
+    error is largest at ``s = 2``, where the front leaves the trailing edge, and falls with the panel (24 and 48
+    panels: 0.023, 0.014)."""
+    sears_k: tuple = (0.1, 0.5, 1.0)
+    """Reduced frequencies of the sinusoidal gusts (steps a period and cycles as for Theodorsen)."""
     wake_length_chords: float = 40.0
     limits: AeroLimits | None = None
     """Gates of the study; ``None``: the module's :data:`LIMITS` at run time."""
@@ -354,6 +379,72 @@ def _theodorsen(o: AeroStudyOptions, say) -> list:
     return out
 
 
+def _kussner(o: AeroStudyOptions, say) -> dict:
+    """The strip in a sharp-edged gust whose front reaches the leading edge at ``t = 0``: the mid-span section
+    lift over its steady value at the gust's incidence against Küssner's function."""
+    V, c, W = 10.0, 1.0, 0.1
+    nu, nv = o.gust_strip_panels
+    dt = c / (nu * V)
+    lat = rectangular_wing(o.strip_AR, nu, nv, c, (Spacing.UNIFORM, Spacing.UNIFORM), te_offset=0.25 * V * dt / c)
+    flight = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0)
+    gust = gu.Gust(gu.GustKind.SHARP_EDGED, W, start=0.0, origin=(0.0, 0.0, 0.0), free_stream=flight.velocity)
+    n = int(np.ceil(o.wagner_s_end * 0.5 * c / (V * dt)))
+    res = uv.simulate_uvlm(lat, flight, lambda t: [uv.SurfaceState()], n, uv.UVLMOptions(dt=dt), keep_loads=True,
+                           gust=gust)  # fmt: skip
+    span = o.strip_AR * c
+    up = np.array([0.0, 0.0, 1.0])
+    sec = _midspan_lift(lat, np.array([L.forces for L in res.loads]), up, span)
+    # the steady lift at the gust's incidence, in the lattice's own steady solution (lift normal to the
+    # relative wind, which the gust tilts by W / V)
+    a = np.arctan2(W, V)
+    steady = uv.solve_steady(lat, uv.FlightCondition(velocity=(V, 0.0, W), density=1.0))
+    sec_ss = _midspan_lift(lat, steady.forces[None], np.array([-np.sin(a), 0.0, np.cos(a)]), span)[0]
+    s = 2 * V * res.t / c
+    ratio = sec / sec_ss
+    ref = kussner_function(s)
+    sel = s >= 2.0
+    err = float(np.abs(ratio[sel] - ref[sel]).max())
+    say(f"Küssner: max |CL/CL_ss - psi| for s >= 2: {err:.4f}")
+    return {"s": s.tolist(), "CL_ratio": ratio.tolist(), "kussner": ref.tolist(), "max_abs_error_s_ge_2": err,
+            "AR": o.strip_AR, "panels": list(o.gust_strip_panels), "spacing": "uniform", "section": "mid-span", "dt": dt,
+            "gust_velocity": W, "free_stream": V}  # fmt: skip
+
+
+def _sears(o: AeroStudyOptions, say) -> list:
+    """The strip in sinusoidal gusts: the first harmonic of the mid-span section lift, referred to the gust at
+    mid-chord, against Sears' function."""
+    out = []
+    V, c, W = 10.0, 1.0, 0.1
+    b = c / 2
+    flight = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0)
+    for k in o.sears_k:
+        w = k * V / b
+        period = 2 * np.pi / w
+        dt = period / o.theodorsen_steps_per_period
+        lat = _strip(o, V, dt, c)
+        gust = gu.Gust(gu.GustKind.SINUSOIDAL, W, length=V * period, start=0.0, origin=(0.0, 0.0, 0.0),
+                       free_stream=flight.velocity)  # fmt: skip
+        n = o.theodorsen_cycles * o.theodorsen_steps_per_period
+        rows = int(np.ceil(o.wake_length_chords * c / (V * dt)))
+        res = uv.simulate_uvlm(lat, flight, lambda t: [uv.SurfaceState()], n,
+                               uv.UVLMOptions(dt=dt, max_wake_rows=rows), keep_loads=True, gust=gust)  # fmt: skip
+        sec = _midspan_lift(lat, np.array([L.forces for L in res.loads]), np.array([0.0, 0.0, 1.0]), o.strip_AR * c)
+        t = res.t
+        last = t > t[-1] - period * (o.theodorsen_cycles - 1) + 1e-12  # all but the first cycle
+        # the upwash at mid-chord is W sin(w (t - t_m)); L = Im(2 pi rho U b W S e^{i w (t - t_m)})
+        phase = w * (t[last] - 0.5 * c / V)
+        basis = np.column_stack([np.sin(phase), np.cos(phase), np.ones(last.sum())])
+        cs, cc, _ = np.linalg.lstsq(basis, sec[last], rcond=None)[0]
+        H = complex(cs, cc) / (2 * np.pi * flight.density * V * b * W)
+        S = complex(sears_function(k))
+        amp = abs(H) / abs(S)
+        err = float(np.rad2deg(np.angle(H / S)))
+        out.append({"k": k, "amplitude_ratio": amp, "phase_error_deg": err, "uvlm": [H.real, H.imag],
+                    "sears": [S.real, S.imag], "dt": dt, "steps": n, "wake_rows": rows})  # fmt: skip
+        say(f"Sears k {k}: amplitude ratio {amp:.4f}, phase error {err:+.2f} deg")
+    return out
+
+
 def _pressure_forms(say) -> dict:
     """Bernoulli against Katz-Plotkin: rigid planar wing, then a curved deforming wing."""
     from .attachment import configurations, random_state
@@ -426,6 +517,8 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
     steady, ref = _steady(options, say)
     wagner = _wagner(options, say)
     theo = _theodorsen(options, say)
+    kussner = _kussner(options, say)
+    sears = _sears(options, say)
     forms = _pressure_forms(say)
     power = _power_identity(say)
     lim = LIMITS if options.limits is None else options.limits
@@ -461,6 +554,24 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
             what="max |phase error| against Theodorsen (deg)",
         ),
         Check(
+            "kussner_max_abs_error",
+            kussner["max_abs_error_s_ge_2"],
+            lim.kussner,
+            what="max |CL/CL_ss - psi(s)| for s >= 2 in a sharp-edged gust against Küssner's function",
+        ),
+        Check(
+            "sears_amplitude_max_rel",
+            worst(abs(r["amplitude_ratio"] - 1.0) for r in sears),
+            lim.sears_amplitude,
+            what="max |amplitude ratio - 1| of the sinusoidal-gust lift against Sears, k = 0.1, 0.5, 1",
+        ),
+        Check(
+            "sears_phase_max_deg",
+            worst(abs(r["phase_error_deg"]) for r in sears),
+            lim.sears_phase_deg,
+            what="max |phase error| against Sears (deg), the gust referred to mid-chord",
+        ),
+        Check(
             "bernoulli_vs_kp_rigid",
             forms["rigid"],
             lim.bernoulli_vs_kp_rigid,
@@ -487,6 +598,11 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
         "theodorsen_max_rel": max(
             max(abs(r["amplitude_ratio"] - 1.0), abs(np.deg2rad(r["phase_error_deg"]))) for r in theo
         ),
+        "kussner": kussner,
+        "kussner_max_abs_error": kussner["max_abs_error_s_ge_2"],
+        "sears": sears,
+        "sears_amplitude_max_rel": worst(abs(r["amplitude_ratio"] - 1.0) for r in sears),
+        "sears_phase_max_deg": worst(abs(r["phase_error_deg"]) for r in sears),
         "bernoulli_vs_kp_rigid": forms["rigid"],
         "bernoulli_vs_kp_deformed": forms["deformed"],
         "power_identity_rel_error": power,
@@ -496,13 +612,14 @@ def run_aero_study(options: AeroStudyOptions = AeroStudyOptions(), progress=None
 
 
 def plot_aero_study(data: dict, path: str) -> None:
-    """Steady convergence, Wagner and Theodorsen panels."""
+    """Steady convergence, Wagner, Theodorsen, Küssner and Sears panels."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8))
+    ax = axes.ravel()
     for row in data["steady"]:
         if row["alpha_deg"] != 2.0:
             continue
@@ -529,6 +646,24 @@ def plot_aero_study(data: dict, path: str) -> None:
     ax[2].set_title("harmonic plunge vs Theodorsen")
     ax[2].legend(fontsize=8, loc="upper left")
     ax2.legend(fontsize=8, loc="lower right")
+    if "kussner" in data:
+        g = data["kussner"]
+        ax[3].plot(g["s"], g["CL_ratio"], label="UVLM mid-span")
+        ax[3].plot(g["s"], g["kussner"], "k--", label="Küssner")
+        ax[3].set_ylim(0.0, 1.1)
+        ax[3].set_xlabel("s (semichords since the front passed the leading edge)")
+        ax[3].set_title("sharp-edged gust")
+        ax[3].legend(fontsize=8)
+    if "sears" in data:
+        ks = [r["k"] for r in data["sears"]]
+        ax[4].plot(ks, [r["amplitude_ratio"] for r in data["sears"]], "o-", label="amplitude ratio")
+        ax4 = ax[4].twinx()
+        ax4.plot(ks, [r["phase_error_deg"] for r in data["sears"]], "s--", color="C1", label="phase error (deg)")
+        ax[4].set_xlabel("k")
+        ax[4].set_title("sinusoidal gust vs Sears")
+        ax[4].legend(fontsize=8, loc="upper left")
+        ax4.legend(fontsize=8, loc="lower right")
+    ax[5].axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -12,16 +12,16 @@ compared with ``--full-order`` over the whole default run (wing tip, hinge torqu
 force: the largest difference over the run relative to the largest full-order value), and their
 costs per simulated second are compared.
 
-Orders the scheme should show: 2 in the time step (Newmark's average acceleration, the second-order
-backward difference of ``dGamma/dt``, the wake's vorticity at its mean shedding time:
-:data:`pinflex.aero.uvlm.SHED_LEAD`) and 2 in the panels (cosine spanwise spacing with mid-angle
-sites, each panel's load on its bound vortex). Measured on the main job: 1.74 in the time step on the
-lift at 0.5 s over five levels (1.49, 1.64 and 1.74 from the coarsest three, the middle three and the
-finest three: still rising; the hinge torques and the wing tip at 0.5 s show 1.64 to 1.66 on the
-finest three), with Katz and Plotkin's whole-step lag before, 1.12; the peaks sit at the static start,
-the same at every step (a difference at round-off has no order). In the panels 1.9 on the hinge
-torques and the wing tip (with the loads at the panel centres, before, 0.8: the pitching moment
-converged at first order and the default run was 30% from its converged hinge torques).
+Orders the scheme should show: 1 in the time step at fixed panels and 2 in the panels. Newmark's average
+acceleration and the second-order backward difference of ``dGamma/dt`` are of second order, but the wake
+is shed as in Katz and Plotkin (:data:`pinflex.aero.uvlm.SHED_LEAD` = 0): its vorticity lags half a step
+behind where the flow carried it, which continues the bound lattice's quarter-point arrangement into the
+wake when ``U dt`` is the chordwise panel and is of first order in ``dt`` at fixed panels (the lattice
+converges where the step and the panels are refined together; ``pinflex.aero.uvlm``, module notes, 2). In
+the panels 2 (cosine spanwise spacing with mid-angle sites, each panel's load on its bound vortex; with
+the loads at the panel centres, before, 0.8: the pitching moment converged at first order and the default
+run was 30% from its converged hinge torques). The peaks sit at the static start, the same at every step
+(a difference at round-off has no order).
 """
 
 from __future__ import annotations
@@ -51,11 +51,11 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "folding_wing.u
 
 @dataclass(frozen=True)
 class CoupledLimits:
-    """Gates of the study: the observed orders within ``order_band`` of the scheme's (2 in the time step and
-    in the panels), the route within ``route_vs_full`` of full order."""
+    """Gates of the study: the observed orders within ``order_band`` of the scheme's (1 in the time step at
+    fixed panels, 2 in the panels), the route within ``route_vs_full`` of full order."""
 
     order_band: float = 0.3
-    dt_order_expected: float = 2.0
+    dt_order_expected: float = 1.0
     panel_order_expected: float = 2.0
     route_vs_full: float = 0.01
 
