@@ -89,7 +89,7 @@ def test_a_gust_that_cannot_be_built_says_which_field(kwargs, message):
 def test_a_wing_in_a_sharp_edged_gust_tends_to_the_steady_lift_at_the_equivalent_incidence():
     # aspect ratio 6, 4 x 12 panels; W / U = 0.02: twenty chords after the front reaches the leading edge the
     # lift along the equivalent incidence's lift direction is within 1% of the steady lattice's with the
-    # air at (U, 0, W) (measured 0.9985; 0.877 after two chords, 0.969 after five)
+    # air at (U, 0, W) (measured 0.9984; 0.858 after two chords, 0.965 after five)
     lat = rectangular(6, 4, 12)
     V, W, c = 10.0, 0.2, 1.0
     flight = uv.FlightCondition(velocity=(V, 0.0, 0.0), density=1.0)
@@ -136,10 +136,10 @@ MODELS = __import__("pathlib").Path(__file__).resolve().parents[1] / "models"
 def test_a_coupled_run_meets_the_gust_at_its_front_keeps_its_energy_balance_and_records_lift_and_gust():
     # the main job's wing at 20 m/s: a one-minus-cosine gust of 1 m/s over H = 2 m whose front reaches the
     # world origin at 0.1 s. Ahead of the front the run is the gust-free run to round-off; then the lift rises
-    # by 20.1 N (measured) against the 2-D quasi-steady 2 pi alpha_g q S = 41.6 N on the 1.8 m x 0.3 m wing at
+    # by 19.9 N (measured) against the 2-D quasi-steady 2 pi alpha_g q S = 41.6 N on the 1.8 m x 0.3 m wing at
     # alpha_g = 0.05 rad: below it by the finite span's lift slope, the lag of the lift behind a gust 13
     # chords long and the flexible wing's relief; the balance of the coupled run holds with the gust's work
-    # inside the air's (measured 9.6e-6)
+    # inside the air's (measured 9.5e-6)
     g = gu.Gust("one-minus-cosine", 1.0, 2.0, start=0.1)
     calm, gusty = _folding_wing_runs(g)
     t = np.array(gusty.t)

@@ -150,10 +150,10 @@ def test_the_gust_alleviation_study_runs_from_one_command_and_the_locked_wing_me
     # the gust's peak is scaled as CS-25 scales it: W_ref (H / H_ref)^(1/6)
     assert data["gust_velocity_m_s"] == pytest.approx([1.5 * (1 / 8) ** (1 / 6), 1.5], rel=1e-12)
     # independent of the time integration, wake and gust field: in the 16 m gust the locked wing's incremental
-    # root moment is the static equilibrium's in the air turned by the gust's peak (measured +0.4%)
+    # root moment is the static equilibrium's in the air turned by the gust's peak (measured +0.03%; +0.4% with the wake shed half a step later)
     assert abs(data["quasi_steady"]["rel"]) < 0.02
     # the locked hinge is held, the free and sprung ones fold up in the gust; the free hinge sheds the most root
-    # moment in the long gust (measured 0.537, sprung 0.758), none in the short one (1.14: the tip first lags
+    # moment in the long gust (measured 0.538, sprung 0.759), none in the short one (1.13: the tip first lags
     # the bending inner wing, nose up through the flare, before it folds up)
     rot = data["peak_hinge_rotation_deg"]
     assert rot["locked"] == [0.0, 0.0] and 5.0 < rot["sprung"][1] < rot["free"][1] < 30.0

@@ -495,7 +495,7 @@ def test_the_start_is_static_only_where_something_loads_the_structure():
 def test_the_other_models_routes_follow_full_order_within_one_percent_over_a_second(name):
     # the main job's route on the paper's zero-incidence wing and on its free-flying version: with three
     # flap modes alone they stayed 10 to 16% (level) and 16 to 23% (free) from full order; measured now
-    # 0.10% / 0.33% / 0.33% (level: wing tip z, hinge torques, air force) and 0.37% / 0.39% / 0.52% (free);
+    # 0.10% / 0.33% / 0.33% (level: wing tip z, hinge torques, air force) and 0.37% / 0.39% / 0.51% (free);
     # the HALE wing from its static start (384 wake rows, 1.5 spans): 0.033% on the tip, 0.055% on the air
     # force (7.2% on the tip before its full-order start renewed the static tangent)
     system = asm.build_system(io.load_model(MODELS / f"{name}.urdf"))
@@ -536,7 +536,7 @@ def test_the_default_route_follows_full_order_within_one_percent_over_the_whole_
         return float(np.abs(a - b).max() / np.abs(b).max())
 
     assert rel("wing_tip_displacement", 2) < 0.01  # measured 0.0051
-    assert rel("joint_torques") < 0.01  # 0.0046
+    assert rel("joint_torques") < 0.01  # 0.0040
     assert rel("aero_force") < 0.01
     assert rel("tip_deflection") < 0.01
     # and the statics at fold angles 0 and 60 degrees (lift, hinge moments, wing tip, root bending)

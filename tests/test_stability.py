@@ -196,12 +196,12 @@ def test_the_lattice_linearization_predicts_the_nonlinear_runs_growth_and_decay_
     # the vortex lattice's discrete wake state space coupled with the structure's Newmark step, at the
     # step and wake rows of the nonlinear run; the runs released from a small twist 3% below and above
     # the predicted flutter speed decay and grow at the predicted rates and frequency. Measured: flutter
-    # 30.18 m/s at 24.18 rad/s (U dt two panel chords, 60 rows); at 0.97 U_F sigma -0.1317 (predicted
-    # -0.1329) 1/s at 24.60 (24.61) rad/s, at 1.03 U_F +0.1619 (+0.1650) at 23.71 (23.73) rad/s
+    # 30.73 m/s at 24.00 rad/s (U dt two panel chords, 60 rows); at 0.97 U_F sigma -0.1396 (predicted
+    # -0.1356) 1/s at 24.50 (24.45) rad/s, at 1.03 U_F +0.1718 (+0.1747) at 23.46 (23.53) rad/s
     opts = sb.StabilityOptions(aero=sb.StabilityAero.UVLM, about=sb.LinearizationPoint.REFERENCE)
     res = sb.stability(_level_hale(), np.array([28.0, 30.0, 32.0]), opts)
     U_F = res.flutter_speed
-    assert U_F == pytest.approx(30.18, rel=0.01)  # regression guard; the runs below are its check
+    assert U_F == pytest.approx(30.73, rel=0.01)  # regression guard; the runs below are its check
     for factor, grows in ((0.97, False), (1.03, True)):
         lin = sb.linearize_lattice(_level_hale(), opts, factor * U_F, (1.0, 0.0, 0.0))
         lam = lin.eigenvalues()
@@ -228,7 +228,7 @@ def test_the_wakes_balanced_truncation_keeps_the_lattices_flutter_speed():
     full = sb.stability(system, [29.0, 31.0], base).summary()
     reduced = sb.stability(system, [29.0, 31.0], sb.StabilityOptions(**{**base.__dict__, "rom": 20})).summary()
     assert reduced["rom"] == 20 and full["rom"] is None
-    assert 29.0 < full["flutter_speed"] < 31.0  # 30.2 m/s (README)
+    assert 29.0 < full["flutter_speed"] < 31.0  # 30.7 m/s (README)
     assert reduced["flutter_speed"] == pytest.approx(full["flutter_speed"], rel=2e-3)
     assert reduced["flutter_frequency_rad_s"] == pytest.approx(full["flutter_frequency_rad_s"], rel=2e-3)
     with pytest.raises(InputError, match="needs --aero uvlm"):

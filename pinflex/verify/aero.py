@@ -321,6 +321,13 @@ def _midspan_lift(lat: la.Lattice, forces: np.ndarray, lift_dir: np.ndarray, spa
     return (forces[:, sel] @ lift_dir).sum(axis=1) / width
 
 
+def _first_harmonic(phase: np.ndarray, y: np.ndarray) -> complex:
+    """``H`` with ``y = Im(H e^{i phase}) + mean = Re H sin(phase) + Im H cos(phase) + mean`` (least squares)."""
+    basis = np.column_stack([np.sin(phase), np.cos(phase), np.ones(len(phase))])
+    cs, cc, _ = np.linalg.lstsq(basis, y, rcond=None)[0]
+    return complex(cs, cc)
+
+
 def _wagner(o: AeroStudyOptions, say) -> dict:
     a, V, c = np.deg2rad(1.0), 10.0, 1.0
     dt = c / (o.strip_panels[0] * V)
@@ -367,9 +374,7 @@ def _theodorsen(o: AeroStudyOptions, say) -> list:
         last = t > t[-1] - period * (o.theodorsen_cycles - 1) + 1e-12  # all but the first cycle
         # first harmonic of CL = L / (rho U^2 b) against z / b = Im((z0 / b) e^{i w t})
         CL = sec[last] / (flight.density * V**2 * b)
-        basis = np.column_stack([np.sin(w * t[last]), np.cos(w * t[last]), np.ones(last.sum())])
-        cs, cc, _ = np.linalg.lstsq(basis, CL, rcond=None)[0]
-        H = complex(cs, cc) / (z0 / b)  # CL = Im(H (z0/b) e^{iwt}) = (z0/b)(Re H sin + Im H cos)
+        H = _first_harmonic(w * t[last], CL) / (z0 / b)
         T = theodorsen_plunge(k)
         amp = abs(H) / abs(T)
         phase = float(np.rad2deg(np.angle(H / T)))
@@ -432,10 +437,7 @@ def _sears(o: AeroStudyOptions, say) -> list:
         t = res.t
         last = t > t[-1] - period * (o.theodorsen_cycles - 1) + 1e-12  # all but the first cycle
         # the upwash at mid-chord is W sin(w (t - t_m)); L = Im(2 pi rho U b W S e^{i w (t - t_m)})
-        phase = w * (t[last] - 0.5 * c / V)
-        basis = np.column_stack([np.sin(phase), np.cos(phase), np.ones(last.sum())])
-        cs, cc, _ = np.linalg.lstsq(basis, sec[last], rcond=None)[0]
-        H = complex(cs, cc) / (2 * np.pi * flight.density * V * b * W)
+        H = _first_harmonic(w * (t[last] - 0.5 * c / V), sec[last]) / (2 * np.pi * flight.density * V * b * W)
         S = complex(sears_function(k))
         amp = abs(H) / abs(S)
         err = float(np.rad2deg(np.angle(H / S)))
