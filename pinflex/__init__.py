@@ -13,4 +13,14 @@ derives from :class:`PinflexError` (:mod:`pinflex.errors`).
 from .errors import InputError, NumericalFailure, PinflexError
 
 __version__ = "0.1.0"
-__all__ = ["PinflexError", "InputError", "NumericalFailure", "__version__"]
+__all__ = ["PinflexError", "InputError", "NumericalFailure", "__version__", "set_threads", "threads"]
+
+
+def __getattr__(name: str):
+    """``pinflex.set_threads`` and ``pinflex.threads``: the thread policy (:mod:`pinflex.kernels.threads`),
+    imported on first use so that ``import pinflex`` stays light."""
+    if name in ("set_threads", "threads"):
+        from .kernels import threads as policy
+
+        return getattr(policy, name)
+    raise AttributeError(f"module 'pinflex' has no attribute {name!r}")

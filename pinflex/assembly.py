@@ -29,7 +29,8 @@ from . import element as el
 from . import lie
 from .errors import InputError
 from .kernels import kernel, se3
-from .kernels.section import PARALLEL_SECTIONS, section_kernel, section_kernel_parallel
+from .kernels.section import section_kernel, section_kernel_parallel
+from .kernels.threads import kernel_region
 from .spec import JointLaw, JointLawKind, ModelSpec, RootKind
 
 __all__ = [
@@ -835,10 +836,21 @@ def _batch_sections(batch: _SectionBatch, X):
     m = n * S
     qa, qb, d, sig, Y = np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6, 12))
     status, info = np.zeros(m, dtype=np.int8), np.zeros(m)
-    chunks = min(numba.get_num_threads(), m) if m >= PARALLEL_SECTIONS else 1
-    _sections_kernel(
-        np.require(X, np.float64, ("C", "W")), batch.node_a, d0, lam, chunks, qa, qb, d, sig, Y, status, info
-    )
+    with kernel_region("sections", m) as threads:
+        _sections_kernel(
+            np.require(X, np.float64, ("C", "W")),
+            batch.node_a,
+            d0,
+            lam,
+            min(threads, m),
+            qa,
+            qb,
+            d,
+            sig,
+            Y,
+            status,
+            info,
+        )
     if status.any():
         el.raise_section_failure(status, info)
     return sig[:S], Y.reshape(n, S, 6, 12)

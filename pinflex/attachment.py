@@ -39,7 +39,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-import numba
 import numpy as np
 
 from . import beam as bm
@@ -47,7 +46,8 @@ from . import element as el
 from . import lie
 from .errors import InputError
 from .kernels import kernel, se3
-from .kernels.section import PARALLEL_SECTIONS, section_kernel, section_kernel_parallel
+from .kernels.section import section_kernel, section_kernel_parallel
+from .kernels.threads import kernel_region
 from .planform import Planform, Spacing
 
 __all__ = [
@@ -805,11 +805,11 @@ def evaluate_points(ps: PointSet, nodal_coordinates=None, root_poses=None, *, ja
         np.empty((n_pts, 2, 3)),
         np.empty((n_pts, 4, 4)),
     )
-    chunks = min(numba.get_num_threads(), n_sec) if n_sec >= PARALLEL_SECTIONS else 1
-    _points_kernel(
-        x, B, *_index_arrays(ps), d0, lam, L, G0, rho, rho_s, rho_w, D, chunks, *sec, status, info,
-        Gc, Y, k, comp, world, normal, area, g, dual, W,
-    )  # fmt: skip
+    with kernel_region("sections", n_sec) as threads:
+        _points_kernel(
+            x, B, *_index_arrays(ps), d0, lam, L, G0, rho, rho_s, rho_w, D, min(threads, n_sec), *sec, status, info,
+            Gc, Y, k, comp, world, normal, area, g, dual, W,
+        )  # fmt: skip
     if status.any():
         el.raise_section_failure(status, info)
     Xc, _, _, Xu_c, Xv_c = comp

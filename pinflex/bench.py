@@ -25,6 +25,10 @@ __all__ = [
     "bench_attachment",
     "StabilityBenchOptions",
     "bench_stability",
+    "ThreadsBenchOptions",
+    "bench_threads",
+    "ContentionBenchOptions",
+    "bench_contention",
 ]
 
 
@@ -522,4 +526,171 @@ def bench_stability(options: StabilityBenchOptions = StabilityBenchOptions()) ->
         "run_steps": model.n_steps,
         "numpy_version": np.__version__,
         "machine": platform.machine(),
+    }
+
+
+@dataclass(frozen=True)
+class ThreadsBenchOptions:
+    """Sizes of the thread-policy benchmark (``pinflex bench threads``)."""
+
+    works: tuple = (10_000, 30_000, 100_000, 300_000, 1_000_000, 3_000_000)
+    """Target-segment pairs of the Biot-Savart kernels' calls."""
+    sections: tuple = (32, 64, 128, 256, 512, 1024, 2048, 4096)
+    """Sections of the section kernel's calls."""
+    gain: float = 1.05
+    """The speedup of the process's threads over one from which a kernel counts as paying for its threads
+    (``pays_from``, to compare with :data:`pinflex.kernels.threads.PARALLEL_WORK`)."""
+    repeat: int = 20
+    seed: int = 3
+
+
+def _kernel_calls(kernel: str, size: int, rng) -> Callable[[], object]:
+    """One call of ``kernel`` through its public entry with ``size`` of work (:data:`PARALLEL_WORK`'s units)."""
+    from .aero import biot_savart as bs
+
+    if kernel == "sections":
+        d0 = np.ascontiguousarray(np.broadcast_to([0.0, 0.0, 0.0, 0.1, 0.0, 0.0], (size, 6)))
+        qa, qb = (np.ascontiguousarray(0.1 * rng.standard_normal((size, 6))) for _ in range(2))
+        lam = rng.uniform(size=size)
+        return lambda: el.section_batch(d0, qa, qb, lam, sigma_q=False)
+    S = 1000
+    P = max(1, size // S)
+    x = rng.standard_normal((P, 3))
+    if kernel == "rows_velocity":
+        R, N = 20, 26  # 20 rows of 25 spanwise and 26 streamwise segments: about 1,000 segments
+        nodes = np.stack([np.column_stack([np.full(N, 1.0 + 0.1 * r), np.linspace(-2, 2, N), np.zeros(N)])
+                          for r in range(R)])  # fmt: skip
+        ends = np.column_stack([np.arange(N - 1), np.arange(1, N)])
+        sg, cg = rng.standard_normal((R, N - 1)), rng.standard_normal((R - 1, N))
+        return lambda: bs.rows_velocity(x, nodes, sg, cg, ends, 1e-3)
+    A, B = rng.standard_normal((S, 3)), rng.standard_normal((S, 3))
+    if kernel == "normalwash":
+        nrm = np.tile([0.0, 0.0, 1.0], (P, 1))
+        own = np.column_stack([np.arange(S) % 50, np.full(S, -1)])
+        sign = np.ones((S, 2))
+        return lambda: bs.segment_normalwash_matrix(x, nrm, A, B, own, sign, 50, 1e-3)
+    g = rng.standard_normal(S)
+    return lambda: bs.segment_velocity(x, A, B, g, 1e-3)
+
+
+def bench_threads(options: ThreadsBenchOptions = ThreadsBenchOptions()) -> dict:
+    """Each parallel kernel on one thread and on the process's threads, over sizes of work; the sizes from
+    which the threads pay (``gain``), against the policy's :data:`pinflex.kernels.threads.PARALLEL_WORK`.
+
+    Returns ``kernels`` (name -> sizes, one-thread and many-thread seconds, speedups,
+    ``pays_from``), ``threads`` and ``parallel_work`` (the thresholds in use).
+    """
+    from .kernels import threads as policy
+
+    rng = np.random.default_rng(options.seed)
+    many = policy.threads()
+    out = {}
+    for kernel in policy.PARALLEL_WORK:
+        sizes = options.sections if kernel == "sections" else options.works
+        rows = {"sizes": list(sizes), "one_s": [], "many_s": [], "speedup": []}
+        for size in sizes:
+            call = _kernel_calls(kernel, size, rng)
+            call()
+            with policy.forced_threads(1):
+                one = _best(call, options.repeat)
+            with policy.forced_threads(many):
+                par = _best(call, options.repeat)
+            rows["one_s"].append(one)
+            rows["many_s"].append(par)
+            rows["speedup"].append(one / par)
+        pays = [s for s, g in zip(sizes, rows["speedup"]) if g >= options.gain]
+        rows["pays_from"] = pays[0] if pays and many > 1 else None
+        out[kernel] = rows
+    return {"threads": many, "gain": options.gain, "parallel_work": dict(policy.PARALLEL_WORK), "kernels": out,
+            "machine": platform.processor() or platform.machine()}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ContentionBenchOptions:
+    """The contention benchmark (``pinflex bench contention``): the default run idle and under load."""
+
+    model: str | None = None
+    """The model file; ``None``: the shipped default model (``models/folding_wing.urdf``)."""
+    repeat: int = 3
+    """Runs of each setting, idle and loaded, alternating (the medians are compared)."""
+    competitors: int | None = None
+    """CPU-bound competing processes; ``None``: one per core the process may run on."""
+    t_end: float | None = None
+    """s: the runs' length; ``None``: the model's default run."""
+
+
+_TIMED_RUN = """
+import json, sys, time
+from pinflex import assembly as asm, io, sim
+system = asm.build_system(io.load_model(sys.argv[1]))
+sim.simulate(system, sim.SimulationOptions(t_end=0.05))  # the kernels loaded, the route built
+options = sim.SimulationOptions() if sys.argv[2] == "default" else sim.SimulationOptions(t_end=float(sys.argv[2]))
+t0 = time.perf_counter()
+res = sim.simulate(system, options)
+print(json.dumps({"wall_s": time.perf_counter() - t0, "t_end": res.summary["t_end"]}))
+"""
+
+
+def _timed_default_run(model: str, threads: int | None, t_end: float | None = None) -> float:
+    """Wall time (s) of the model's default run (or one ``t_end`` long) in a fresh process with
+    ``PINFLEX_THREADS`` (``None``: unset)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.pop("PINFLEX_THREADS", None)
+    if threads is not None:
+        env["PINFLEX_THREADS"] = str(threads)
+    length = "default" if t_end is None else repr(float(t_end))
+    out = subprocess.run([sys.executable, "-c", _TIMED_RUN, model, length], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"bench contention: the timed run failed:\n{out.stderr[-2000:]}")
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["wall_s"])
+
+
+def bench_contention(options: ContentionBenchOptions = ContentionBenchOptions()) -> dict:
+    """The default run idle and with CPU-bound competing processes, for the default thread setting and for one
+    thread, alternating in one benchmark run; ``slowdown_under_load`` is the loaded over the idle median wall
+    time of the default setting (``slowdown_under_load_one_thread`` that of one thread)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from .kernels import threads as policy
+
+    model = options.model or str(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    n_comp = cores if options.competitors is None else int(options.competitors)
+    settings = {"default": None, "one_thread": 1}
+    idle = {k: [] for k in settings}
+    loaded = {k: [] for k in settings}
+    for _ in range(options.repeat):
+        for name, threads in settings.items():
+            idle[name].append(_timed_default_run(model, threads, options.t_end))
+        burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n_comp)]
+        try:
+            for name, threads in settings.items():
+                loaded[name].append(_timed_default_run(model, threads, options.t_end))
+        finally:
+            for b in burners:
+                b.kill()
+            for b in burners:
+                b.wait()
+    med = {k: (float(np.median(idle[k])), float(np.median(loaded[k]))) for k in settings}
+    return {
+        "model": model,
+        "t_end": options.t_end,
+        "cores": cores,
+        "competitors": n_comp,
+        "threads_default": policy.default_threads(),
+        "idle_s": idle,
+        "loaded_s": loaded,
+        "idle_median_s": {k: v[0] for k, v in med.items()},
+        "loaded_median_s": {k: v[1] for k, v in med.items()},
+        "slowdown_under_load": med["default"][1] / med["default"][0],
+        "slowdown_under_load_one_thread": med["one_thread"][1] / med["one_thread"][0],
+        "idle_default_over_one_thread": med["default"][0] / med["one_thread"][0],
     }

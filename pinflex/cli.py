@@ -309,6 +309,47 @@ def _cmd_bench_stability(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_threads(args: argparse.Namespace) -> int:
+    from .bench import ThreadsBenchOptions, bench_threads
+
+    data = bench_threads(ThreadsBenchOptions(repeat=args.repeat))
+    _write_json(data, args.json)
+    print(f"pinflex bench threads: {data['threads']} threads against one (speedup, per size of work)")
+    for name, k in data["kernels"].items():
+        pays = "never in this range" if k["pays_from"] is None else f"from {k['pays_from']:,}"
+        cells = ", ".join(f"{size:,}: {g:.2f}" for size, g in zip(k["sizes"], k["speedup"]))
+        print(f"  {name}: {cells}; {data['gain']:g}x {pays} (policy: from {data['parallel_work'][name]:,})")
+    return 0
+
+
+def _cmd_bench_contention(args: argparse.Namespace) -> int:
+    from .bench import ContentionBenchOptions, bench_contention
+
+    data = bench_contention(ContentionBenchOptions(model=args.model, repeat=args.repeat))
+    _write_json(data, args.json)
+    idle, busy = data["idle_median_s"], data["loaded_median_s"]
+    print(
+        f"pinflex bench contention ({data['cores']} cores, {data['competitors']} CPU-bound competitors): "
+        f"slowdown_under_load {data['slowdown_under_load']:.2f} (default, {data['threads_default']} threads: "
+        f"{idle['default']:.2f} s idle, {busy['default']:.2f} s loaded), one thread "
+        f"{data['slowdown_under_load_one_thread']:.2f} ({idle['one_thread']:.2f} s, {busy['one_thread']:.2f} s)"
+    )
+    return 0
+
+
+def _bench_threads_parsers(bench) -> None:
+    """``pinflex bench threads`` and ``pinflex bench contention``."""
+    p = bench.add_parser("threads", help="each parallel kernel on one thread and on the process's, over sizes")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--repeat", type=_positive_int, default=20, help="best of this many timings")
+    p.set_defaults(func=_cmd_bench_threads)
+    p = bench.add_parser("contention", help="the default run idle and with a CPU-bound process per core")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--model", metavar="MODEL", help="model file (default: the shipped default model)")
+    p.add_argument("--repeat", type=_positive_int, default=3, help="runs of each setting, idle and loaded")
+    p.set_defaults(func=_cmd_bench_contention)
+
+
 def _bench_stability_parser(bench) -> None:
     """``pinflex bench stability``'s arguments."""
     p = bench.add_parser(
@@ -1120,6 +1161,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="performance benchmarks").add_subparsers(dest="bench", required=True)
     _bench_stability_parser(bench)
+    _bench_threads_parsers(bench)
     p = bench.add_parser("rom", help="one step of the full linear wake model against its balanced truncation")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--repeat", type=_positive_int, default=3)

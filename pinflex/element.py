@@ -26,12 +26,12 @@ from functools import lru_cache
 from math import factorial
 from typing import Callable
 
-import numba
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
 from . import lie
 from .kernels import section
+from .kernels.threads import kernel_region
 from .poly import Poly, basis, bilinear
 
 __all__ = [
@@ -464,10 +464,11 @@ def section_batch(d0, qa, qb, lam, *, sigma_q: bool = True):
     d, sig = np.empty((n, 6)), np.empty((n, 6))
     sig_q, Y = np.empty((n if sigma_q else 0, 6, 12)), np.empty((n, 6, 12))
     status, info = np.zeros(n, dtype=np.int8), np.zeros(n)
-    if n >= section.PARALLEL_SECTIONS:
-        section.section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(numba.get_num_threads(), n))
-    else:
-        section.section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
+    with kernel_region("sections", n) as threads:
+        if min(threads, n) > 1:
+            section.section_kernel_parallel(*flat, lam_f, d, sig, sig_q, Y, status, info, min(threads, n))
+        else:
+            section.section_kernel(*flat, lam_f, d, sig, sig_q, Y, status, info, 0, n)
     if status.any():
         raise_section_failure(status, info)
     return d, sig, sig_q, Y

@@ -10,6 +10,7 @@ from conftest import central_difference, group_difference
 from pinflex import element as el
 from pinflex import lie
 from pinflex.kernels import section
+from pinflex.kernels.threads import PARALLEL_WORK
 from pinflex.poly import Poly, basis, bilinear
 
 D0_CASES = {
@@ -177,7 +178,7 @@ def test_section_state_is_the_three_maps_in_one_batch(rng, d0):
 
 
 def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0):
-    n = 3 * section.PARALLEL_SECTIONS + 1
+    n = 3 * PARALLEL_WORK["sections"] + 1
     qa, qb = 0.3 * rng.normal(size=(2, n, 6))
     lam = rng.uniform(0.0, 1.0, size=n)
     d, sig, sig_q, Y = el.section_state(d0, qa, qb, lam)  # the threaded kernel
@@ -188,7 +189,7 @@ def test_large_section_batches_split_over_threads_give_the_serial_values(rng, d0
     for a, b in zip((d, sig, sig_q, Y), out):
         np.testing.assert_array_equal(a, b)
     # without sigma_q (the assembly's and the attachment's batches) the other maps are the same bits
-    for m in (n, section.PARALLEL_SECTIONS - 1):
+    for m in (n, PARALLEL_WORK["sections"] - 1):
         args = [np.ascontiguousarray(a_[:m]) for a_ in flat] + [np.ascontiguousarray(lam[:m])]
         d2, sig2, sq2, Y2 = el.section_batch(*args, sigma_q=False)
         assert sq2.shape == (0, 6, 12)

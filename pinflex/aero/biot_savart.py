@@ -19,7 +19,6 @@ vectorized; this module checks the inputs and lays them out.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from ..kernels.biot_savart import (
@@ -28,6 +27,7 @@ from ..kernels.biot_savart import (
     segment_velocity_kernel,
     segment_velocity_single_kernel,
 )
+from ..kernels.threads import kernel_region
 
 __all__ = ["segment_velocity", "segment_normalwash_matrix", "rows_velocity"]
 
@@ -73,10 +73,11 @@ def segment_velocity(points, seg_start, seg_end, gamma, core: float, *, single: 
         raise ValueError(f"{A.shape[1]} segments need one strength each, got shape {g.shape}")
     if not np.isfinite(g).all():
         raise ValueError(f"segment strength {int(np.flatnonzero(~np.isfinite(g))[0])} is not finite")
-    if single:
-        f = np.float32
-        return segment_velocity_single_kernel(x, A.astype(f), B.astype(f), g.astype(f), f(float(core) ** 2))
-    return segment_velocity_kernel(x, A, B, g, float(core) ** 2)
+    with kernel_region("segment_velocity", len(x) * len(g)):
+        if single:
+            f = np.float32
+            return segment_velocity_single_kernel(x, A.astype(f), B.astype(f), g.astype(f), f(float(core) ** 2))
+        return segment_velocity_kernel(x, A, B, g, float(core) ** 2)
 
 
 def rows_velocity(points, nodes, span_gamma, chord_gamma, span_ends, core: float) -> np.ndarray:
@@ -129,11 +130,11 @@ def rows_velocity(points, nodes, span_gamma, chord_gamma, span_ends, core: float
             )
     if len(x) == 0:
         return np.zeros((0, 3))
-    return rows_velocity_kernel(
-        np.ascontiguousarray(x.T), np.ascontiguousarray(W.transpose(2, 0, 1)), sg, cg,
-        np.array(ends[:, 0], dtype=np.int64), np.array(ends[:, 1], dtype=np.int64),
-        float(core) ** 2, min(numba.get_num_threads(), len(x)),
-    ).T  # fmt: skip
+    with kernel_region("rows_velocity", len(x) * (sg.size + cg.size)) as n:
+        return rows_velocity_kernel(
+            np.ascontiguousarray(x.T), np.ascontiguousarray(W.transpose(2, 0, 1)), sg, cg,
+            np.array(ends[:, 0], dtype=np.int64), np.array(ends[:, 1], dtype=np.int64), float(core) ** 2, min(n, len(x)),
+        ).T  # fmt: skip
 
 
 def segment_normalwash_matrix(
@@ -168,4 +169,5 @@ def segment_normalwash_matrix(
         raise ValueError("owner, sign, segments and points/normals must have matching shapes")
     if own.size and own.max() >= n_columns:
         raise ValueError(f"segment owner {own.max()} out of range for {n_columns} columns")
-    return normalwash_kernel(x, nrm, A, B, own, sg, int(n_columns), float(core) ** 2)
+    with kernel_region("normalwash", len(x) * A.shape[1]):
+        return normalwash_kernel(x, nrm, A, B, own, sg, int(n_columns), float(core) ** 2)

@@ -103,7 +103,6 @@ import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
-import numba
 import numpy as np
 from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
@@ -112,6 +111,7 @@ from .. import attachment as at
 from ..errors import InputError, NumericalFailure
 from ..kernels import kernel
 from ..kernels.biot_savart import rows_velocity_kernel, segment_velocity_kernel
+from ..kernels.threads import kernel_region
 from .biot_savart import segment_normalwash_matrix, segment_velocity
 from .gust import Gust
 from .lattice import Lattice, ring_segments
@@ -598,11 +598,11 @@ def _rows_velocity(lat: Lattice, wake: Wake, points: np.ndarray) -> np.ndarray:
     """:func:`_wake_velocity` of every row of ``wake`` (at least one)."""
     span_g, chord_g = _wake_strengths(lat, wake)
     x = _image_targets(lat, points)
-    u = rows_velocity_kernel(
-        np.ascontiguousarray(x.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
-        np.ascontiguousarray(chord_g), *_te_segment_ends(lat), float(lat.core) ** 2,
-        min(numba.get_num_threads(), max(len(x), 1)),
-    ).T  # fmt: skip
+    with kernel_region("rows_velocity", len(x) * (span_g.size + chord_g.size)) as n:
+        u = rows_velocity_kernel(
+            np.ascontiguousarray(x.T), np.ascontiguousarray(wake.nodes.transpose(2, 0, 1)), span_g,
+            np.ascontiguousarray(chord_g), *_te_segment_ends(lat), float(lat.core) ** 2, min(n, max(len(x), 1)),
+        ).T  # fmt: skip
     return _with_image(lat, u, len(points))
 
 
@@ -731,7 +731,9 @@ def _bound_velocity(lat: Lattice, geom: LatticeGeometry, gamma: np.ndarray, midp
     _segment_strengths(lat.owner, _float_signs(lat), np.ascontiguousarray(gamma, dtype=float), g)
     x = x_all if midpoints else x_P
     n = lat.n_rings + (len(mid) if midpoints else 0)
-    return _with_image(lat, segment_velocity_kernel(x, A, B, g, float(lat.core) ** 2), n)
+    with kernel_region("segment_velocity", len(x) * len(g)):
+        u = segment_velocity_kernel(x, A, B, g, float(lat.core) ** 2)
+    return _with_image(lat, u, n)
 
 
 def _float_signs(lat: Lattice) -> np.ndarray:
@@ -748,10 +750,11 @@ def _induced(points, part, core) -> np.ndarray:
     a, b, g = part
     if len(g) == 0:
         return np.zeros_like(points)
-    return segment_velocity_kernel(
-        np.ascontiguousarray(points), np.ascontiguousarray(a.T), np.ascontiguousarray(b.T),
-        np.ascontiguousarray(g, dtype=float), float(core) ** 2,
-    )  # fmt: skip
+    with kernel_region("segment_velocity", len(points) * len(g)):
+        return segment_velocity_kernel(
+            np.ascontiguousarray(points), np.ascontiguousarray(a.T), np.ascontiguousarray(b.T),
+            np.ascontiguousarray(g, dtype=float), float(core) ** 2,
+        )  # fmt: skip
 
 
 def induced_velocity(points, parts, core, single: bool = False) -> np.ndarray:

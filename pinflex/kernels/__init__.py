@@ -1,14 +1,16 @@
 """pinflex's compiled kernels (numba), shared by the layers below, and the machinery that loads them.
 
 The subpackage sits right below :mod:`pinflex.errors` in the layering: its modules import only
-numpy, numba and the standard library, and every other layer may use them.
+numpy, numba, threadpoolctl and the standard library, and every other layer may use them.
 
 * :mod:`pinflex.kernels.se3` -- the SE(3) into-kernels (``Exp``, ``dexp``, ``Log``, adjoints, pose
   products) of one twist or pose, the algebra :mod:`pinflex.lie` batches;
 * :mod:`pinflex.kernels.section` -- the element section maps (eq:d_exact, eq:sigma_exact,
   eq:sigma_operators) of :mod:`pinflex.element`, the assembly and the attachment;
 * :mod:`pinflex.kernels.biot_savart` -- the induced velocity of straight vortex segments of
-  :mod:`pinflex.aero.biot_savart`.
+  :mod:`pinflex.aero.biot_savart`;
+* :mod:`pinflex.kernels.threads` -- the thread policy: one setting for numba and BLAS
+  (``PINFLEX_THREADS``), one thread for a call below its kernel's measured size of work.
 
 A kernel is declared with its one signature next to it (:func:`kernel`): its machine code is
 loaded from numba's cache (or compiled) when its module is imported, so that a simulation's first

@@ -2,7 +2,8 @@
 the operators of eq:sigma_operators, for a flat batch of sections.
 
 :mod:`pinflex.element` checks its inputs and calls :func:`section_kernel` (or
-:func:`section_kernel_parallel` from :data:`PARALLEL_SECTIONS` sections on); the assembly and the
+:func:`section_kernel_parallel` from ``PARALLEL_WORK["sections"]`` sections on,
+:mod:`pinflex.kernels.threads`); the assembly and the
 attachment call them inside their own kernels, and the beam's strain kernel calls
 :func:`relative_log_into`. A section that fails writes its status code (a log status of
 :mod:`pinflex.kernels.se3`, or :data:`CHART_JUMP`) and a value into ``status``, ``info``;
@@ -16,13 +17,10 @@ import numpy as np
 
 from . import kernel, se3
 
-__all__ = ["CHART_JUMP", "PARALLEL_SECTIONS", "relative_log_into", "section_kernel", "section_kernel_parallel"]
+__all__ = ["CHART_JUMP", "relative_log_into", "section_kernel", "section_kernel_parallel"]
 
 CHART_JUMP = 9
 """Section status: the relative rotation left the principal chart around ``d0`` (info: the rotation of ``d - d0``, rad)."""
-
-PARALLEL_SECTIONS = 48
-"""From this many sections a batch is split over the threads (:func:`section_kernel_parallel`)."""
 
 
 @numba.njit(cache=True)
