@@ -63,7 +63,7 @@ def test_a_kernel_below_its_size_runs_on_one_thread_and_above_it_on_the_faster(r
     small = policy.PARALLEL_WORK["rows_velocity"] - 1
     with policy.kernel_region("rows_velocity", small) as n:
         assert n == 1 and numba.get_num_threads() == 1
-    # above it: one thread first, then the threads, then the faster of the two, probing the other
+    # above it: the threads first, then one thread, then the faster of the two, probing the other
     clock = iter(np.arange(0.0, 1e3, 1.0))
     work = 4 * policy.PARALLEL_WORK["rows_velocity"]
     chosen = []
@@ -74,12 +74,12 @@ def test_a_kernel_below_its_size_runs_on_one_thread_and_above_it_on_the_faster(r
             assert numba.get_num_threads() == n
             if n == 2:  # the threads take three ticks, one thread one: one thread is faster
                 next(clock), next(clock)
-    assert chosen[:2] == [1, 2]
+    assert chosen[:2] == [2, 1]
     probes = [i for i, n in enumerate(chosen[2:], start=3) if n == 2]
     assert probes == [policy.PROBE_EVERY, 2 * policy.PROBE_EVERY]  # the rest on one thread
     policy.set_threads(2)  # a new setting forgets the timings
     with policy.kernel_region("rows_velocity", work) as n:
-        assert n == 1
+        assert n == 2
 
 
 def test_the_wake_velocity_is_the_same_on_one_thread_and_on_two(restore_threads):

@@ -7,7 +7,8 @@ thread that the scheduler took off its core holds the region up for a time slice
 * below a size of work per call (:data:`PARALLEL_WORK`, measured by ``pinflex bench threads``)
   a kernel runs on one thread;
 * from it, each kernel and size (within a factor of two) keeps the time per unit of work it took on
-  one thread and on the process's threads, and runs on the faster; every :data:`PROBE_EVERY`-th
+  the process's threads and on one thread (tried in this order on its first two calls), and runs on
+  the faster; every :data:`PROBE_EVERY`-th
   call it tries the other, so that it goes back to one thread when other work takes the cores and
   to the threads when they are free again (:func:`kernel_region`).
 
@@ -136,10 +137,10 @@ def _choose(kernel: str, work: int) -> tuple[int, list | None]:
         return 1, None
     entry = _timing.setdefault((kernel, int(math.log2(work))), [math.nan, math.nan, 0])
     entry[2] += 1
+    if math.isnan(entry[1]):  # the threads first: a call met once (a large matrix) is best on them
+        return many, entry
     if math.isnan(entry[0]):
         return 1, entry
-    if math.isnan(entry[1]):
-        return many, entry
     parallel = entry[1] < entry[0]
     if entry[2] % PROBE_EVERY == 0:
         parallel = not parallel
