@@ -29,6 +29,8 @@ __all__ = [
     "bench_threads",
     "ContentionBenchOptions",
     "bench_contention",
+    "SweepBenchOptions",
+    "bench_sweep",
 ]
 
 
@@ -694,3 +696,91 @@ def bench_contention(options: ContentionBenchOptions = ContentionBenchOptions())
         "slowdown_under_load_one_thread": med["one_thread"][1] / med["one_thread"][0],
         "idle_default_over_one_thread": med["default"][0] / med["one_thread"][0],
     }
+
+
+@dataclass(frozen=True)
+class SweepBenchOptions:
+    """The sweep benchmark (``pinflex bench sweep``): one sweep on one worker and on several."""
+
+    model: str | None = None
+    """The model file; ``None``: the shipped default model (``models/folding_wing.urdf``)."""
+    points: int = 12
+    """Points of the swept run (``fold1.to`` from 0 to 60 degrees), at least 8."""
+    t_end: float = 0.4
+    """s: each point's simulated time."""
+    workers: int = 2
+    """Workers of the parallel sweep."""
+    loaded: bool = True
+    """Also run both sweeps with a CPU-bound competing process per core."""
+
+
+def _burners(n: int) -> list:
+    import subprocess
+    import sys
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def _stop(burners: list) -> None:
+    for b in burners:
+        b.kill()
+    for b in burners:
+        b.wait()
+
+
+def bench_sweep(options: SweepBenchOptions = SweepBenchOptions()) -> dict:
+    """The same simulate sweep (``options.points`` values of ``fold1.to``, each run ``t_end`` long) on one
+    local worker with every core's threads (serially) and on ``options.workers`` workers of one thread
+    each, in one benchmark run, idle (and with a CPU-bound process per core where ``options.loaded``).
+
+    ``parallel_speedup`` is the serial over the parallel wall time of the points (each sweep's cluster
+    start, reported as ``cluster_start_s``, left out: it does not grow with the sweep);
+    ``parallel_speedup_with_start`` counts it in.
+    """
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from . import sweep as sw
+
+    if options.points < 8:
+        raise sw.SweepError(f"bench sweep: --points {options.points}: at least 8")
+    model = options.model or str(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    params = (sw.parse_parameter(f"fold1.to=0:60:{options.points}"), sw.parse_parameter(f"t_end={options.t_end!r}"))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+    def one(workers: int) -> dict:
+        with tempfile.TemporaryDirectory(prefix="pinflex-bench-sweep-") as out:
+            s = sw.run_sweep(model, sw.SweepOptions(sw.RunKind.SIMULATE, params, out, workers=workers,
+                                                     progress=False)).summary()  # fmt: skip
+        if s["failed"]:
+            raise RuntimeError(f"bench sweep: a point failed: {s['failed'][0]['reason']}")
+        return {"wall_s": s["wall_s"], "cluster_start_s": s["cluster_start_s"],
+                "points_s": s["wall_s"] - s["cluster_start_s"], "threads_per_worker": s["threads_per_worker"]}  # fmt: skip
+
+    one(options.workers)  # numba's cache written by the workers, the files in the page cache
+    idle = {"serial": one(1), "parallel": one(options.workers)}
+    data = {
+        "model": model,
+        "points": options.points,
+        "t_end": options.t_end,
+        "cores": cores,
+        "workers": options.workers,
+        "serial": idle["serial"],
+        "parallel": idle["parallel"],
+        "parallel_speedup": idle["serial"]["points_s"] / idle["parallel"]["points_s"],
+        "parallel_speedup_with_start": idle["serial"]["wall_s"] / idle["parallel"]["wall_s"],
+        "per_point_s": idle["parallel"]["points_s"] / options.points,
+    }
+    if options.loaded:
+        burners = _burners(cores)
+        try:
+            busy = {"serial": one(1), "parallel": one(options.workers)}
+        finally:
+            _stop(burners)
+        data |= {
+            "loaded_serial": busy["serial"],
+            "loaded_parallel": busy["parallel"],
+            "parallel_speedup_loaded": busy["serial"]["points_s"] / busy["parallel"]["points_s"],
+        }
+    return data

@@ -337,8 +337,26 @@ def _cmd_bench_contention(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sweep(args: argparse.Namespace) -> int:
+    from .bench import SweepBenchOptions, bench_sweep
+
+    data = bench_sweep(SweepBenchOptions(model=args.model, points=args.points, loaded=not args.idle_only))
+    _write_json(data, args.json)
+    ser, par = data["serial"], data["parallel"]
+    line = (
+        f"pinflex bench sweep ({data['points']} simulate points, {data['cores']} cores): parallel_speedup "
+        f"{data['parallel_speedup']:.2f} ({ser['points_s']:.1f} s on 1 worker x {ser['threads_per_worker']} threads, "
+        f"{par['points_s']:.1f} s on {data['workers']} x {par['threads_per_worker']}; cluster start "
+        f"{par['cluster_start_s']:.1f} s; with it {data['parallel_speedup_with_start']:.2f})"
+    )
+    if "parallel_speedup_loaded" in data:
+        line += f"; loaded {data['parallel_speedup_loaded']:.2f}"
+    print(line)
+    return 0
+
+
 def _bench_threads_parsers(bench) -> None:
-    """``pinflex bench threads`` and ``pinflex bench contention``."""
+    """``pinflex bench threads``, ``pinflex bench contention`` and ``pinflex bench sweep``."""
     p = bench.add_parser("threads", help="each parallel kernel on one thread and on the process's, over sizes")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--repeat", type=_positive_int, default=20, help="best of this many timings")
@@ -348,6 +366,12 @@ def _bench_threads_parsers(bench) -> None:
     p.add_argument("--model", metavar="MODEL", help="model file (default: the shipped default model)")
     p.add_argument("--repeat", type=_positive_int, default=3, help="runs of each setting, idle and loaded")
     p.set_defaults(func=_cmd_bench_contention)
+    p = bench.add_parser("sweep", help="one simulate sweep on one local Dask worker and on two")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--model", metavar="MODEL", help="model file (default: the shipped default model)")
+    p.add_argument("--points", type=_positive_int, default=12, help="points of the sweep (at least 8; default 12)")
+    p.add_argument("--idle-only", action="store_true", help="skip the sweeps with a CPU-bound process per core")
+    p.set_defaults(func=_cmd_bench_sweep)
 
 
 def _bench_stability_parser(bench) -> None:
@@ -1045,6 +1069,78 @@ def _simulate_parser(sub) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
+def _point_values(values: dict) -> str:
+    """``name = value, ...`` of a sweep point."""
+    return ", ".join(f"{k} = {format(v, '.6g') if isinstance(v, float) else v}" for k, v in values.items())
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from . import sweep as sw
+
+    try:
+        params = tuple(sw.parse_parameter(t) for t in args.param)
+        axes = None
+        if args.heatmap:
+            axes = tuple(a.strip() for a in args.heatmap.split(","))
+            if len(axes) != 2:
+                raise sw.SweepError(f"--heatmap {args.heatmap!r}: must be two swept parameter names, X,Y")
+        opts = sw.SweepOptions(run=sw.RunKind(args.run), parameters=params, out=args.out, workers=args.workers,
+                               scheduler=args.scheduler, retry_failed=args.retry_failed)  # fmt: skip
+        result = sw.run_sweep(args.model, opts)
+        s = result.summary()
+        _write_json(s, args.json)
+        if args.plot:
+            sw.plot_sweep(s, args.plot, axes, args.quantity)
+    except InputError as exc:
+        print(f"pinflex sweep: {exc}", file=sys.stderr)
+        return 2
+    where = (
+        f"on {s['workers']} workers x {s['threads_per_worker']} threads" if s["computed"] else "nothing left to compute"
+    )
+    print(
+        f"pinflex sweep {Path(args.model).name} ({s['run']}): {len(s['points'])} points finished, "
+        f"{len(s['failed'])} failed, {s['computed']} computed now and {s['skipped']} before, {where}, in "
+        f"{s['wall_s']:.1f} s; results in {args.out}/"
+    )
+    for name, e in (s.get("envelope") or {}).items():
+        print(f"  envelope {name}: {e['value']:.5g} at {_point_values(e['values'])}")
+    for b in s.get("flutter_boundary") or []:
+        fl = "none in the swept speeds" if b["flutter_speed"] is None else f"{b['flutter_speed']:.4g} m/s"
+        print(f"  flutter at {_point_values(b['values']) or 'every point'}: {fl}")
+    for f in s["failed"][:10]:
+        print(
+            f"pinflex sweep: point {f['index']} ({_point_values(f['values'])}) failed: {f['reason']}", file=sys.stderr
+        )
+    if len(s["failed"]) > 10:
+        print(f"pinflex sweep: {len(s['failed']) - 10} more failed points in {args.out}/sweep.csv", file=sys.stderr)
+    if s["interrupted"]:
+        print(
+            f"pinflex sweep: interrupted by {s['interrupted']}; run the same command again to finish", file=sys.stderr
+        )
+        return _SIGNAL_EXIT.get(s["interrupted"], 130)
+    return 1 if s["failed"] else 0
+
+
+def _sweep_parser(sub) -> None:
+    """``pinflex sweep``'s arguments."""
+    p = sub.add_parser("sweep", help="a campaign: one run per combination of parameter values, on Dask workers")
+    p.add_argument("model", help="model file")
+    p.add_argument("--run", choices=["simulate", "static", "stability"], required=True, help="what each point runs")
+    p.add_argument("--param", action="append", required=True, metavar="NAME=START:STOP:N|NAME=V1,V2,...",
+                   help="a swept parameter (repeatable): ELEMENT.ATTRIBUTE of the model file in its units, or a run "
+                   "option: speed (m/s), t_end, dt (s), aero, angle.JOINT (deg); NAME,NAME shares the values")  # fmt: skip
+    p.add_argument("--workers", type=_positive_int, default=2, help="local cluster workers (default 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler instead of a local cluster")
+    p.add_argument("--out", required=True, metavar="DIR", help="one JSON per point, sweep.csv and sweep.json")
+    p.add_argument("--retry-failed", action="store_true", help="compute again the points recorded as failed")
+    p.add_argument("--json", metavar="PATH", help="write the sweep's summary as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the heat map (and flutter boundary) as PNG")
+    p.add_argument("--heatmap", metavar="X,Y", help="the heat map's two parameters (default the first two varied)")
+    p.add_argument("--quantity", help="the heat map's quantity (default the peak root bending moment; the least "
+                   "damping ratio for stability)")  # fmt: skip
+    p.set_defaults(func=_cmd_sweep)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pinflex", description=__doc__)
     from . import __version__
@@ -1072,6 +1168,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_static)
 
     _stability_parser(sub)
+    _sweep_parser(sub)
 
     p = sub.add_parser("view", help="meshcat view on 127.0.0.1 of a results folder (replay) or a model file")
     p.add_argument("target", metavar="MODEL-or-RESULTS", help="a results folder of `pinflex simulate --out` or a model")

@@ -28,6 +28,7 @@ ORDER = [
     "io",
     "viz",
     "verify",
+    "sweep",
     "bench",
     "cli",
 ]

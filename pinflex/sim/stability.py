@@ -63,6 +63,7 @@ __all__ = [
     "linearize_lattice",
     "StabilityResult",
     "STABILITY_KEYS",
+    "UNSTABLE_DAMPING",
     "linearize",
     "stability",
 ]
@@ -499,6 +500,14 @@ class StabilityResult:
     coordinates: int
     stopped_because: str | None = None
 
+    def least_damping(self, k: int) -> tuple[float, float]:
+        """At the ``k``-th swept speed, the least damping ratio of the oscillatory eigenvalues (those above
+        ``options.oscillatory`` times the least natural frequency, as the flutter search takes them) and
+        that eigenvalue's frequency (rad/s); the mode grows where the ratio is below ``-UNSTABLE_DAMPING``."""
+        omega = self.natural_frequencies
+        floor = self.options.oscillatory * (float(omega[omega > 0].min()) if np.any(omega > 0) else 1.0)
+        return _growth(np.asarray(self.eigenvalues[k]), floor)
+
     @property
     def flutter_below_swept(self) -> bool:
         """The first speed swept is unstable already (``flutter_speed`` is that speed, an upper bound)."""
@@ -529,7 +538,7 @@ class StabilityResult:
         }
 
 
-_UNSTABLE_DAMPING = 1e-7
+UNSTABLE_DAMPING = 1e-7
 """An oscillatory eigenvalue grows where its damping ratio is below minus this: an undamped structural
 mode the air does not touch (a full-order beam's axial and shear modes, 1e4 rad/s) keeps ``sigma`` at
 the eigensolver's round-off, about ``1e-16 |A|``."""
@@ -602,7 +611,7 @@ def stability(system: asm.System, speeds, options: StabilityOptions = StabilityO
     swept = speeds[: len(eigs)]
     flutter = frequency = None
     for k in range(len(growth)):
-        if growth[k][0] < -_UNSTABLE_DAMPING:
+        if growth[k][0] < -UNSTABLE_DAMPING:
             if k == 0:
                 flutter, frequency = float(swept[0]), growth[0][1]  # unstable at the first speed already
                 break
@@ -610,7 +619,7 @@ def stability(system: asm.System, speeds, options: StabilityOptions = StabilityO
             while hi - lo > options.refine * hi:
                 mid = 0.5 * (lo + hi)
                 try:
-                    grows = _growth(at(mid).eigenvalues(mid), floor)[0] < -_UNSTABLE_DAMPING
+                    grows = _growth(at(mid).eigenvalues(mid), floor)[0] < -UNSTABLE_DAMPING
                 except st.StaticEquilibriumError as exc:  # the bracket as refined so far
                     stopped = (
                         f"flutter refined to [{lo:.6g}, {hi:.6g}] m/s: no static equilibrium at {mid:.6g} m/s ({exc})"
