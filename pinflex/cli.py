@@ -1069,9 +1069,13 @@ def _simulate_parser(sub) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
-def _point_values(values: dict) -> str:
-    """``name = value, ...`` of a sweep point."""
-    return ", ".join(f"{k} = {format(v, '.6g') if isinstance(v, float) else v}" for k, v in values.items())
+def _point_values(values: dict, varied: set | None = None) -> str:
+    """``name = value, ...`` of a sweep point (only the names in ``varied`` where given)."""
+    return ", ".join(
+        f"{k} = {format(v, '.6g') if isinstance(v, float) else v}"
+        for k, v in values.items()
+        if varied is None or k in varied
+    )
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -1102,8 +1106,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         f"{len(s['failed'])} failed, {s['computed']} computed now and {s['skipped']} before, {where}, in "
         f"{s['wall_s']:.1f} s; results in {args.out}/"
     )
+    varied = {n for label, v in s["parameters"].items() if len(v) > 1 for n in label.split(",")}
     for name, e in (s.get("envelope") or {}).items():
-        print(f"  envelope {name}: {e['value']:.5g} at {_point_values(e['values'])}")
+        print(f"  envelope {name}: {e['value']:.5g} at {_point_values(e['values'], varied) or 'every point'}")
     for b in s.get("flutter_boundary") or []:
         fl = "none in the swept speeds" if b["flutter_speed"] is None else f"{b['flutter_speed']:.4g} m/s"
         print(f"  flutter at {_point_values(b['values']) or 'every point'}: {fl}")
@@ -1128,7 +1133,8 @@ def _sweep_parser(sub) -> None:
     p.add_argument("--run", choices=["simulate", "static", "stability"], required=True, help="what each point runs")
     p.add_argument("--param", action="append", required=True, metavar="NAME=START:STOP:N|NAME=V1,V2,...",
                    help="a swept parameter (repeatable): ELEMENT.ATTRIBUTE of the model file in its units, or a run "
-                   "option: speed (m/s), t_end, dt (s), aero, angle.JOINT (deg); NAME,NAME shares the values")  # fmt: skip
+                   "option: speed (m/s), t_end, dt (s), aero, angle.JOINT (deg), gust, gust_velocity (m/s), "
+                   "gust_length (m), gust_start (s); NAME,NAME shares the values")  # fmt: skip
     p.add_argument("--workers", type=_positive_int, default=2, help="local cluster workers (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler instead of a local cluster")
     p.add_argument("--out", required=True, metavar="DIR", help="one JSON per point, sweep.csv and sweep.json")

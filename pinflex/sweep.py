@@ -110,6 +110,10 @@ RUN_OPTIONS = {
     "dt": "s: the time step (simulate)",
     "aero": "the aerodynamic model: uvlm, linear, rom (simulate); uvlm, strip (static); strip, uvlm (stability)",
     "angle.JOINT": "deg: the joint held at this angle (static, stability)",
+    "gust": "the gust's kind: sharp-edged, one-minus-cosine, sinusoidal, von-karman (simulate; in place of the file's)",
+    "gust_velocity": "m/s: the gust's velocity (simulate; default the file's gust's)",
+    "gust_length": "m: the one-minus-cosine gradient H, the wavelength, the von Karman scale (simulate)",
+    "gust_start": "s: when the gust's front reaches its origin (simulate)",
 }
 """The run options a parameter may set besides model-file values, with their units."""
 
@@ -210,6 +214,8 @@ class SweepOptions:
         Compute again the points an earlier invocation recorded as failed.
     progress : bool
         A progress bar on standard error.
+    connect_timeout : float
+        s: how long to try to reach ``scheduler``.
     """
 
     run: RunKind
@@ -219,6 +225,7 @@ class SweepOptions:
     scheduler: str | None = None
     retry_failed: bool = False
     progress: bool = True
+    connect_timeout: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -426,11 +433,39 @@ def _json_safe(value):
     return value
 
 
+def point_gust(spec, values: dict):
+    """The run's gust where the point sets one of the gust options: the file's gust with those changed, or a
+    new one of kind ``gust``; ``None`` where the point sets none."""
+    from .aero import gust as gu
+
+    given = {k: values[k] for k in ("gust", "gust_velocity", "gust_length", "gust_start") if k in values}
+    if not given:
+        return None
+    base = spec.gust
+    if base is None and ("gust" not in given or "gust_velocity" not in given):
+        raise SweepError(f"{spec.path} has no <pinflex:gust>: a gust sweep gives gust (the kind) and gust_velocity")
+    kind = given.get("gust", base.kind if base is not None else None)
+    velocity = float(given.get("gust_velocity", base.velocity if base is not None else 0.0))
+    length = given.get("gust_length", base.length if base is not None else None)
+    start = float(given.get("gust_start", base.start if base is not None else 0.0))
+    extra = {} if base is None else {"origin": base.origin, "direction": base.direction, "seed": base.seed}
+    return gu.Gust(kind, velocity, None if length is None else float(length), start=start,
+                   free_stream=tuple(spec.flight.velocity) if np.any(spec.flight.velocity) else (1.0, 0.0, 0.0),
+                   **extra)  # fmt: skip
+
+
 def _run_simulate(text, path, values):
     from . import sim
 
     system = _system(text, path)
+    if "speed" in values:  # the flight velocity of the file, scaled to the point's speed
+        V = _speed_velocity(system.spec, values["speed"])
+        text, _ = point_model_text(text, path, {"flight.velocity": " ".join(format(v, ".17g") for v in V)})
+        system = _system(text, path)
     kw = {k: float(values[k]) for k in ("t_end", "dt") if k in values}
+    gust = point_gust(system.spec, values)
+    if gust is not None:
+        kw["gust"] = gust
     if "aero" in values:
         kw["aero_model"] = sim.AeroModel(values["aero"])
     if _angles(values):
@@ -684,7 +719,7 @@ def _client(options: SweepOptions):
 
     if options.scheduler:
         try:
-            client = Client(options.scheduler, timeout="20s")
+            client = Client(options.scheduler, timeout=f"{options.connect_timeout}s")
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"--scheduler {options.scheduler}: cannot connect ({exc})") from None
         info = client.scheduler_info()["workers"]

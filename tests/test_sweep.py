@@ -94,6 +94,26 @@ def test_model_values_set_attributes_a_beam_its_own_section_and_a_law_only_what_
         sw.point_model_text(text, FOLDING, {"surface.chordwise": 2.0})
 
 
+def test_simulate_points_take_the_speed_and_the_gust_as_run_options():
+    text = Path(FOLDING).read_text()
+    spec = io.loads_model(text, FOLDING)
+    gust = sw.point_gust(spec, {"gust": "one-minus-cosine", "gust_velocity": 1.5, "gust_length": 3.0})
+    assert gust.kind.value == "one-minus-cosine" and gust.velocity == 1.5 and gust.length == 3.0
+    assert gust.free_stream == (20.0, 0.0, 0.0) and sw.point_gust(spec, {"speed": 3.0}) is None
+    with pytest.raises(sw.SweepError, match="has no <pinflex:gust>"):
+        sw.point_gust(spec, {"gust_length": 3.0})
+    hinged = io.load_model(HINGED)  # the file's gust with its gradient changed, the rest kept
+    g = sw.point_gust(hinged, {"gust_length": 8.0})
+    assert (g.kind, g.velocity, g.start, g.length) == (hinged.gust.kind, hinged.gust.velocity, hinged.gust.start, 8.0)
+    # the speed scales the file's flight velocity: the static start's lift goes with the dynamic pressure
+    lift = {}
+    for speed in (16.0, 20.0):
+        r = sw.run_point(text, FOLDING, "simulate", {"speed": speed, "t_end": 0.005}, 1)
+        assert r["status"] == "ok", r.get("reason")
+        lift[speed] = r["result"]["lift_peak_N"]
+    assert lift[16.0] / lift[20.0] == pytest.approx((16 / 20) ** 2, rel=0.02)
+
+
 # ------------------------------------------------------------------------------------------------ envelopes
 
 
@@ -197,6 +217,23 @@ def test_a_stability_sweep_brackets_the_flutter_speed_the_direct_search_refines(
     fb = s["flutter_boundary"][0]["flutter_speed"]
     # the growing mode's damping, linear between swept speeds 5 m/s apart, against the bisection's refined value
     assert direct.flutter_speed is not None and abs(fb - direct.flutter_speed) < 1.0
+
+
+def test_a_sweep_runs_on_an_existing_scheduler(tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cluster:
+        params = (sw.parse_parameter("speed=15,20"),)
+        opts = sw.SweepOptions(sw.RunKind.STATIC, params, str(tmp_path), scheduler=cluster.scheduler_address,
+                               progress=False)  # fmt: skip
+        s = sw.run_sweep(FOLDING, opts).summary()
+        assert cluster.workers  # the cluster is the caller's: the sweep left it running
+    assert s["workers"] == 1 and len(s["points"]) == 2 and not s["failed"]
+    lift = [p["result"]["lift_N"] for p in s["points"]]
+    assert lift[0] / lift[1] == pytest.approx((15 / 20) ** 2, rel=0.01)
+    with pytest.raises(sw.SweepError, match="cannot connect"):
+        sw.run_sweep(FOLDING, sw.SweepOptions(sw.RunKind.STATIC, params, str(tmp_path / "b"),
+                                              scheduler="tcp://127.0.0.1:1", progress=False, connect_timeout=2.0))  # fmt: skip
 
 
 def _sweep_command(out: Path, *params: str, run: str = "simulate", model: str = FOLDING) -> list:
