@@ -31,6 +31,8 @@ __all__ = [
     "bench_contention",
     "SweepBenchOptions",
     "bench_sweep",
+    "CoupledBenchOptions",
+    "bench_coupled",
 ]
 
 
@@ -784,3 +786,107 @@ def bench_sweep(options: SweepBenchOptions = SweepBenchOptions()) -> dict:
             "parallel_speedup_loaded": busy["serial"]["points_s"] / busy["parallel"]["points_s"],
         }
     return data
+
+
+@dataclass(frozen=True)
+class CoupledBenchOptions:
+    """The aircraft-size benchmark (``pinflex bench coupled``): the coupled step against panel count."""
+
+    model: str | None = None
+    """The model file; ``None``: the shipped full configuration (``models/folding_aircraft.urdf``)."""
+    steps: int = 8
+    """Steps of the default run timed at each size (after its static start; the first step left out)."""
+    scales: tuple = (0.5, 0.7071, 1.0)
+    """Factors on every surface's chordwise and spanwise panel counts (the model's own at 1): panel
+    counts over a range of ``(max / min)^2``, at least 4."""
+
+
+_COUPLED_RUN = """
+import json, resource, sys, time
+from dataclasses import replace
+from pinflex import assembly as asm, io, sim
+path, steps = sys.argv[1], int(sys.argv[2])
+text = sys.stdin.read()
+rss_imported = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t0 = time.perf_counter()
+system = asm.build_system(io.loads_model(text, path))
+stamps = []
+options = sim.SimulationOptions()
+options = replace(options, t_end=steps * options.dt)
+res = sim.simulate(system, options, observer=lambda snapshot: stamps.append(time.perf_counter()))
+s = res.summary
+print(json.dumps({"start_s": stamps[0] - t0, "step_s": (stamps[-1] - stamps[1]) / (len(stamps) - 2),
+                  "steps": len(stamps) - 1, "dt": s["dt"], "wake_rows": s["wake_rows"],
+                  "stopped_because": s["stopped_because"],
+                  "rss_imported_MiB": rss_imported / 1024.0,
+                  "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+"""
+
+
+def scaled_panels(text: str, path: str, scale: float) -> tuple[str, int, int]:
+    """The model text with every surface's panel counts times ``scale`` (rounded, at least 1), its panel
+    count and its spanwise panels (the wake's width in rings)."""
+    from defusedxml import ElementTree as SafeET
+
+    from . import sweep as sw
+
+    root = SafeET.fromstring(text)
+    values, panels, span = {}, 0, 0
+    for surface in root.iter():
+        if isinstance(surface.tag, str) and surface.tag.endswith("}surface"):
+            c = max(1, round(int(surface.get("chordwise")) * scale))
+            n = max(1, round(int(surface.get("spanwise")) * scale))
+            name = surface.get("name")
+            values[f"{name}.chordwise"], values[f"{name}.spanwise"] = c, n
+            panels, span = panels + c * n, span + n
+    new, _ = sw.point_model_text(text, path, values)
+    return new, panels, span
+
+
+def bench_coupled(options: CoupledBenchOptions = CoupledBenchOptions()) -> dict:
+    """The full configuration's default run at several panel counts, each in a fresh process: its coupled
+    step's wall time (the mean over ``options.steps`` steps after the first, the wake at its full length
+    from the static start), steps per second and realtime factor, peak memory, and the growth of the
+    step's cost with panel count (``scaling_exponent``: the slope of ``log step_s`` on ``log panels``).
+
+    The figures of the model's own panel counts are the top-level ``steps_per_s``, ``realtime_factor``,
+    ``peak_rss_MiB`` and ``panels``.
+    """
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from . import sweep as sw
+
+    if options.steps < 3:
+        raise sw.SweepError(f"bench coupled: --steps {options.steps}: at least 3 (the first is left out)")
+    model = options.model or str(Path(__file__).resolve().parents[1] / "models" / "folding_aircraft.urdf")
+    text = Path(model).read_text()
+    sizes = []
+    for scale in sorted(options.scales):
+        scaled, panels, span = scaled_panels(text, model, scale)
+        out = subprocess.run([sys.executable, "-c", _COUPLED_RUN, model, str(options.steps)], input=scaled,
+                             capture_output=True, text=True)  # fmt: skip
+        if out.returncode != 0:
+            raise RuntimeError(f"bench coupled: the run at scale {scale} failed:\n{out.stderr[-2000:]}")
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        r |= {"scale": scale, "panels": panels, "wake_rings": r["wake_rows"] * span,
+              "steps_per_s": 1.0 / r["step_s"], "realtime_factor": r["dt"] / r["step_s"]}  # fmt: skip
+        sizes.append(r)
+    panels = np.array([r["panels"] for r in sizes], dtype=float)
+    cost = np.array([r["step_s"] for r in sizes])
+    own = next((r for r in sizes if r["scale"] == 1.0), sizes[-1])
+    return {
+        "model": model,
+        "panels": own["panels"],
+        "wake_rings": own["wake_rings"],
+        "steps_per_s": own["steps_per_s"],
+        "realtime_factor": own["realtime_factor"],
+        "step_s": own["step_s"],
+        "start_s": own["start_s"],
+        "peak_rss_MiB": own["peak_rss_MiB"],
+        "scaling_exponent": float(np.polyfit(np.log(panels), np.log(cost), 1)[0]),
+        "panel_range": float(panels.max() / panels.min()),
+        "sizes": sizes,
+    }

@@ -355,8 +355,25 @@ def _cmd_bench_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_coupled(args: argparse.Namespace) -> int:
+    from .bench import CoupledBenchOptions, bench_coupled
+
+    data = bench_coupled(CoupledBenchOptions(model=args.model, steps=args.steps))
+    _write_json(data, args.json)
+    print(
+        f"pinflex bench coupled {Path(data['model']).name}: {data['panels']:,} panels, {data['wake_rings']:,} wake "
+        f"rings: {data['steps_per_s']:.3g} steps/s (realtime factor {data['realtime_factor']:.3g}), peak memory "
+        f"{data['peak_rss_MiB']:.0f} MiB, static start {data['start_s']:.1f} s; scaling_exponent "
+        f"{data['scaling_exponent']:.2f} over {data['panel_range']:.1f}x the panels"
+    )
+    for r in data["sizes"]:
+        print(f"  {r['panels']:>5} panels, {r['wake_rings']:>6} wake rings: step {r['step_s']:.3f} s, "
+              f"{r['peak_rss_MiB']:.0f} MiB")  # fmt: skip
+    return 0
+
+
 def _bench_threads_parsers(bench) -> None:
-    """``pinflex bench threads``, ``pinflex bench contention`` and ``pinflex bench sweep``."""
+    """``pinflex bench threads``, ``contention``, ``sweep`` and ``coupled``."""
     p = bench.add_parser("threads", help="each parallel kernel on one thread and on the process's, over sizes")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--repeat", type=_positive_int, default=20, help="best of this many timings")
@@ -372,6 +389,11 @@ def _bench_threads_parsers(bench) -> None:
     p.add_argument("--points", type=_positive_int, default=12, help="points of the sweep (at least 8; default 12)")
     p.add_argument("--idle-only", action="store_true", help="skip the sweeps with a CPU-bound process per core")
     p.set_defaults(func=_cmd_bench_sweep)
+    p = bench.add_parser("coupled", help="the full configuration's coupled step against panel count, and memory")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--model", metavar="MODEL", help="model file (default models/folding_aircraft.urdf)")
+    p.add_argument("--steps", type=_positive_int, default=8, help="steps timed at each size (default 8; at least 3)")
+    p.set_defaults(func=_cmd_bench_coupled)
 
 
 def _bench_stability_parser(bench) -> None:

@@ -135,3 +135,20 @@ def test_simulate_command(tmp_path, capsys):
     assert summary["steps"] == 2 and summary["stopped_because"] == "t_end reached"
     assert "realtime factor" in capsys.readouterr().out
     assert main(["simulate", str(ROOT / "models" / "nope.urdf")]) == 2
+
+
+def test_bench_coupled_contract(tmp_path, capsys):
+    from pinflex.bench import scaled_panels
+
+    path = ROOT / "models" / "folding_aircraft.urdf"
+    small = tmp_path / "aircraft_small.urdf"
+    small.write_text(scaled_panels(path.read_text(), str(path), 0.25)[0])
+    out = tmp_path / "coupled.json"
+    assert main(["bench", "coupled", "--model", str(small), "--steps", "3", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for key in ("steps_per_s", "realtime_factor", "peak_rss_MiB", "scaling_exponent", "step_s", "start_s"):
+        assert np.isfinite(data[key]) and data[key] > 0, key
+    assert len(data["sizes"]) == 3 and data["panel_range"] > 2.5  # rounding on so few panels: 4 on the model
+    assert [r["panels"] for r in data["sizes"]] == sorted(r["panels"] for r in data["sizes"])
+    assert all(r["steps"] == 3 and r["stopped_because"] == "t_end reached" for r in data["sizes"])
+    assert "scaling_exponent" in capsys.readouterr().out

@@ -322,3 +322,31 @@ def test_route_keys_of_undeclared_torsion_and_statics_stay_as_they_were():
     assert route_cache.route_key(beam, "H2", 3, None, chordwise=1) != plain
     with pytest.raises(io.ModelFileError, match="chordwise must be a whole number of modes >= 0"):
         io.loads_model(WING.replace('retained="3"', 'retained="3" chordwise="-1"', 1))
+
+
+def test_the_full_configuration_is_two_mirrored_folding_wings_a_fuselage_and_a_tail():
+    import pinocchio as pin
+
+    from pinflex import assembly
+
+    text = (MODELS / "folding_aircraft.urdf").read_text()
+    counts = re.findall(r'<pinflex:surface name="[^"]+" beam="[^"]+" chordwise="(\d+)" spanwise="(\d+)"', text)
+    assert len(counts) == 8 and 1500 <= sum(int(c) * int(n) for c, n in counts) <= 3000
+    spec = io.load_model(MODELS / "folding_aircraft.urdf")
+    assert set(spec.joint_laws) == {"fold1_right", "fold2_right", "fold1_left", "fold2_left"}
+    # the left wing is the right one mirrored through y = 0, folded or not: B_left = S B_right D
+    system = assembly.build_system(spec)
+    S, D = np.diag([1.0, -1.0, 1.0]), np.diag([1.0, 1.0, -1.0])
+    for angle in (0.0, 0.5):
+        q = pin.neutral(system.model)
+        for name in spec.joint_laws:
+            assembly.set_joint_angle(system.model, q, system.joint_map[system.tree.getJointId(name)], angle)
+        B = {c.name: b for c, b in zip(system.components, assembly.root_poses(system, system.data(), q))}
+        for i in (1, 2, 3):
+            right, left = B[f"spar_right{i}"], B[f"spar_left{i}"]
+            assert np.allclose(left[:3, :3], S @ right[:3, :3] @ D, atol=1e-12)
+            assert np.allclose(left[:3, 3], S @ right[:3, 3], atol=1e-12)
+        # folded up on both sides: the outer roots rise by about 0.6 sin(0.5) = 0.29 m
+        assert B["spar_right3"][2, 3] == pytest.approx(B["spar_left3"][2, 3]) and (
+            angle == 0 or B["spar_right3"][2, 3] > 0.25
+        )

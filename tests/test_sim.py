@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -587,3 +588,21 @@ def test_the_default_wake_is_the_longer_of_twenty_chords_and_one_and_a_half_span
         for t_end in (0.02, 1.0):
             assert sim.build_model(system, sim.SimulationOptions(t_end=t_end)).wake_rows == rows
         assert sim.build_model(system, sim.SimulationOptions(dt=0.0025)).wake_rows == 2 * rows
+
+
+def test_the_wake_is_measured_in_mean_aerodynamic_chords_of_all_the_surfaces():
+    from types import SimpleNamespace as NS
+
+    from pinflex.sim.model import mean_aerodynamic_chord
+
+    # a trapezoid of taper lam: (2/3) c0 (1 + lam + lam^2) / (1 + lam), the textbook closed form
+    c0, lam = 0.4, 0.25
+    mac = mean_aerodynamic_chord([NS(y=(0.0, 0.7, 1.5), chord=(c0, c0 * (1 - 0.7 / 1.5 * (1 - lam)), c0 * lam))])
+    assert mac == pytest.approx(2 / 3 * c0 * (1 + lam + lam**2) / (1 + lam), rel=1e-12)
+    assert mean_aerodynamic_chord([NS(y=(0.0, 0.6), chord=(0.3, 0.3))] * 3) == 0.3  # exactly
+    # the aircraft: wings of 0.3 m (3.6 m of span), a fuselage of 1.2 m (0.14 m), a tail of 0.2 m (0.6 m)
+    expected = (3.6 * 0.3**2 + 0.14 * 1.2**2 + 0.6 * 0.2**2) / (3.6 * 0.3 + 0.14 * 1.2 + 0.6 * 0.2)
+    spec = io.load_model(MODELS / "folding_aircraft.urdf")
+    assert mean_aerodynamic_chord([s.attachment.planform for s in spec.surfaces.values()]) == pytest.approx(expected)
+    system = asm.build_system(spec)  # 20 of them, 8.0 m, beat 1.5 spans across (1.5 x 3.74 m), rows of 0.1 m
+    assert sim.build_model(system, sim.SimulationOptions(t_end=0.01)).wake_rows == math.ceil(20 * expected / 0.1)

@@ -257,3 +257,23 @@ def test_full_newton_steps_reach_the_bent_hale_wing_at_full_order_where_damped_o
     assert full.iterations < 30
     tip = [r.summary()["wing_tip_displacement_m"][2] for r in (full, route)]
     assert tip[0] == pytest.approx(tip[1], rel=1e-3) and tip[0] == pytest.approx(0.4992, rel=1e-3)
+
+
+def test_the_full_configuration_in_the_air_loads_its_mirrored_wings_alike():
+    """The aircraft of models/folding_aircraft.urdf (its panels halved each way): the left wing, built as
+    the right one turned half a turn about the flight direction, carries the same hinge moments; its
+    lift is near that of the main job's half wing on its symmetry plane, twice (the fuselage fills the
+    gap between the wings; the tail in their downwash lifts down)."""
+    from pinflex.bench import scaled_panels
+
+    path = str(ROOT / "models" / "folding_aircraft.urdf")
+    text, panels, _ = scaled_panels(Path(path).read_text(), path, 0.5)
+    assert panels == 408
+    s = st.static_equilibrium(asm.build_system(io.loads_model(text, path)), st.StaticOptions()).summary()
+    h = s["hinge_moments_Nm"]
+    for k in (1, 2):
+        assert h[f"fold{k}_left"] == pytest.approx(h[f"fold{k}_right"], rel=1e-6)
+    half = st.static_equilibrium(asm.build_system(io.load_model(ROOT / "models" / "folding_wing.urdf")),
+                                 st.StaticOptions()).summary()  # fmt: skip
+    assert s["lift_N"] == pytest.approx(2 * half["lift_N"], rel=0.15)
+    assert h["fold1_right"] == pytest.approx(half["hinge_moments_Nm"]["fold1"], rel=0.15)

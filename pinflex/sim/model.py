@@ -40,6 +40,7 @@ __all__ = [
     "MACH_LIMIT",
     "MOTION_STEPS",
     "WAKE_CHORDS",
+    "mean_aerodynamic_chord",
     "WAKE_SPANS",
 ]
 
@@ -49,7 +50,9 @@ MAX_STEPS = 10**7
 
 
 WAKE_CHORDS = 20.0
-"""The default wake's least length in largest chords (:attr:`SimulationOptions.wake_rows`)."""
+"""The default wake's least length in mean aerodynamic chords of the lattice (:func:`mean_aerodynamic_chord`,
+:attr:`SimulationOptions.wake_rows`): the chord of the surfaces that carry the lift, which a long
+lightly loaded body (an aircraft's fuselage) does not stretch."""
 
 WAKE_SPANS = 1.5
 """The default wake's least length in spans across the flow, the mirror image included
@@ -99,8 +102,8 @@ class SimulationOptions:
     full_order : bool
         Ignore the model file's reduction routes and integrate every component in its nodal coordinates.
     wake_rows : int or None
-        Wake truncation (rows); default the longer of :data:`WAKE_CHORDS` chords and :data:`WAKE_SPANS`
-        spans, in rows of ``U dt``. A run from rest sheds one row a step, so its wake reaches the
+        Wake truncation (rows); default the longer of :data:`WAKE_CHORDS` mean aerodynamic chords and
+        :data:`WAKE_SPANS` spans, in rows of ``U dt``. A run from rest sheds one row a step, so its wake reaches the
         truncation only after that many steps; a static start begins with the whole truncated wake.
     tolerance : float
         The step's equations hold to this fraction of their largest force term (inertial, elastic,
@@ -147,6 +150,21 @@ class SimulationOptions:
 
 
 # ---------------------------------------------------------------------------------------------
+def mean_aerodynamic_chord(planforms) -> float:
+    """m: the mean aerodynamic chord of several planforms together, ``sum int c^2 dy / sum int c dy`` over
+    their stations (the chord varying linearly between stations); a rectangular surface's chord."""
+    chords = np.concatenate([np.asarray(p.chord, dtype=float) for p in planforms])
+    if np.all(chords == chords[0]):
+        return float(chords[0])  # exactly, so that the wake's rows do not move by round-off
+    num = den = 0.0
+    for p in planforms:
+        y, c = np.asarray(p.y, dtype=float), np.asarray(p.chord, dtype=float)
+        dy = np.abs(np.diff(y))
+        den += float(np.sum(dy * (c[:-1] + c[1:]) / 2.0))
+        num += float(np.sum(dy * (c[:-1] ** 2 + c[:-1] * c[1:] + c[1:] ** 2) / 3.0))
+    return num / den
+
+
 # the simulation model: everything fixed for a run, built once (Model)
 # ---------------------------------------------------------------------------------------------
 
@@ -486,7 +504,7 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
         )
     rows = o.wake_rows
     if rows is None:  # the longer of WAKE_CHORDS chords and WAKE_SPANS spans
-        chord = max(float(np.max(s.attachment.planform.chord)) for s in surf)
+        chord = mean_aerodynamic_chord([s.attachment.planform for s in surf])
         span = la.span_across(lat, flight.velocity, [B0[comp_of[s.beam]] for s in surf])
         length = max(WAKE_CHORDS * chord, WAKE_SPANS * span)
         rows = int(np.ceil(length / (np.linalg.norm(flight.velocity) * o.dt) - 1e-9))
