@@ -805,9 +805,17 @@ _COUPLED_RUN = """
 import json, resource, sys, time
 from dataclasses import replace
 from pinflex import assembly as asm, io, sim
+
+def peak_kib():  # this process's own peak (VmHWM: ru_maxrss would keep the forking parent's)
+    try:
+        with open("/proc/self/status") as fh:
+            return float(next(line.split()[1] for line in fh if line.startswith("VmHWM:")))
+    except (OSError, StopIteration):
+        return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
 path, steps = sys.argv[1], int(sys.argv[2])
 text = sys.stdin.read()
-rss_imported = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rss_imported = peak_kib()
 t0 = time.perf_counter()
 system = asm.build_system(io.loads_model(text, path))
 stamps = []
@@ -819,7 +827,7 @@ print(json.dumps({"start_s": stamps[0] - t0, "step_s": (stamps[-1] - stamps[1]) 
                   "steps": len(stamps) - 1, "dt": s["dt"], "wake_rows": s["wake_rows"],
                   "stopped_because": s["stopped_because"],
                   "rss_imported_MiB": rss_imported / 1024.0,
-                  "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+                  "peak_rss_MiB": peak_kib() / 1024.0}))
 """
 
 

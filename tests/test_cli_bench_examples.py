@@ -146,8 +146,10 @@ def test_bench_coupled_contract(tmp_path, capsys):
     out = tmp_path / "coupled.json"
     assert main(["bench", "coupled", "--model", str(small), "--steps", "3", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    for key in ("steps_per_s", "realtime_factor", "peak_rss_MiB", "scaling_exponent", "step_s", "start_s"):
+    for key in ("steps_per_s", "realtime_factor", "peak_rss_MiB", "step_s", "start_s"):
         assert np.isfinite(data[key]) and data[key] > 0, key
+    assert np.isfinite(data["scaling_exponent"])  # its sign needs more panels than so small a model has
+    assert all(r["rss_imported_MiB"] < r["peak_rss_MiB"] < 4096 for r in data["sizes"])  # the child's own
     assert len(data["sizes"]) == 3 and data["panel_range"] > 2.5  # rounding on so few panels: 4 on the model
     assert [r["panels"] for r in data["sizes"]] == sorted(r["panels"] for r in data["sizes"])
     assert all(r["steps"] == 3 and r["stopped_because"] == "t_end reached" for r in data["sizes"])
