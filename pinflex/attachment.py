@@ -56,6 +56,8 @@ __all__ = [
     "Attachment",
     "attach",
     "station_chart",
+    "morphing_chart",
+    "check_morphing",
     "wing_beam",
     "SurfaceEvaluation",
     "PointSet",
@@ -228,6 +230,31 @@ def station_chart(planform: Planform, beam: bm.BeamModel, *, samples_per_element
     return BilinearChart(S, W)
 
 
+def morphing_chart(chart: BilinearChart, kind: str, amount: float) -> BilinearChart:
+    """``chart`` with the corner rates of a morphing surface (eq:sliding_attachment), per unit parameter:
+
+    * ``"span"``: ``s_,alpha = amount (s - s_root) / (s_tip - s_root)``, the stations moving away from the
+      root station in proportion, the outermost by ``amount`` (m);
+    * ``"chord"``: ``upsilon_,alpha = amount (upsilon - upsilon_LE) / (upsilon_TE - upsilon_LE)``, the
+      chord growing aft by ``amount`` (m), the leading edge fixed.
+
+    The rates are continuous across patches (a shared station moves alike on both sides).
+    """
+    s, ups = np.asarray(chart.s), np.asarray(chart.upsilon)
+    s_rate, ups_rate = np.zeros_like(s), np.zeros_like(ups)
+    if kind == "span":
+        root, tip = s[0, 0, 0], s[-1, 0, 1]
+        if tip == root:
+            raise AttachmentError("a span morphing needs a surface of nonzero span along its beam")
+        s_rate = amount * (s - root) / (tip - root)
+    elif kind == "chord":
+        le, te = ups[:, :1, :], ups[:, 1:, :]
+        ups_rate = amount * (ups - le) / (te - le)
+    else:
+        raise AttachmentError(f"morphing kind {kind!r}: must be 'span' or 'chord'")
+    return BilinearChart(s, ups, s_rate, ups_rate)
+
+
 def wing_beam(
     planform: Planform, section: bm.Section, elements_per_patch: int = 4, name: str | None = None
 ) -> bm.BeamModel:
@@ -365,6 +392,12 @@ def attach(
     spacing = tuple(Spacing(sp) for sp in spacing)
     _check_chart(name, planform, beam, chart, panels, spacing, 0.0)
     return Attachment(name=name, planform=planform, beam=beam, chart=chart, panels=tuple(panels), spacing=spacing)
+
+
+def check_morphing(att: Attachment, alpha: float) -> None:
+    """Raise :class:`AttachmentError` where the chart of ``att`` at morphing parameter ``alpha`` folds or
+    degenerates on a panel cell or leaves its beam (the checks :func:`attach` makes at ``alpha = 0``)."""
+    _check_chart(att.name, att.planform, att.beam, att.chart, att.panels, att.spacing, float(alpha))
 
 
 # --------------------------------------------------------------------------------------------

@@ -27,6 +27,13 @@ A model file is a URDF ``<robot>`` whose links and joints Pinocchio reads as usu
     a stop it feels a penalty torque of stiffness ``stop_stiffness`` and damping ``stop_damping`` (N m/rad,
     default :data:`pinflex.spec.STOP_STIFFNESS`; N m s/rad, default 0; both rise over the first
     0.01 rad, :meth:`pinflex.assembly.JointRole.stop_torque`); ``from`` and ``rest`` lie inside.
+``<pinflex:morphing surface= kind="span|chord" amount= [from= to= start= duration=]/>``
+    Continuous morphing of a surface (:class:`pinflex.spec.MorphingLaw`, eq:sliding_attachment): its
+    attachment chart slides over the beam's section field with the parameter ``alpha(t)``, a smooth step
+    from ``from`` (default 0) to ``to`` (default 1) like a prescribed joint; ``kind="span"`` stretches
+    the surface along its beam, its outermost station by ``amount`` (length unit) per unit ``alpha``;
+    ``kind="chord"`` extends the chord aft by ``amount`` (flat stations only). The chart is checked at
+    both ends of the law: it stays on its beam and does not fold.
 ``<pinflex:flight velocity="vx vy vz" [density= gravity="gx gy gz" symmetry="none|xz"]/>``
     The flight condition (air velocity in the world frame, m/s; kg/m^3; m/s^2); ``symmetry="xz"``
     makes the plane ``y = 0`` of the world frame a mirror for the aerodynamics (a half model on a
@@ -66,6 +73,8 @@ from .spec import (
     JointLawKind,
     ModelLimits,
     ModelSpec,
+    MorphingKind,
+    MorphingLaw,
     RootKind,
     RouteKind,
     SurfaceSpec,
@@ -95,7 +104,7 @@ _NS = "{" + NAMESPACE + "}"
 _LENGTH = {"m": 1.0, "mm": 1e-3}
 _ANGLE = {"rad": 1.0, "deg": np.pi / 180.0}
 _LIMIT = 1e15  # no physical input of a model file comes near this; larger values would overflow squares
-_KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight", "gust"}
+_KNOWN = {"units", "root", "section", "beam", "surface", "joint", "flight", "gust", "morphing"}
 _FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)", re.ASCII | re.IGNORECASE)
 _INT = re.compile(r"[+-]?\d+", re.ASCII)
 _NAME = re.compile(r"""\b(?:name|link|joint|beam|section)\s*=\s*(["'])(.*?)\1""", re.DOTALL)
@@ -127,6 +136,7 @@ _ATTRIBUTES = {
         "stop_damping",
     },
     "flight": {"velocity", "density", "gravity", "symmetry"},
+    "morphing": {"surface", "kind", "amount", "from", "to", "start", "duration"},
     "gust": {
         "kind",
         "velocity",
@@ -316,8 +326,51 @@ def loads_model(text: str, path: str = "<string>") -> ModelSpec:
     gust = None
     for el in pf("gust"):
         gust = _gust(ctx, el, flight)
+    morphing = {}
+    for el in pf("morphing"):
+        law, surface = _morphing(ctx, el, surfaces, beams)
+        if law.surface in morphing:
+            ctx.fail(el, f"a second morphing law for surface {law.surface!r}")
+        morphing[law.surface], surfaces[law.surface] = law, surface
     return ModelSpec(name=name, path=path, pin_model=pin_model, root=root_type, sections=sections, beams=beams,
-                     surfaces=surfaces, joint_laws=laws, flight=flight, gust=gust)  # fmt: skip
+                     surfaces=surfaces, joint_laws=laws, flight=flight, gust=gust, morphing=morphing)  # fmt: skip
+
+
+def _morphing(ctx: _Ctx, el, surfaces, beams) -> tuple[MorphingLaw, SurfaceSpec]:
+    """``<pinflex:morphing surface= kind=span|chord amount= [from= to= start= duration=]>``: the law and the
+    surface re-attached on its sliding chart (eq:sliding_attachment), checked at both ends of the law."""
+    sn = ctx.text(el, "surface", required=True)
+    if sn not in surfaces:
+        ctx.fail(el, f"no <pinflex:surface> named {sn!r}")
+    kind_s = ctx.text(el, "kind", required=True)
+    try:
+        kind = MorphingKind(kind_s)
+    except ValueError:
+        ctx.fail(el, f"kind must be one of {', '.join(k.value for k in MorphingKind)}, got {kind_s!r}")
+    amount = ctx.number(el, "amount", required=True, scale=ctx.length)
+    if amount == 0.0:
+        ctx.fail(el, "amount=0 moves nothing: give the chart's travel (m) per unit of the parameter")
+    a = ctx.number(el, "from", 0.0)
+    law = MorphingLaw(surface=sn, kind=kind, amount=amount, start_value=a, end_value=ctx.number(el, "to", 1.0),
+                      start=ctx.number(el, "start", 0.0, nonneg=True),
+                      duration=ctx.number(el, "duration", 1.0, positive=True))  # fmt: skip
+    att, beam = surfaces[sn]
+    pf = att.planform
+    cambers = pf.camber if isinstance(pf.camber, tuple) else (pf.camber,)
+    if kind is MorphingKind.CHORD and any(c.m > 0.0 for c in cambers):
+        ctx.fail(el, f"surface {sn!r}: a chord morphing extends the mean line past the trailing edge: flat "
+                     "stations only (camber='0000')")  # fmt: skip
+    try:
+        chart = at.morphing_chart(att.chart, kind.value, amount)
+        moved = at.attach(pf, att.beam, chart=chart, panels=att.panels, spacing=att.spacing, name=att.name)
+        for alpha in (law.start_value, law.end_value):
+            try:
+                at.check_morphing(moved, alpha)
+            except at.AttachmentError as exc:
+                ctx.fail(el, f"at alpha={alpha:g}: {exc}")
+    except at.AttachmentError as exc:
+        ctx.fail(el, str(exc))
+    return law, SurfaceSpec(moved, beam)
 
 
 def _gust(ctx: _Ctx, el, flight: FlightSpec) -> Gust:

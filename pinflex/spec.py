@@ -27,6 +27,9 @@ __all__ = [
     "TipStatics",
     "JointLawKind",
     "JointLaw",
+    "smooth_step",
+    "MorphingKind",
+    "MorphingLaw",
     "STOP_STIFFNESS",
     "BeamSpec",
     "SurfaceSpec",
@@ -95,19 +98,54 @@ class JointLaw:
         ``start_angle`` otherwise."""
         if self.kind is not JointLawKind.PRESCRIBED:
             return self.start_angle, 0.0, 0.0
-        s = min(max((t - self.start) / self.duration, 0.0), 1.0)
-        d = self.end_angle - self.start_angle
-        S, dS, ddS = (
-            10 * s**3 - 15 * s**4 + 6 * s**5,
-            30 * s**2 - 60 * s**3 + 30 * s**4,
-            60 * s - 180 * s**2 + 120 * s**3,
-        )
-        inside = 0.0 < (t - self.start) / self.duration < 1.0
-        return (
-            self.start_angle + d * S,
-            d * dS / self.duration if inside else 0.0,
-            d * ddS / self.duration**2 if inside else 0.0,
-        )
+        return smooth_step(t, self.start_angle, self.end_angle, self.start, self.duration)
+
+
+def smooth_step(t: float, a: float, b: float, start: float, duration: float) -> tuple[float, float, float]:
+    """``(f, f_dot, f_ddot)`` of ``f(t) = a + (b - a) S((t - start) / duration)``, the quintic smooth step
+    ``S(s) = 10 s^3 - 15 s^4 + 6 s^5`` clamped to ``[0, 1]`` (zero rate and acceleration at both ends)."""
+    s = min(max((t - start) / duration, 0.0), 1.0)
+    d = b - a
+    S, dS, ddS = (
+        10 * s**3 - 15 * s**4 + 6 * s**5,
+        30 * s**2 - 60 * s**3 + 30 * s**4,
+        60 * s - 180 * s**2 + 120 * s**3,
+    )
+    inside = 0.0 < (t - start) / duration < 1.0
+    return a + d * S, d * dS / duration if inside else 0.0, d * ddS / duration**2 if inside else 0.0
+
+
+class MorphingKind(enum.Enum):
+    """How a surface's morphing parameter moves its attachment chart (eq:sliding_attachment).
+
+    ``SPAN``: the surface stretches along its beam, its stations' material coordinates ``s`` moving
+    away from its root station in proportion, its outermost by ``amount`` per unit of the parameter
+    (span extension: the surface slides out over the beam's section field). ``CHORD``: the chord
+    grows aft, the trailing edge's section coordinate ``upsilon`` moving by ``amount`` per unit and
+    every chordwise point in proportion (a trailing-edge extension); the leading edge stays.
+    """
+
+    SPAN = "span"
+    CHORD = "chord"
+
+
+@dataclass(frozen=True)
+class MorphingLaw:
+    """The morphing parameter ``alpha(t)`` of a surface (dimensionless; the chart moves by ``amount`` m per
+    unit): ``alpha = a + (b - a) S((t - start) / duration)`` with the quintic smooth step of
+    :func:`smooth_step` (``start_value`` ``a``, ``end_value`` ``b``), prescribed like a joint's angle."""
+
+    surface: str
+    kind: MorphingKind
+    amount: float
+    start_value: float = 0.0
+    end_value: float = 1.0
+    start: float = 0.0
+    duration: float = 1.0
+
+    def value(self, t: float) -> tuple[float, float, float]:
+        """``(alpha, alpha_dot, alpha_ddot)`` at time ``t`` (1, 1/s, 1/s^2)."""
+        return smooth_step(t, self.start_value, self.end_value, self.start, self.duration)
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,6 +215,8 @@ class ModelSpec:
     flight : FlightSpec
     gust : pinflex.aero.gust.Gust or None
         The file's ``<pinflex:gust>``, carried by the flight velocity; ``None`` without one.
+    morphing : dict of str -> MorphingLaw
+        By surface name: the surfaces whose attachment chart slides with a prescribed parameter.
     """
 
     name: str
@@ -189,6 +229,7 @@ class ModelSpec:
     joint_laws: dict
     flight: FlightSpec = field(default_factory=FlightSpec)
     gust: Gust | None = None
+    morphing: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

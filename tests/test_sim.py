@@ -435,7 +435,7 @@ def test_full_order_runs_at_incidence_with_the_air_in_its_step_jacobian():
     model = sim.build_model(system, sim.SimulationOptions(t_end=0.5))
     ext = sim.initial_state(model).extended  # the undeformed wing, straight
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    steady = uv.solve_steady(model.lattice, model.flight, sim.surface_states(model, ext, kin))
+    steady = uv.solve_steady(model.lattice, model.flight, sim.surface_states(model, ext, kin, t=0.0))
     lift_dir = np.array([-np.sin(alpha), 0.0, np.cos(alpha)])
     lift_steady = float(np.asarray(steady.total_force) @ lift_dir)
     lift_end = float(np.asarray(full.aero_force[-1]) @ lift_dir)

@@ -288,8 +288,8 @@ def test_the_wing_tip_displacement_is_the_outermost_tip_in_the_root_frame(tmp_pa
     assert model.outermost == 2
     rows = (tmp_path / "history.csv").read_text().splitlines()
     header = rows[0].split(",")
-    assert header[-6:] == ["wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm", "lift_N",
-                           "gust_velocity_m_s"]  # fmt: skip
+    assert header[-7:] == ["wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm", "lift_N",
+                           "gust_velocity_m_s", "work_morphing_J"]  # fmt: skip
     assert len(rows[-1].split(",")) == len(header)
 
 

@@ -147,7 +147,7 @@ def _states(model, start, delta, rate):
     q, r = _configuration(model, start, delta)
     ext = extended_state(model, q, rate[: model.nv], r, rate[model.nv :], state_only=True)
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    return surface_states(model, ext, kin), ext, kin
+    return surface_states(model, ext, kin, t=0.0), ext, kin
 
 
 def _steady_air(model, start, delta, rate) -> np.ndarray:
@@ -158,7 +158,7 @@ def _steady_air(model, start, delta, rate) -> np.ndarray:
     q, r = _configuration(model, start, delta)
     ext = extended_state(model, q, rate[: model.nv], r, rate[model.nv :])
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    states = surface_states(model, ext, kin)
+    states = surface_states(model, ext, kin, t=0.0)
     wake, gamma = steady_wake(model, states)
     ur = uv.simulate_uvlm(model.lattice, model.flight, lambda t: states, 1, model.uvlm_options,
                           restart=(wake, gamma, gamma))  # fmt: skip
@@ -250,6 +250,12 @@ def linear_run_model(model: SimulationModel, start: SimulationState) -> LinearRu
     if start.start != "static":
         raise SimulationError(
             f"{spec.path}: --aero {o.aero_model.value} linearizes about the static start; this run starts at rest"
+        )
+    moving = [law.surface for law in model.morphing if law is not None and law.start_value != law.end_value]
+    if moving:
+        raise SimulationError(
+            f"{spec.path}: --aero {o.aero_model.value}: surface {moving[0]!r} morphs during the run, which the "
+            "linear run about the static start does not represent (--aero uvlm runs it)"
         )
     nv, nr, dt = model.nv, model.nr, o.dt
     n = nv + nr
@@ -411,14 +417,14 @@ def write_history(path: Path, lin: LinearRunModel, result) -> None:
         w.writerow(["t", *qcols, "tip_deflection_m", "kinetic_J", "strain_J", "work_aero_J", "work_actuators_J",
                     "work_gravity_J", "work_joints_J", *[f"torque_{r_.name}_Nm" for r_ in model.one_dof],
                     "work_external_J", "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm",
-                    "lift_N", "gust_velocity_m_s"])  # fmt: skip
+                    "lift_N", "gust_velocity_m_s", "work_morphing_J"])  # fmt: skip
         idx = [tree.joints[r_.joint].idx_v for r_ in model.one_dof]
         for k, t in enumerate(result.t):
             tau = result.joint_torques[k]
             row = [f"{t:.10g}", *(f"{v_:.10g}" for v_ in result.q_pin[k]), f"{result.tip_deflection[k]:.10g}",
                    "", "", "", "", "", "", *(f"{tau[i]:.10g}" for i in idx), "",
                    *(f"{v_:.10g}" for v_ in result.wing_tip_displacement[k]), f"{result.root_bending_moment[k]:.10g}",
-                   f"{result.lift[k]:.10g}", "0"]  # fmt: skip
+                   f"{result.lift[k]:.10g}", "0", ""]  # fmt: skip
             w.writerow(row)
 
 

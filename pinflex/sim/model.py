@@ -131,6 +131,10 @@ class SimulationOptions:
     gust : pinflex.aero.gust.Gust or None
         A frozen gust for the run, in place of the model file's ``<pinflex:gust>`` (carried by the file's
         flight velocity whatever its own ``free_stream``); ``None`` runs the file's, if any.
+    morphing_transport : bool
+        The transport term of a morphing surface's sliding chart (eq:sliding_attachment) in its surface
+        velocity, its virtual map and its load pullback; ``False`` drops it (the parameter still moves
+        the surface): a check that the term matters, not a model.
     """
 
     dt: float = 0.005
@@ -147,6 +151,7 @@ class SimulationOptions:
     aero_model: AeroModel = AeroModel.UVLM
     rom_order: int | None = None
     gust: Gust | None = None
+    morphing_transport: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -240,6 +245,8 @@ class SimulationModel:
     flight : pinflex.aero.uvlm.FlightCondition
     gust : pinflex.aero.gust.Gust or None
         The run's gust (the options', else the file's), carried by ``flight``'s velocity.
+    morphing : tuple of (pinflex.spec.MorphingLaw or None)
+        Each surface's morphing law (the lattice's order; :func:`pinflex.sim.state.morphing_parameter`).
     gust_point : ndarray (3,)
         Where the history's ``gust_velocity_m_s`` is read: the lattice's node the gust's front reaches
         first, at the start (m, world frame).
@@ -294,6 +301,7 @@ class SimulationModel:
     gust: Gust | None = None
     gust_point: np.ndarray = field(default_factory=lambda: np.zeros(3))
     stops: tuple = ()
+    morphing: tuple = ()
 
     @property
     def lift(self) -> np.ndarray:
@@ -477,7 +485,8 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     comp_of = {ec.name: k for k, ec in enumerate(comps)}
     flight = uv.FlightCondition(velocity=tuple(spec.flight.velocity), density=spec.flight.density)
     out = dict(lattice=None, surface_components=tuple(comp_of[s.beam] for s in surf), flight=flight,
-               wake_rows=o.wake_rows, uvlm_options=None)  # fmt: skip
+               wake_rows=o.wake_rows, uvlm_options=None,
+               morphing=tuple(spec.morphing.get(name) for name in spec.surfaces))  # fmt: skip
     if not (o.aero and surf):
         if o.gust is not None:
             raise SimulationError(f"{spec.path}: a gust needs the air: the run has no aerodynamics (or no surface)")

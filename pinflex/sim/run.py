@@ -74,6 +74,8 @@ class SimulationResult:
     velocity)."""
     gust_velocity: list = field(default_factory=list)
     """The gust's magnitude at the run's gust point per step (m/s; zeros without a gust)."""
+    work_morphing: list = field(default_factory=list)
+    """The air's work on the morphing parameters since ``t = 0`` (J; :attr:`WorkLedger.morphing`)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -92,6 +94,8 @@ SUMMARY_KEYS: dict[str, str] = {
     "root_bending_moment_peak_Nm": "the largest |flap bending moment| at the first component's root section over the run, from its strain (N m)",
     "lift_peak_N": "the largest |lift| over the run: the panel forces' resultant along the lift direction (up, normal to the flight velocity; N)",
     "gust": "the run's gust (kind, velocity_m_s, length_m, start_s, origin_m, direction), or null",
+    "morphing": "per morphing surface: kind, amount_m, the parameter's start and end values, start_s, duration_s",
+    "work_morphing_J": "the air's work on the morphing parameters over the run, int Q_alpha alpha_dot dt (J): the morphing actuators do its negative",
     "energy_residual_rel": "largest |E - E_0 - W| over the run, relative to the largest energy or work",
     "joint_torque_peak_Nm": "per 1-DoF joint, the largest |actuator or spring-damper torque| (N m)",
     "stopped_because": "'t_end reached', or why the run stopped early",
@@ -136,14 +140,14 @@ class HistoryWriter:
                             "work_actuators_J", "work_gravity_J", "work_joints_J",
                             *[f"torque_{r_.name}_Nm" for r_ in model.one_dof], "work_external_J",
                             "wing_tip_dx_m", "wing_tip_dy_m", "wing_tip_dz_m", "root_bending_moment_Nm",
-                            "lift_N", "gust_velocity_m_s"])  # fmt: skip
+                            "lift_N", "gust_velocity_m_s", "work_morphing_J"])  # fmt: skip
 
     def __call__(self, rec: StepRecord) -> None:
         W, tree = rec.works, self.model.tree
         torques = [rec.torques[tree.joints[r_.joint].idx_v] for r_ in self.model.one_dof]
         row = [rec.t, *rec.q, rec.tip_deflection, rec.kinetic, rec.strain, W.aero, W.actuators, W.gravity, W.joints,
                *torques, W.external, *rec.wing_tip_displacement, rec.root_bending_moment, rec.lift,
-               rec.gust_velocity]  # fmt: skip
+               rec.gust_velocity, W.morphing]  # fmt: skip
         self._csv.writerow([f"{v_:.10g}" for v_ in row])
         self._file.flush()
 
@@ -178,6 +182,7 @@ def collect(result: SimulationResult, rec: StepRecord) -> None:
     result.root_bending_moment.append(float(rec.root_bending_moment))
     result.lift.append(float(rec.lift))
     result.gust_velocity.append(float(rec.gust_velocity))
+    result.work_morphing.append(W.morphing)
 
 
 class EnergyLedger:
@@ -225,6 +230,19 @@ def summary(model: SimulationModel, result: SimulationResult, *, stopped: str, e
         "root_bending_moment_peak_Nm": float(np.abs(result.root_bending_moment).max(initial=0.0)),
         "lift_peak_N": float(np.abs(result.lift).max(initial=0.0)),
         "gust": _gust_summary(model.gust),
+        "morphing": {
+            law.surface: {
+                "kind": law.kind.value,
+                "amount_m": law.amount,
+                "from": law.start_value,
+                "to": law.end_value,
+                "start_s": law.start,
+                "duration_s": law.duration,
+            }
+            for law in model.morphing
+            if law is not None
+        },  # fmt: skip
+        "work_morphing_J": float(result.work_morphing[-1]) if result.work_morphing else 0.0,
         "energy_residual_rel": energy.relative,
         "joint_torque_peak_Nm": {
             r_.name: float(np.abs(torques[:, tree.joints[r_.joint].idx_v]).max()) for r_ in model.one_dof

@@ -21,11 +21,11 @@ from .state import (
     SimulationState,
     StepRecord,
     WorkLedger,
-    aero_loads,
     assemble_residual,
     extended_state,
     external_rows,
     joint_loads,
+    pulled_back_loads,
     root_bending_moment,
     stop_tangent,
     surface_states,
@@ -171,17 +171,17 @@ def evaluate(
         if model.lattice is None:
             Qz = np.zeros(model.nv_ext + model.nx)
         else:
-            s1 = surface_states(model, ext1, kin)
+            s1 = surface_states(model, ext1, kin, t=context.t1)
             half = 0.5 * model.options.dt
 
             def surfaces(t, state=state, s1=s1):
-                return surface_states(model, state.extended, state.kinematics) if t <= half else s1
+                return surface_states(model, state.extended, state.kinematics, t=state.t) if t <= half else s1
 
             ur = uv.simulate_uvlm(model.lattice, model.flight, surfaces, 1, model.uvlm_options,
                                   restart=state.wake_restart, far_wake=context.far_wake, gust=model.gust,
                                   t_start=state.t)  # fmt: skip
-            Qz = aero_loads(model, kin, ur.loads[-1])
-        res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin)
+            Qz, Qa = pulled_back_loads(model, kin, ur.loads[-1])
+        res = assemble_residual(model, q1, v1, a1, ra1, ext1, Qz, external, kin, None if ur is None else Qa)
     except NumericalFailure:
         raise
     except (InputError, ArithmeticError) as exc:
@@ -275,7 +275,7 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
         U1 = bm.strain_gradient(model.strain, ext2.x)[1]
         if it0.uvlm is not None:
             kin1 = asm.root_kinematics(model.system, model.data, ext2.q_ext, ext2.v_ext)
-            states = surface_states(model, ext2, kin1)
+            states = surface_states(model, ext2, kin1, t=context.t1)
             ur1 = uv.resolve_rates(model.lattice, model.flight, it0.uvlm, states, model.uvlm_options)
     except NumericalFailure:
         raise
@@ -283,8 +283,10 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
         raise _diverged(context, exc) from exc
     F1 = res0.rows + T0.T @ (res0.mass @ (T0[:, model.unknown] @ dA))
     S1 = joint_loads(model, q1, v1)
+    Qa1 = res0.morphing
     if it0.uvlm is not None:
-        Qr1 = T0.T @ aero_loads(model, res0.kinematics, ur1.loads[-1])
+        Qz1, Qa1 = pulled_back_loads(model, res0.kinematics, ur1.loads[-1])
+        Qr1 = T0.T @ Qz1
         F1 -= Qr1 - res0.aero
     F1[: model.nv] += res0.joints - S1
     external = res0.external
@@ -292,7 +294,7 @@ def corrected(model, state, context: StepContext, it0: Iterate, A: np.ndarray, d
         external = context.loads(model, q1, v1)
         F1 -= external - res0.external
     F1[model.unknown] = 0.0  # the correction solves the linearized equations
-    res1 = Residual(F1, res0.inertia, res0.elastic, Qr1, res0.gravity, S1, external, res0.mass, U1, kin1)
+    res1 = Residual(F1, res0.inertia, res0.elastic, Qr1, res0.gravity, S1, external, res0.mass, U1, kin1, Qa1)
     return Iterate(A, q1, v1, a1, r1, rd1, ra1, ext2, res1, ur1)
 
 
@@ -608,8 +610,8 @@ def initial_state(model: SimulationModel) -> SimulationState:
     rd_, ra = np.zeros(model.nr), np.zeros(model.nr)
     ext = extended_state(model, q, v, r, rd_)
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    Qz = np.zeros(model.nv_ext + model.nx) if ur is None else aero_loads(model, kin, ur.loads[-1])
-    res = assemble_residual(model, q, v, a, ra, ext, Qz, None, kin)
+    Qz, Qa = (np.zeros(model.nv_ext + model.nx), None) if ur is None else pulled_back_loads(model, kin, ur.loads[-1])
+    res = assemble_residual(model, q, v, a, ra, ext, Qz, None, kin, Qa)
     unknown, F = model.unknown, res.rows
     if len(unknown):
         Mr = ext.T.T @ res.mass @ ext.T
@@ -782,13 +784,25 @@ def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.
         e0 = zero if prev.external is None else prev.external
         e1 = zero if res.external is None else res.external
         external = W.external + 0.5 * (e0 + e1) @ dz
+    morphing = W.morphing
+    if model.morphing and prev.morphing is not None and res.morphing is not None:  # the air's work on alpha
+        t0, t1 = state.t, state.t + model.options.dt
+        d_alpha = np.array([morphing_parameter_value(law, t1) - morphing_parameter_value(law, t0)
+                            for law in model.morphing])  # fmt: skip
+        morphing = W.morphing + 0.5 * (prev.morphing + res.morphing) @ d_alpha
     return WorkLedger(
         aero=W.aero + 0.5 * (prev.aero + res.aero) @ dz,
         actuators=W.actuators + 0.5 * (tau_prev[dv] + tau[dv]) @ dz[dv],
         gravity=W.gravity + 0.5 * (prev.gravity + res.gravity) @ dz,
         joints=W.joints + 0.5 * (prev.joints + res.joints) @ dz[: model.nv],
         external=external,
+        morphing=morphing,
     )
+
+
+def morphing_parameter_value(law, t: float) -> float:
+    """A morphing law's parameter at ``t`` (zero without a law)."""
+    return 0.0 if law is None else law.value(t)[0]
 
 
 def step(

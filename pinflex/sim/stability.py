@@ -239,7 +239,7 @@ def _point_maps(problem: st.StaticProblem, strips: sp.StripModel, u: np.ndarray)
         zeros_v, zeros_r = np.zeros(model.nv), np.zeros(model.nr)
         ext = extended_state(model, q, zeros_v, r, zeros_r, state_only=True)
         kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-        states = surface_states(model, ext, kin)
+        states = surface_states(model, ext, kin, t=0.0)
         return at.evaluate_points(strips.points, [s.x for s in states], [s.B for s in states])
 
     ev = positions(u)
@@ -346,7 +346,7 @@ def _surface_states_at(problem: st.StaticProblem, u: np.ndarray, v: np.ndarray) 
     vq[problem.joint_unknowns] = v[:nj]
     ext = extended_state(model, q, vq, r, v[nj:], state_only=True)
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    return surface_states(model, ext, kin)
+    return surface_states(model, ext, kin, t=0.0)
 
 
 def _differences(f, u: np.ndarray) -> np.ndarray:

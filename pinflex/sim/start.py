@@ -101,7 +101,7 @@ def starts_static(model: SimulationModel) -> bool:
     q, v, _ = initial_tree(model.tree, model.roles)
     zeros = np.zeros(model.nr)
     ext = extended_state(model, q, v, zeros, zeros)
-    b = ss.normalwash(model.lattice, model.flight, surface_states(model, ext))
+    b = ss.normalwash(model.lattice, model.flight, surface_states(model, ext, t=0.0))
     return bool(np.abs(b).max() > 1e-12 * np.linalg.norm(model.flight.velocity))
 
 
@@ -208,7 +208,7 @@ def _at_rest(model: SimulationModel, q: np.ndarray, r: np.ndarray):
     zeros, v = np.zeros(model.nr), np.zeros(model.nv)
     ext = extended_state(model, q, v, r, zeros)
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
-    states = surface_states(model, ext, kin)
+    states = surface_states(model, ext, kin, t=0.0)
     wake, gamma = steady_wake(model, states)
     ur = uv.simulate_uvlm(model.lattice, model.flight, lambda t: states, 1, model.uvlm_options,
                           restart=(wake, gamma, gamma))  # fmt: skip

@@ -31,6 +31,8 @@ __all__ = [
     "surface_states",
     "root_bending_moment",
     "aero_loads",
+    "pulled_back_loads",
+    "morphing_parameter",
     "external_rows",
 ]
 
@@ -117,6 +119,9 @@ class Residual:
         ``U`` (J).
     kinematics : pinflex.assembly.RootKinematics or None
         The components' root kinematics of the iterate where they were computed.
+    morphing : ndarray (n_surfaces,) or None
+        The air's generalized force on each surface's morphing parameter, ``Q_alpha`` (N m per unit
+        parameter; :func:`pulled_back_loads`); ``None`` without aerodynamic loads.
     """
 
     rows: np.ndarray
@@ -129,6 +134,7 @@ class Residual:
     mass: np.ndarray
     strain_energy: float
     kinematics: asm.RootKinematics | None = None
+    morphing: np.ndarray | None = None
 
     def scale(self, unknown: np.ndarray) -> float:
         """The largest force term on the ``unknown`` rows (the tolerance's reference, N or N m)."""
@@ -179,6 +185,10 @@ class WorkLedger:
     gravity: float = 0.0
     joints: float = 0.0
     external: float = 0.0
+    morphing: float = 0.0
+    """The air's work on the morphing parameters, ``int Q_alpha alpha_dot dt`` (J): the morphing actuators do
+    its negative. Not work on the structure (not in :attr:`total`): the air's whole work on the surfaces,
+    ``int sum f . X_dot dt``, is ``aero + morphing`` (eq:aero_power_identity with eq:sliding_attachment)."""
 
     @property
     def total(self) -> float:
@@ -367,8 +377,11 @@ def stop_tangent(model: SimulationModel, q, v) -> tuple[np.ndarray, np.ndarray]:
     return K, C
 
 
-def assemble_residual(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None) -> Residual:
-    """The :class:`Residual` at a state with its accelerations, given the extended aerodynamic loads ``Qz``."""
+def assemble_residual(
+    model: SimulationModel, q, v, a, r_ddot, ext: ExtendedState, Qz, external, kin=None, morphing=None
+) -> Residual:
+    """The :class:`Residual` at a state with its accelerations, given the extended aerodynamic loads ``Qz``
+    (and the air's generalized forces on the morphing parameters, ``morphing``)."""
     system, nv, nv_e, nx = model.system, model.nv, model.nv_ext, model.nx
     if model.gravity is not None:
         M, b, G = asm.system_loaded_terms(system, model.data, ext.q_ext, ext.v_ext, ext.x, ext.x_dot, model.gravity,
@@ -387,19 +400,33 @@ def assemble_residual(model: SimulationModel, q, v, a, r_ddot, ext: ExtendedStat
     F[:nv] -= S
     if external is not None:
         F -= external
-    return Residual(F, inertia, elastic, Qr, Gr, S, external, M, U, kin)
+    return Residual(F, inertia, elastic, Qr, Gr, S, external, M, U, kin, morphing)
 
 
-def surface_states(model: SimulationModel, ext: ExtendedState, kin=None) -> list:
-    """The surfaces' beam states at an extended state (root poses and twists from ``kin`` where given)."""
+def surface_states(model: SimulationModel, ext: ExtendedState, kin=None, *, t: float) -> list:
+    """The surfaces' states at an extended state at time ``t`` (s): beam coordinates and rates, root poses
+    and twists (from ``kin`` where given), and each morphing surface's parameter and rate at ``t``
+    (:attr:`SimulationModel.morphing`; the rate zero where ``options.morphing_transport`` is off)."""
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext) if kin is None else kin
     B, V = kin.poses, kin.twists
     states = []
-    for k in model.surface_components:
+    for i, k in enumerate(model.surface_components):
         xf = np.concatenate([np.zeros((1, 6)), ext.x[k]])
         xdf = np.concatenate([np.zeros((1, 6)), ext.x_dot[k]])
-        states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k]))
+        alpha, alpha_dot = morphing_parameter(model, i, t)
+        states.append(uv.SurfaceState(x=xf, x_dot=xdf, B=B[k], V_B=V[k], alpha=alpha, alpha_dot=alpha_dot))
     return states
+
+
+def morphing_parameter(model: SimulationModel, surface: int, t: float) -> tuple[float, float]:
+    """``(alpha, alpha_dot)`` of the lattice's surface ``surface`` at time ``t`` (zero without a morphing law;
+    the rate zero where ``options.morphing_transport`` is off: the transport term dropped)."""
+    laws = model.morphing
+    law = laws[surface] if surface < len(laws) else None
+    if law is None:
+        return 0.0, 0.0
+    alpha, alpha_dot, _ = law.value(t)
+    return alpha, alpha_dot if model.options.morphing_transport else 0.0
 
 
 def root_bending_moment(model: SimulationModel, x0: np.ndarray) -> float:
@@ -418,13 +445,23 @@ def root_bending_moment(model: SimulationModel, x0: np.ndarray) -> float:
 
 def aero_loads(model: SimulationModel, kin, loads) -> np.ndarray:
     """Generalized aerodynamic forces on the extended ``(q_ext, nodal x)`` of the UVLM loads."""
+    return pulled_back_loads(model, kin, loads)[0]
+
+
+def pulled_back_loads(model: SimulationModel, kin, loads) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q_z, Q_alpha)``: the UVLM loads as generalized forces on the extended ``(q_ext, nodal x)`` and on
+    each surface's morphing parameter (``(n_surfaces,)``, ``Q_alpha = sum f . X_,alpha``, paired with
+    ``alpha_dot``: the air's power on the morphing is ``Q_alpha alpha_dot``; eq:sliding_attachment; zero
+    where ``options.morphing_transport`` is off, the term dropped from the virtual map as from the velocity)."""
     nv_e, noffs = model.nv_ext, model.n_offsets
     Qz = np.zeros(nv_e + model.nx)
     J = kin.jacobians
-    for k, gen in zip(model.surface_components, loads.generalized()):
+    gens = loads.generalized()
+    for k, gen in zip(model.surface_components, gens):
         Qz[:nv_e] += J[k].T @ gen.root
         Qz[nv_e + noffs[k] : nv_e + noffs[k + 1]] += gen.nodal[1:].reshape(-1)
-    return Qz
+    Qa = np.array([float(gen.alpha) for gen in gens])
+    return Qz, Qa if model.options.morphing_transport else np.zeros_like(Qa)
 
 
 def external_rows(model: SimulationModel, joint_torques=None, external_loads=None) -> np.ndarray | None:

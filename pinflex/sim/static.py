@@ -246,7 +246,7 @@ def evaluate_static(problem: StaticProblem, u: np.ndarray) -> StaticEvaluation:
     kin = asm.root_kinematics(model.system, model.data, ext.q_ext, ext.v_ext)
     loads = None
     if problem.lattice is not None or problem.strips is not None:
-        states = surface_states(model, ext, kin)
+        states = surface_states(model, ext, kin, t=0.0)
         if problem.lattice is not None:
             uvo = uv.UVLMOptions(steady_wake_length=o.steady_wake_length)
             loads = uv.solve_steady(problem.lattice, problem.flight, states, uvo)

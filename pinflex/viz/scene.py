@@ -362,7 +362,10 @@ class FrameRecorder:
             if snap.loads is not None and snap.loads.geometry is not None:
                 nodes, p = snap.loads.geometry.nodes, snap.loads.pi * self._density()
             else:
-                states = [uv.SurfaceState(x=snap.nodal[self._comp_of[b]], B=B[self._comp_of[b]]) for _, b in self._surf]
+                laws = self.system.spec.morphing  # a morphing surface at its parameter's value then
+                states = [uv.SurfaceState(x=snap.nodal[self._comp_of[b]], B=B[self._comp_of[b]],
+                                          alpha=laws[name].value(snap.t)[0] if name in laws else 0.0)
+                          for name, (_, b) in zip(self.system.spec.surfaces, self._surf)]  # fmt: skip
                 nodes, p = uv.lattice_geometry(self.lattice, states).nodes, np.zeros(self.lattice.rings.shape[0])
             self._buf["nodes"].append(nodes.astype(np.float32))
             self._buf["pressure"].append(np.asarray(p, dtype=np.float32))
