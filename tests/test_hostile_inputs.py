@@ -359,6 +359,21 @@ def test_input_warnings_of_the_shipped_models_and_of_a_late_motion():
         sim.build_model(fast, sim.SimulationOptions(t_end=0.01))
 
 
+def test_a_beam_on_a_fixed_joint_from_a_flexible_link_is_named():
+    """Its link stays on the parent link's rigid frame, so its loads bypass the parent's beam: said, with the
+    joint that carries it on the beam's tip instead."""
+    text = (ROOT / "models" / "telescoping_wing.urdf").read_text()
+    fixed = text.replace('<joint name="tip_mount" type="revolute">', '<joint name="tip_mount" type="fixed">')
+    fixed = fixed.replace('<pinflex:joint name="tip_mount" law="locked" from="0"/>', "")
+    fixed = fixed.replace('<axis xyz="1 0 0"/>\n    <limit lower="-1.6" upper="1.6" effort="100" velocity="10"/>', "")
+    system = asm.build_system(io.loads_model(fixed, "fixed.urdf"))
+    (warning,) = sim.input_warnings(system, sim.SimulationOptions())
+    assert warning.startswith("fixed.urdf: <joint name='tip_mount'>: fixed joint from link 'inner' (beam 'spar_inner')")
+    assert "law='locked'" in warning
+    ok = asm.build_system(io.load_model(ROOT / "models" / "telescoping_wing.urdf"))
+    assert sim.input_warnings(ok, sim.SimulationOptions()) == ()
+
+
 # ---------------------------------------------------------------------------------------------
 # property-based: random joint graphs and command-line values
 # ---------------------------------------------------------------------------------------------

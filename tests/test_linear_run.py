@@ -124,7 +124,8 @@ def test_simulate_aero_rom_from_the_command_line(tmp_path, capsys):
     assert s["aero_model"] == "rom" and s["linear"]["wake_states"] == 12 and s["energy_residual_rel"] is None
     rows = (out / "history.csv").read_text().splitlines()
     assert len(rows) == 12 and rows[0].endswith("root_bending_moment_Nm,lift_N,gust_velocity_m_s,work_morphing_J")
-    lift = [float(r.split(",")[-2]) for r in rows[1:]]
+    col = rows[0].split(",").index("lift_N")
+    lift = [float(r.split(",")[col]) for r in rows[1:]]
     assert min(lift) > 50.0  # the wing at 5 degrees: 58 N at the static start
     capsys.readouterr()
     assert cli.main([*args[:-3], "--no-aero"]) == 2

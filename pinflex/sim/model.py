@@ -436,6 +436,7 @@ def input_warnings(system: asm.System, options: SimulationOptions) -> tuple[str,
         if law.start >= o.t_end:
             found.append(f"{where}: the motion starts at {law.start:.6g} s, not before t_end = {o.t_end:.6g} s")
     found += _urdf_warnings(system)
+    found += _rigid_children(system)
     steps = o.t_end / o.dt
     if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0):
         found.append(
@@ -443,6 +444,26 @@ def input_warnings(system: asm.System, options: SimulationOptions) -> tuple[str,
             f"{round(steps) * o.dt:.6g} s"
         )
     return tuple(found)
+
+
+def _rigid_children(system: asm.System) -> list:
+    """A beam on a link joined by a ``fixed`` joint to a link that carries a beam: it stays on that link's
+    rigid frame and its loads bypass that beam (a joint of another type rides on the beam's tip)."""
+    spec, model = system.spec, system.spec.pin_model
+    carried = {b.link: b.name for b in spec.beams.values()}
+    out = []
+    for frame in model.frames:
+        if str(frame.type) != "BODY" or frame.name not in carried:
+            continue
+        joint = model.frames[frame.parentFrame]
+        parent = model.frames[joint.parentFrame]
+        if str(joint.type) == "FIXED_JOINT" and parent.name in carried and parent.name != frame.name:
+            out.append(
+                f"{spec.path}: <joint name={joint.name!r}>: fixed joint from link {parent.name!r} (beam "
+                f"{carried[parent.name]!r}): beam {carried[frame.name]!r} stays on that link's rigid frame, its "
+                "loads do not pass through the beam; a revolute joint with law='locked' carries it on the beam's tip"
+            )
+    return out
 
 
 def _urdf_warnings(system: asm.System) -> list:
