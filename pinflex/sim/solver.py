@@ -785,7 +785,8 @@ def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.
         e1 = zero if res.external is None else res.external
         external = W.external + 0.5 * (e0 + e1) @ dz
     morphing = W.morphing
-    if model.morphing and prev.morphing is not None and res.morphing is not None:  # the air's work on alpha
+    moving = any(law is not None for law in model.morphing)
+    if moving and prev.morphing is not None and res.morphing is not None:  # the air's work on alpha
         t0, t1 = state.t, state.t + model.options.dt
         d_alpha = np.array([morphing_parameter_value(law, t1) - morphing_parameter_value(law, t0)
                             for law in model.morphing])  # fmt: skip
