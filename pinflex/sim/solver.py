@@ -788,7 +788,7 @@ def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.
     moving = any(law is not None for law in model.morphing)
     if moving and prev.morphing is not None and res.morphing is not None:  # the air's work on alpha
         t0, t1 = state.t, state.t + model.options.dt
-        d_alpha = np.array([morphing_parameter_value(law, t1) - morphing_parameter_value(law, t0)
+        d_alpha = np.array([_alpha_at(law, t1) - _alpha_at(law, t0)
                             for law in model.morphing])  # fmt: skip
         morphing = W.morphing + 0.5 * (prev.morphing + res.morphing) @ d_alpha
     return WorkLedger(
@@ -801,7 +801,7 @@ def _works(model: SimulationModel, state: SimulationState, it: Iterate, tau: np.
     )
 
 
-def morphing_parameter_value(law, t: float) -> float:
+def _alpha_at(law, t: float) -> float:
     """A morphing law's parameter at ``t`` (zero without a law)."""
     return 0.0 if law is None else law.value(t)[0]
 
