@@ -33,6 +33,8 @@ __all__ = [
     "bench_sweep",
     "CoupledBenchOptions",
     "bench_coupled",
+    "FirstRunBenchOptions",
+    "bench_first_run",
 ]
 
 
@@ -897,4 +899,62 @@ def bench_coupled(options: CoupledBenchOptions = CoupledBenchOptions()) -> dict:
         "scaling_exponent": float(np.polyfit(np.log(panels), np.log(cost), 1)[0]),
         "panel_range": float(panels.max() / panels.min()),
         "sizes": sizes,
+    }
+
+
+@dataclass(frozen=True)
+class FirstRunBenchOptions:
+    """The first-run benchmark (``pinflex bench first-run``): the default run after an empty cache."""
+
+    model: str | None = None
+    """The model file; ``None``: the shipped default model (``models/folding_wing.urdf``)."""
+    warm_runs: int = 2
+    """Warm runs after the first (the median is compared)."""
+
+
+def _timed_command(args: list, env: dict) -> tuple[float, dict]:
+    """Wall time (s) of ``python -m pinflex.cli ARGS`` in a fresh process, and its ``summary.json``."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    import time
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory(prefix="pinflex-bench-run-") as out:
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "pinflex.cli", *args, "--out", out, "--no-plots"], env=env,
+                              capture_output=True, text=True)  # fmt: skip
+        wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            raise RuntimeError(f"bench first-run: the run failed:\n{done.stderr[-2000:]}")
+        return wall, json.loads((Path(out) / "summary.json").read_text())
+
+
+def bench_first_run(options: FirstRunBenchOptions = FirstRunBenchOptions()) -> dict:
+    """``pinflex simulate`` of the default run in a fresh process with an empty numba cache and an empty route
+    cache (what the first run after installing does: compile the kernels, build the routes), then warm
+    runs in fresh processes on the caches it filled. ``first_run_s`` and ``warm_run_s`` are the whole
+    commands' wall times (import, compilation, set-up and the run); ``first_run_excess_s`` their
+    difference, what the first run waits for."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    model = options.model or str(Path(__file__).resolve().parents[1] / "models" / "folding_wing.urdf")
+    with tempfile.TemporaryDirectory(prefix="pinflex-bench-cache-") as cache:
+        env = dict(
+            os.environ, NUMBA_CACHE_DIR=str(Path(cache) / "numba"), PINFLEX_CACHE_DIR=str(Path(cache) / "routes")
+        )
+        first, s_first = _timed_command(["simulate", model], env)
+        warm = [_timed_command(["simulate", model], env) for _ in range(max(1, options.warm_runs))]
+    warm_s = float(np.median([w for w, _ in warm]))
+    return {
+        "model": model,
+        "first_run_s": first,
+        "warm_run_s": warm_s,
+        "warm_runs_s": [w for w, _ in warm],
+        "first_run_excess_s": first - warm_s,
+        "first_run_simulate_wall_s": s_first["wall_s"],
+        "warm_run_simulate_wall_s": float(np.median([s["wall_s"] for _, s in warm])),
     }

@@ -372,6 +372,18 @@ def _cmd_bench_coupled(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_first_run(args: argparse.Namespace) -> int:
+    from .bench import FirstRunBenchOptions, bench_first_run
+
+    data = bench_first_run(FirstRunBenchOptions(model=args.model, warm_runs=args.warm_runs))
+    _write_json(data, args.json)
+    print(
+        f"pinflex bench first-run: first_run_s {data['first_run_s']:.1f} (empty numba and route caches) against "
+        f"{data['warm_run_s']:.1f} s warm: {data['first_run_excess_s']:.1f} s of compilation and set-up"
+    )
+    return 0
+
+
 def _bench_threads_parsers(bench) -> None:
     """``pinflex bench threads``, ``contention``, ``sweep`` and ``coupled``."""
     p = bench.add_parser("threads", help="each parallel kernel on one thread and on the process's, over sizes")
@@ -394,6 +406,11 @@ def _bench_threads_parsers(bench) -> None:
     p.add_argument("--model", metavar="MODEL", help="model file (default models/folding_aircraft.urdf)")
     p.add_argument("--steps", type=_positive_int, default=8, help="steps timed at each size (default 8; at least 3)")
     p.set_defaults(func=_cmd_bench_coupled)
+    p = bench.add_parser("first-run", help="the default run with empty numba and route caches, then warm")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--model", metavar="MODEL", help="model file (default: the shipped default model)")
+    p.add_argument("--warm-runs", type=_positive_int, default=2, help="warm runs after the first (default 2)")
+    p.set_defaults(func=_cmd_bench_first_run)
 
 
 def _bench_stability_parser(bench) -> None:

@@ -154,3 +154,15 @@ def test_bench_coupled_contract(tmp_path, capsys):
     assert [r["panels"] for r in data["sizes"]] == sorted(r["panels"] for r in data["sizes"])
     assert all(r["steps"] == 3 and r["stopped_because"] == "t_end reached" for r in data["sizes"])
     assert "scaling_exponent" in capsys.readouterr().out
+
+
+def test_bench_first_run_contract(tmp_path, capsys):
+    """The first run compiles every kernel into an empty numba cache (about 40 s on 2 cores)."""
+    out = tmp_path / "first.json"
+    model = str(ROOT / "models" / "cantilever.urdf")
+    assert main(["bench", "first-run", "--model", model, "--warm-runs", "1", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["first_run_s"] > data["warm_run_s"] > 0 and len(data["warm_runs_s"]) == 1
+    assert data["first_run_excess_s"] == pytest.approx(data["first_run_s"] - data["warm_run_s"])
+    assert data["first_run_excess_s"] > 5.0  # the compilation a warm cache saves
+    assert "first_run_s" in capsys.readouterr().out
