@@ -738,6 +738,27 @@ def _client(options: SweepOptions):
     return Client(cluster), cluster, options.workers, threads
 
 
+def _check_run_options(text: str, path: str, run: RunKind, values: dict) -> None:
+    """The run options a sweep's every point would fail on, named before any worker starts: a stability
+    sweep without ``speed``, ``angle.JOINT`` in a simulate sweep or for a joint the file has no law for,
+    the gust options where they mean nothing."""
+    angles = [k for k in values if k.startswith("angle.")]
+    if run is RunKind.STABILITY and "speed" not in values:
+        raise SweepError("a stability sweep needs the parameter speed (m/s): each point is one speed")
+    if run is RunKind.SIMULATE and angles:
+        raise SweepError(f"--param {angles[0]}: angle.JOINT holds a joint in static and stability runs; a simulate "
+                         "sweep sets the joint's law (JOINT.from, JOINT.law)")  # fmt: skip
+    gusts = [k for k in values if k.startswith("gust") and k in RUN_OPTIONS]
+    if run is not RunKind.SIMULATE and gusts:
+        raise SweepError(f"--param {gusts[0]}: a gust run option belongs to a simulate sweep")
+    if angles:
+        root = SafeET.fromstring(text)
+        joints = {el.get("name") for el in root.iter("joint")}
+        for k in angles:
+            if k[len("angle.") :] not in joints:
+                raise SweepError(f"--param {k}: {path} has no URDF <joint> named {k[len('angle.') :]!r}")
+
+
 def run_sweep(model_path: str, options: SweepOptions) -> SweepResult:
     """Run (or continue) the sweep of ``model_path`` (see the module notes).
 
@@ -761,6 +782,7 @@ def run_sweep(model_path: str, options: SweepOptions) -> SweepResult:
         raise SweepError(f"--param {twice[0]}: given twice")
     points = sweep_points(text, options.run, options.parameters)
     point_model_text(text, model_path, points[0].values)  # an address that finds nothing fails here, named
+    _check_run_options(text, model_path, options.run, points[0].values)
     out = Path(options.out)
     try:
         (out / "points").mkdir(parents=True, exist_ok=True)

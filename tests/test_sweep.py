@@ -308,4 +308,12 @@ def test_sweep_cli_names_bad_input(tmp_path, capsys):
     assert main(["sweep", FOLDING, "--run", "static", "--out", str(tmp_path), "--param", "speed=1,2",
                  "--param", "speed=3"]) == 2  # fmt: skip
     assert "speed: given twice" in capsys.readouterr().err
+    for run, param, said in [
+        ("stability", "angle.fold1=0,30", "a stability sweep needs the parameter speed"),
+        ("simulate", "angle.fold1=0,30", "a simulate sweep sets the joint's law"),
+        ("static", "angle.fold9=0,30", "has no URDF <joint> named 'fold9'"),
+        ("static", "gust_length=2,4", "belongs to a simulate sweep"),
+    ]:
+        assert main(["sweep", FOLDING, "--run", run, "--out", str(tmp_path), "--param", param]) == 2
+        assert said in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "points")
