@@ -154,3 +154,17 @@ def test_the_recorded_frames_show_the_surface_sliding_out():
     span = nodes[:, :, 1].max(axis=1)  # the lattice's outermost node, along the span
     assert span[0] == pytest.approx(1.0, abs=2e-3) and span[-1] == pytest.approx(1.2, abs=2e-3)
     assert np.all(np.diff(span) > -1e-4)  # out, never back
+
+
+def test_a_morphing_surface_may_share_only_an_edge_its_chart_keeps():
+    """The lattice merges shared nodes at the reference and one surface owns each: the telescoping tip
+    shares its root station, which a span morphing keeps; a chord morphing of the tip, or a span morphing
+    of the inner wing (whose tip station is shared), would tear the sheet and is refused before the run."""
+    sim.build_model(assembly.build_system(_model(TEXT)), sim.SimulationOptions(t_end=0.01))
+    chord = TEXT.replace('kind="span" amount="0.2"', 'kind="chord" amount="0.05"')
+    inner = TEXT.replace('<pinflex:morphing surface="tip"', '<pinflex:morphing surface="inner_wing"')
+    inner = inner.replace('kind="span" amount="0.2"', 'kind="span" amount="-0.1"')
+    for text, name, other in ((chord, "tip", "inner_wing"), (inner, "inner_wing", "tip")):
+        with pytest.raises(sim.SimulationError, match=rf"surface='{name}'>: its chart moves a node it shares with "
+                                                      rf"surface '{other}'"):  # fmt: skip
+            sim.build_model(assembly.build_system(_model(text)), sim.SimulationOptions(t_end=0.01))

@@ -499,6 +499,41 @@ def _urdf_warnings(system: asm.System) -> list:
     return out
 
 
+def _check_shared_morphing(spec, lat, surf, poses, laws) -> None:
+    """Refuse a morphing surface whose chart moves a node it shares with another surface: the lattice merges
+    shared nodes at the reference and one surface owns each, so the other side would not follow the chart
+    (a span morphing may share its root station, which does not move)."""
+    if all(law is None for law in laws):
+        return
+    ring_surface = np.asarray(lat.operator.surface)
+    users: dict = {}
+    for ring, corners in enumerate(np.asarray(lat.rings)):
+        for node in corners:
+            users.setdefault(int(node), set()).add(int(ring_surface[ring]))
+    for si, law in enumerate(laws):
+        if law is None:
+            continue
+        shared = [n for n, who in users.items() if si in who and len(who) > 1]
+        if not shared:
+            continue
+        att = surf[si].attachment
+        alone = la.build_lattice([att], la.LatticeOptions(), root_poses=[poses[si]])
+        X_all = uv.lattice_geometry(lat, [uv.SurfaceState(B=B) for B in poses]).nodes
+        X_own = uv.lattice_geometry(alone, [uv.SurfaceState(B=poses[si])]).nodes
+        tol = 1e-9 * max(float(np.ptp(X_all, axis=0).max()), 1e-300)
+        for n in shared:
+            k = int(np.argmin(np.linalg.norm(X_own - X_all[n], axis=1)))
+            mp = alone.nodes
+            rate = att.chart.evaluate(np.array([mp.patch[k]]), np.array([mp.u[k]]), np.array([mp.v[k]]), 0.0)[3]
+            if np.linalg.norm(X_own[k] - X_all[n]) <= tol and np.abs(rate).max() > 0.0:
+                others = sorted(users[n] - {si})
+                raise SimulationError(
+                    f"{spec.path}: <pinflex:morphing surface={law.surface!r}>: its chart moves a node it shares "
+                    f"with surface {surf[others[0]].attachment.name!r} (at {np.round(X_all[n], 6).tolist()} m), "
+                    "which would not follow it; a morphing surface may share only an edge its chart keeps"
+                )
+
+
 def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     """The lattice (at the initial configuration), flight condition, wake rows and UVLM options of a run."""
     spec = system.spec
@@ -532,6 +567,7 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
         raise SimulationError(
             f"{spec.path}: aerodynamics on but the flight velocity is zero (or below 1e-6 m/s): {list(flight.velocity)}"
         )
+    _check_shared_morphing(spec, lat, surf, [B0[comp_of[s.beam]] for s in surf], out["morphing"])
     rows = o.wake_rows
     if rows is None:  # the longer of WAKE_CHORDS chords and WAKE_SPANS spans
         chord = mean_aerodynamic_chord([s.attachment.planform for s in surf])
