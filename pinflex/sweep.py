@@ -709,8 +709,10 @@ def write_table(path: Path, run: RunKind, parameters, records: list) -> None:
     os.replace(tmp, path)
 
 
-class _Interrupt(Exception):
-    """SIGINT or SIGTERM while the sweep waits for its points."""
+class _Interrupt(BaseException):
+    """SIGINT or SIGTERM while the sweep waits for its points. A ``BaseException``, as ``KeyboardInterrupt``:
+    the signal may arrive inside ``future.result()``, whose ``except Exception`` must not take it for a lost
+    point."""
 
 
 def _client(options: SweepOptions):

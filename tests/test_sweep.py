@@ -280,7 +280,7 @@ def test_killing_a_worker_mid_sweep_loses_no_finished_point_and_the_sweep_comple
 
 def test_an_interrupted_sweep_started_again_redoes_only_the_unfinished_points(tmp_path):
     out = tmp_path / "int"
-    cmd = _sweep_command(out, "speed=12:22:8", "angle.fold1=20", run="static")
+    cmd = _sweep_command(out, "speed=12:22:16", "angle.fold1=20", run="static")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     _wait_for_points(out, 2, proc)
     proc.send_signal(signal.SIGINT)
@@ -289,11 +289,12 @@ def test_an_interrupted_sweep_started_again_redoes_only_the_unfinished_points(tm
     assert "interrupted by SIGINT" in stderr
     done = {f.name: f.read_text() for f in (out / "points").glob("*.json")}
     s = json.loads((out / "sweep.json").read_text())
-    assert s["interrupted"] == "SIGINT" and 2 <= len(done) < 8 and len(s["points"]) == len(done)
+    assert s["interrupted"] == "SIGINT" and 2 <= len(done) < 16 and len(s["points"]) == len(done)
+    assert not s["failed"] and "failed" not in stderr  # the signal is not a point's failure
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert again.returncode == 0, again.stderr
     s = json.loads((out / "sweep.json").read_text())
-    assert s["skipped"] == len(done) and s["computed"] == 8 - len(done) and len(s["points"]) == 8
+    assert s["skipped"] == len(done) and s["computed"] == 16 - len(done) and len(s["points"]) == 16
     for name, text in done.items():
         assert (out / "points" / name).read_text() == text
 
