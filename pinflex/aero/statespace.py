@@ -422,8 +422,7 @@ class Balancer:
 
     def reduce(self, order: int) -> BalancedModel:
         """The balanced truncation of the given order (eq:balanced_reduction, eq:direct_preservation)."""
-        if not 1 <= order <= int(np.sum(self.hsv > 0)):
-            raise AeroError(f"reduced order must be in 1..{int(np.sum(self.hsv > 0))}, got {order}")
+        _check_order(self.hsv, order)
         Si = 1.0 / np.sqrt(self.hsv[:order])
         T_R = self.Lc @ self.Vt[:order].T * Si
         T_L = self.Lo @ self.U[:, :order] * Si
@@ -461,6 +460,25 @@ def stein(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 _SMITH_SWEEPS = 60
 """Squared Smith sweeps: the powers ``A^(2^60)`` of a map with spectral radius below ``1 - 1e-16`` vanish."""
+
+
+HSV_ROUND_OFF = 1e-14
+"""Hankel singular values below this fraction of the largest are round-off: the balancing transformation of
+such a state divides by the square root of noise (on a folding wing's 552 wake states, keeping all of them
+turned a 0.36 N m hinge torque into -28,000 N m), so a truncation keeps none of them."""
+
+
+def _check_order(hsv: np.ndarray, order: int) -> None:
+    """A truncation order in ``1..`` the number of Hankel singular values above round-off, or a clear error."""
+    resolvable = int(np.sum(hsv > HSV_ROUND_OFF * hsv[0])) if hsv.size and hsv[0] > 0 else 0
+    if not 1 <= order <= resolvable:
+        beyond = (
+            f" (the other {hsv.size - resolvable} of the {hsv.size} Hankel singular values are below "
+            f"{HSV_ROUND_OFF:g} of the largest: round-off, which the balancing would divide by)"
+            if order > resolvable and hsv.size > resolvable
+            else ""
+        )
+        raise AeroError(f"reduced order must be in 1..{resolvable}, got {order}{beyond}")
 
 
 def balance(model: WakeStateSpace, *, C: np.ndarray | None = None) -> Balancer:
@@ -504,7 +522,8 @@ def balanced_on_inputs(
     Raises
     ------
     AeroError
-        An order outside ``1..`` the number of nonzero Hankel singular values, or an unstable wake map.
+        An order outside ``1..`` the number of Hankel singular values above :data:`HSV_ROUND_OFF`, or an unstable
+        wake map.
     """
     U_in, s_in, _ = np.linalg.svd(np.asarray(inputs, dtype=float), full_matrices=False)
     if not s_in.size or s_in[0] <= 0:
@@ -514,9 +533,7 @@ def balanced_on_inputs(
                                  model.outputs, model.point))  # fmt: skip
     hsv = bal.hsv
     kept = int(np.sum(hsv > tolerance * hsv[0])) if order is None else int(order)
-    nonzero = int(np.sum(hsv > 0))
-    if not 1 <= kept <= nonzero:
-        raise AeroError(f"reduced order must be in 1..{nonzero}, got {kept}")
+    _check_order(hsv, kept)
     Si = 1.0 / np.sqrt(hsv[:kept])
     T_R = bal.Lc @ bal.Vt[:kept].T * Si
     T_L = bal.Lo @ bal.U[:, :kept] * Si
