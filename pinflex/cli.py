@@ -1117,6 +1117,55 @@ def _point_values(values: dict, varied: set | None = None) -> str:
     )
 
 
+def _cmd_budget(args: argparse.Namespace) -> int:
+    from . import budget as bd
+
+    problem = _angles_and_outputs_problem(args)
+    if problem:
+        print(f"pinflex budget: {problem}", file=sys.stderr)
+        return 2
+    try:
+        opts = bd.BudgetOptions(
+            angles=dict(args.angle or []), t_end=args.t_end, panel_factor=args.panel_factor, quantity=args.quantity,
+            quadrature=args.quadrature,
+        )  # fmt: skip
+        progress = None if args.quiet else (lambda line: print(f"  {line}", file=sys.stderr, flush=True))
+        with _printed_warnings("pinflex budget"):
+            result = bd.budget(args.model, opts, progress)
+    except InputError as exc:
+        print(f"pinflex budget: {exc}", file=sys.stderr)
+        return 2
+    _write_json(result, args.json)
+    if args.plot:
+        bd.plot_budget(result, args.plot)
+    q = result["quantity"]
+    print(f"pinflex budget {args.model}: {q['name']} = {q['value']:.6g} N m ({q['description']})")
+    for term, v in result["contributions"].items():
+        print(f"  {term:18s} {'not measured' if v is None else f'{v:+.4g} N m'}")
+    inter = result["interaction_rel"]
+    print(f"  sum {result['sum']:+.4g} N m, total measured "
+          f"{'n/a' if result['total_measured'] is None else format(result['total_measured'], '+.4g')} N m, "
+          f"interaction {'n/a' if inter is None else format(inter, '.3g')}")  # fmt: skip
+    for what, why in result["failures"].items():
+        print(f"  not evaluated: {what}: {why}", file=sys.stderr)
+    return 0
+
+
+def _budget_parser(sub) -> None:
+    p = sub.add_parser("budget", help="error budget by source: one map swapped for a refined one at a time")
+    p.add_argument("model", help="model file")
+    p.add_argument("--angle", type=_joint_angle, action="append", metavar="JOINT=DEG",
+                   help="hold a joint at this angle at the static state (repeatable)")  # fmt: skip
+    p.add_argument("--t-end", type=float, default=0.25, metavar="S", help="the short run's length (s; 0: static only)")
+    p.add_argument("--panel-factor", type=int, default=2, metavar="N", help="refined panels per model panel, each way")
+    p.add_argument("--quadrature", type=int, default=3, metavar="G", help="Gauss points along each bound vortex")
+    p.add_argument("--quantity", metavar="NAME", help="the primary quantity (default the first joint's static moment)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", metavar="PATH", help="write the budget as JSON")
+    p.add_argument("--plot", metavar="PATH", help="write the budget's bars (PNG)")
+    p.set_defaults(func=_cmd_budget)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from . import sweep as sw
 
@@ -1214,6 +1263,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _stability_parser(sub)
     _sweep_parser(sub)
+    _budget_parser(sub)
 
     p = sub.add_parser("view", help="meshcat view on 127.0.0.1 of a results folder (replay) or a model file")
     p.add_argument("target", metavar="MODEL-or-RESULTS", help="a results folder of `pinflex simulate --out` or a model")

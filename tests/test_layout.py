@@ -29,6 +29,7 @@ ORDER = [
     "viz",
     "verify",
     "sweep",
+    "budget",
     "bench",
     "cli",
 ]

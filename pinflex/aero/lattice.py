@@ -107,6 +107,10 @@ class LatticeOptions:
     symmetry: SymmetryPlane = SymmetryPlane.NONE
     """:attr:`SymmetryPlane.XZ`: the plane ``y = 0`` of the lattice's frame is a symmetry plane (see the module
     notes); the lattice must lie on ``y >= 0``."""
+    rhs_at_station: bool = False
+    """The no-penetration equation's surface velocity at each operator site's section origin on the beam axis
+    instead of at the site (eq:rhs_proxy_error): a proxy that drops the section rotation's share of the
+    site's velocity, for the error budget (:mod:`pinflex.aero.load_transfer`), not a model."""
 
 
 @dataclass(frozen=True)

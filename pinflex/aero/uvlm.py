@@ -393,16 +393,28 @@ def lattice_geometry(lat: Lattice, states=None) -> LatticeGeometry:
     xs, xds, VBs = zip(*[_rates_or_zero(att, st) for att, st in zip(lat.surfaces, states)])
     ev = at.evaluate_points(ps, xs, [st.B for st in states])
     V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
-    return _scattered(lat, ps, ps_P, scatter, ev, V)
+    return _scattered(lat, ps, ps_P, scatter, ev, V, _station_velocities(lat, ps, ev, xds, VBs, states))
 
 
-def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V) -> LatticeGeometry:
-    """The lattice's arrays from one evaluation ``ev`` of all its points with their velocities ``V``."""
+def _station_velocities(lat: Lattice, ps, ev, xds, VBs, states):
+    """With :attr:`LatticeOptions.rhs_at_station` the velocities of every point's section origin (the
+    no-penetration velocity's station proxy, eq:rhs_proxy_error); otherwise ``None``."""
+    if not lat.options.rhs_at_station:
+        return None
+    station = replace(ev, rho=np.zeros_like(ev.rho))
+    return at.point_velocities(ps, station, xds, VBs, [st.alpha_dot for st in states])
+
+
+def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V, V_station=None) -> LatticeGeometry:
+    """The lattice's arrays from one evaluation ``ev`` of all its points with their velocities ``V``
+    (``V_O`` from ``V_station`` where given: :func:`_station_velocities`)."""
     nodes = ev.X[scatter["N"][2]]
     out = {"V_N": V[scatter["N"][2]]}
     for key in ("O", "P"):
         g = scatter[key][2]
         out["X_" + key], out["n_" + key], out["V_" + key] = ev.X[g], ev.normal[g], V[g]
+    if V_station is not None:
+        out["V_O"] = V_station[scatter["O"][2]]
     _, s_, g = scatter["P"]
     dA = ev.area_density[g] * lat.panel_du * lat.panel_dv
     dual, X_u, X_v = ev.dual[g], ev.X_u[g], ev.X_v[g]
@@ -434,7 +446,9 @@ def lattice_rates(lat: Lattice, geom: LatticeGeometry, states) -> LatticeGeometr
     xds = [_rates_or_zero(att, st)[1] for att, st in zip(lat.surfaces, states)]
     VBs = [_rates_or_zero(att, st)[2] for att, st in zip(lat.surfaces, states)]
     V = at.point_velocities(ps, ev, xds, VBs, [st.alpha_dot for st in states])
-    return replace(geom, V_O=V[scatter["O"][2]], V_P=V[scatter["P"][2]], V_N=V[scatter["N"][2]])
+    V_station = _station_velocities(lat, ps, ev, xds, VBs, states)
+    V_O = (V if V_station is None else V_station)[scatter["O"][2]]
+    return replace(geom, V_O=V_O, V_P=V[scatter["P"][2]], V_N=V[scatter["N"][2]])
 
 
 def _rigid_geometry(lat: Lattice, st: SurfaceState, cache: dict) -> LatticeGeometry:
@@ -882,10 +896,10 @@ class AeroLoads:
             _, ps, _ = _lattice_points(lat, tuple(float(st.alpha) for st in self.states))
             xs = [_rates_or_zero(att, st)[0] for att, st in zip(lat.surfaces, self.states)]
             ev, rows = at.evaluate_points(ps, xs, [st.B for st in self.states]), None
-        return at.pullback_point_set(ps, ev, self.forces[_pressure_order(lat)], rows)
+        return at.pullback_point_set(ps, ev, self.forces[pressure_site_order(lat)], rows)
 
 
-def _pressure_order(lat: Lattice) -> np.ndarray:
+def pressure_site_order(lat: Lattice) -> np.ndarray:
     """The pressure sites surface by surface (the order of the lattice's pressure point set), cached."""
     t = _tables(lat)
     if t.pressure_order is None:

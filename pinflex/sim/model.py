@@ -18,6 +18,7 @@ from .. import routes
 from ..aero import lattice as la
 from ..aero import uvlm as uv
 from ..aero.gust import Gust
+from ..aero.load_transfer import LoadTransfer
 from ..errors import InputError, InputWarning
 from ..routes import ElasticCoordinates, expand_all
 from ..spec import JointLawKind
@@ -135,6 +136,10 @@ class SimulationOptions:
         The transport term of a morphing surface's sliding chart (eq:sliding_attachment) in its surface
         velocity, its virtual map and its load pullback; ``False`` drops it (the parameter still moves
         the surface): a check that the term matters, not a model.
+    load_transfer : pinflex.aero.load_transfer.LoadTransfer
+        How the panel loads reach the structure; the default is the model's own map (loads at their
+        pressure sites, pulled back there). The refined and proxy maps are the error budget's swaps
+        (:mod:`pinflex.budget`); the run's recorded aerodynamic force stays the lattice's.
     """
 
     dt: float = 0.005
@@ -152,6 +157,7 @@ class SimulationOptions:
     rom_order: int | None = None
     gust: Gust | None = None
     morphing_transport: bool = True
+    load_transfer: LoadTransfer = field(default_factory=LoadTransfer)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,7 +561,8 @@ def _aerodynamics(system, o: SimulationOptions, comps, roles, roffs) -> dict:
     B0 = asm.root_poses(system, system.data(), q_e)
     try:
         lat = la.build_lattice(
-            [s.attachment for s in surf], la.LatticeOptions(symmetry=spec.flight.symmetry),
+            [s.attachment for s in surf],
+            la.LatticeOptions(symmetry=spec.flight.symmetry, rhs_at_station=o.load_transfer.rhs_station_proxy),
             root_poses=[B0[comp_of[s.beam]] for s in surf],
         )  # fmt: skip
     except la.LatticeError as exc:

@@ -139,7 +139,9 @@ def static_start(model: SimulationModel) -> StaticStart:
     o = model.options
     aero = st.StaticAero.UVLM if model.lattice is not None else st.StaticAero.NONE
     # to the run's own tolerance: the equations at t = 0 need hold no better than every step's
-    options = st.StaticOptions(aero=aero, gravity=o.gravity, full_order=o.full_order, tolerance=o.tolerance)
+    options = st.StaticOptions(
+        aero=aero, gravity=o.gravity, full_order=o.full_order, tolerance=o.tolerance, load_transfer=o.load_transfer
+    )
     with warnings.catch_warnings():  # the run has warned of its input already
         warnings.simplefilter("ignore", InputWarning)
         try:

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import assembly as asm
 from .. import beam as bm
+from ..aero import load_transfer as lt
 from ..aero import uvlm as uv
 from ..routes import expand_all
 from .model import SimulationError, SimulationModel
@@ -456,6 +457,8 @@ def pulled_back_loads(model: SimulationModel, kin, loads) -> tuple[np.ndarray, n
     nv_e, noffs = model.nv_ext, model.n_offsets
     Qz = np.zeros(nv_e + model.nx)
     J = kin.jacobians
+    if isinstance(loads, uv.AeroLoads):
+        loads = lt.transfer_loads(loads, model.options.load_transfer)
     gens = loads.generalized()
     for k, gen in zip(model.surface_components, gens):
         Qz[:nv_e] += J[k].T @ gen.root

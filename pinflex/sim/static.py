@@ -33,6 +33,7 @@ import scipy.linalg as sla
 from .. import assembly as asm
 from .. import lie
 from ..aero import lattice as la
+from ..aero import load_transfer as lt
 from ..aero import strip as sp
 from ..aero import uvlm as uv
 from ..errors import InputWarning, NumericalFailure
@@ -89,6 +90,9 @@ class StaticOptions:
         ``|R|_inf`` relative to the largest force term at the solution.
     max_iterations : int
         Newton iterations.
+    load_transfer : pinflex.aero.load_transfer.LoadTransfer
+        How the lattice's panel loads reach the structure (the error budget's swaps); default the model's
+        own map. The summary's lift and root moment are those of the loads as transferred.
     """
 
     aero: StaticAero = StaticAero.UVLM
@@ -101,6 +105,7 @@ class StaticOptions:
     steady_wake_length: float = 1000.0
     tolerance: float = 1e-8
     max_iterations: int = 40
+    load_transfer: lt.LoadTransfer = field(default_factory=lt.LoadTransfer)
 
 
 class StaticEquilibriumError(NumericalFailure):
@@ -167,7 +172,10 @@ def static_problem(system: asm.System, options: StaticOptions = StaticOptions())
     with warnings.catch_warnings():  # a run's warnings (a motion under a few steps) say nothing of a static state
         warnings.simplefilter("ignore", InputWarning)
         model = build_model(
-            system, SimulationOptions(aero=False, gravity=options.gravity, full_order=options.full_order)
+            system,
+            SimulationOptions(
+                aero=False, gravity=options.gravity, full_order=options.full_order, load_transfer=options.load_transfer
+            ),
         )
     tree = model.tree
     q0, _, _ = initial_tree(tree, model.roles)
@@ -204,10 +212,15 @@ def static_problem(system: asm.System, options: StaticOptions = StaticOptions())
             ext = extended_state(model, q0, np.zeros(model.nv), np.zeros(model.nr), np.zeros(model.nr), state_only=True)
             B0 = asm.root_poses(system, model.data, ext.q_ext)
             lattice = la.build_lattice(
-                surfaces, la.LatticeOptions(symmetry=spec.flight.symmetry),
+                surfaces,
+                la.LatticeOptions(symmetry=spec.flight.symmetry, rhs_at_station=options.load_transfer.rhs_station_proxy),
                 root_poses=[B0[k] for k in model.surface_components],
             )  # fmt: skip
         else:
+            if not options.load_transfer.is_default:
+                raise SimulationError(
+                    f"{spec.path}: a load transfer acts on the vortex lattice's panels, not on strips"
+                )
             strips = sp.strip_model(surfaces, options.strip)
     return StaticProblem(model, options, q0, np.array(unknown_v, dtype=int), flight, lattice, strips)
 
@@ -249,7 +262,7 @@ def evaluate_static(problem: StaticProblem, u: np.ndarray) -> StaticEvaluation:
         states = surface_states(model, ext, kin, t=0.0)
         if problem.lattice is not None:
             uvo = uv.UVLMOptions(steady_wake_length=o.steady_wake_length)
-            loads = uv.solve_steady(problem.lattice, problem.flight, states, uvo)
+            loads = lt.transfer_loads(uv.solve_steady(problem.lattice, problem.flight, states, uvo), o.load_transfer)
         else:
             loads = sp.strip_loads(problem.strips, problem.flight.velocity, problem.flight.density, states)
         Qz = aero_loads(model, kin, loads)
