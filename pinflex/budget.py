@@ -79,6 +79,7 @@ BUDGET_KEYS: dict[str, str] = {
     "quantities": "every quantity's budget: value, contributions, parts, sum, total_measured, interaction_rel",
     "swaps": "every swap: term, what it refines, whether the model uses its coarse map, its explanation, values",
     "failures": "variant -> why it could not be evaluated",
+    "identically_zero": "the quantities that are exactly zero in the model (a free joint's moment), not budgeted",
     "explanations": "term -> what its swaps measure, and why a term is zero or not measured",
     "refined_static": "the static variant of total_measured (every contributing refinement at once)",
     "refined_run": "the run's variant of total_measured, or null without a run",
@@ -134,7 +135,8 @@ class BudgetOptions:
     quadrature : int
         Gauss points along each ring's bound vortex in the refined equivalent load.
     quantity : str or None
-        The primary quantity (a key of the quantities); default the first joint's static hinge moment.
+        The primary quantity (a key of the quantities); default the first joint's static hinge moment that
+        is not identically zero (a held or spring joint's), else the static root bending moment.
     """
 
     angles: dict = field(default_factory=dict)
@@ -461,6 +463,8 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
     if options.t_end > 0 and base_run is None:
         raise BudgetError(f"{model_path}: the model's own run fails: {list(ev.failures.values())[-1]}")
     values = dict(base_static) | ({k: v for k, v in base_run.items() if k != "run.wake_rows"} if base_run else {})
+    zero = [n for n, v in values.items() if v == 0.0]  # a free joint's moment: no error to budget
+    values = {n: v for n, v in values.items() if v != 0.0}
     names = list(values)
     swap_list = swaps(options)
     swap_values, merged = {}, {"static": Variant(), "run": Variant()}
@@ -497,7 +501,7 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
         },
         "explanations": dict(EXPLANATIONS),
         "refined_static": merged["static"].label(), "refined_run": merged["run"].label() if options.t_end > 0 else None,
-        "failures": ev.failures, "model": str(model_path),
+        "failures": ev.failures, "identically_zero": zero, "model": str(model_path),
         "options": {k: (v if not isinstance(v, dict) else {j: math.degrees(a) for j, a in v.items()})
                     for k, v in dataclasses.asdict(options).items()},
         "wall_s": time.perf_counter() - t0,

@@ -154,6 +154,7 @@ def test_quadrature_and_residual_couple_vanish_on_a_uniform_pressure_and_match_t
         # its resultant and moment stay
         np.testing.assert_allclose(spread.total_moment, base.total_moment, rtol=1e-12, atol=1e-12)
         assert np.abs(_generalized(spread) - Q).max() > 1e-4 * np.abs(Q).max()
+        np.testing.assert_allclose(spread.generalized()[0].root, base.generalized()[0].root, rtol=1e-12, atol=1e-13)
     # cosine spacing: the site is at the panel's mid-angle, off the bound vortex's midpoint X_m; a uniform
     # line load's couple about the site is then (X_m - X_P) x f per ring (closed form)
     lat = _flat_lattice(Spacing.COSINE)
@@ -303,3 +304,21 @@ def test_the_wake_rom_converges_to_the_full_linear_wake_and_refuses_states_at_ro
     assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-8 * abs(full)
     with pytest.raises(sim.SimulationError, match="round-off"):
         end_torque(aero_model=sim.AeroModel.ROM, rom_order=n)
+
+
+def test_the_model_variants_edit_panels_and_route_degrees_and_the_degree_swap_vanishes_at_small_deflection(tmp_path):
+    path = _two_segments(tmp_path, incidence_deg=0.4)
+    text = Path(path).read_text()
+    up = bd.model_variant_text(text, path, bd.Variant(degree_up=True, panel_factor=3))
+    spec = io.loads_model(up, path)
+    assert {b.route.value for b in spec.beams.values()} == {"H2+H3"}
+    assert {s.attachment.panels[0] for s in spec.surfaces.values()} == {(12, 12)}
+    linear = bd.model_variant_text(text.replace('route="H2"', 'route="linear"'), path, bd.Variant(degree_up=True))
+    assert {b.route.value for b in io.loads_model(linear, path).beams.values()} == {"H2"}
+    # a wing deflected by a few millimetres: the cubic manifold term is below 1e-8 of the hinge moment while
+    # full order, which also frees the modal truncation, moves it by far more
+    r = bd.budget(path, bd.BudgetOptions(t_end=0.0))
+    b = r["quantities"]["static.hinge_moment.fold"]
+    assert abs(b["parts"]["structure.degree"]) < 1e-8 * abs(b["value"])
+    assert abs(b["parts"]["structure.route_vs_full"]) > 1e3 * abs(b["parts"]["structure.degree"])
+    assert not r["failures"]

@@ -141,7 +141,9 @@ def gauss_points(lat, order: int, alphas: tuple) -> _GaussPoints:
 
 def _at_stations(ev: at.SurfaceEvaluation) -> at.SurfaceEvaluation:
     """``ev`` with every point moved to its section's origin (``rho = 0``): the station proxy."""
-    return replace(ev, rho=np.zeros_like(ev.rho), X=ev.section_pose[:, :3, 3].copy())
+    rho = np.zeros_like(ev.rho)
+    rho.flags.writeable = ev.rho.flags.writeable  # the compiled kernels' loaded signatures: no second one
+    return replace(ev, rho=rho, X=ev.section_pose[:, :3, 3].copy())
 
 
 def couple_pullback(ps: at.PointSet, ev: at.SurfaceEvaluation, couples: np.ndarray) -> list:

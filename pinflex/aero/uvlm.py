@@ -401,8 +401,9 @@ def _station_velocities(lat: Lattice, ps, ev, xds, VBs, states):
     no-penetration velocity's station proxy, eq:rhs_proxy_error); otherwise ``None``."""
     if not lat.options.rhs_at_station:
         return None
-    station = replace(ev, rho=np.zeros_like(ev.rho))
-    return at.point_velocities(ps, station, xds, VBs, [st.alpha_dot for st in states])
+    rho = np.zeros_like(ev.rho)
+    rho.flags.writeable = ev.rho.flags.writeable  # the compiled kernel's loaded signature: no second one
+    return at.point_velocities(ps, replace(ev, rho=rho), xds, VBs, [st.alpha_dot for st in states])
 
 
 def _scattered(lat: Lattice, ps, ps_P, scatter, ev, V, V_station=None) -> LatticeGeometry:
