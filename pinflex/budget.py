@@ -466,6 +466,11 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
     zero = [n for n, v in values.items() if v == 0.0]  # a free joint's moment: no error to budget
     values = {n: v for n, v in values.items() if v != 0.0}
     names = list(values)
+    if not names:
+        raise BudgetError(
+            f"{model_path}: every quantity is exactly zero at its static state and over its run ({', '.join(zero)}): "
+            "the model carries no load to budget (no incidence and no gravity?)"
+        )
     swap_list = swaps(options)
     swap_values, merged = {}, {"static": Variant(), "run": Variant()}
     for s in swap_list:
