@@ -378,7 +378,7 @@ class _Evaluations:
                     values = _static_values(self.text, self.path, variant, self.options)
                 else:
                     values = _run_values(self.text, self.path, variant, self.options, self.base_rows)
-        except (InputError, NumericalFailure) as exc:
+        except Exception as exc:  # noqa: BLE001 -- a variant's failure is data: the budget names it and goes on
             values = None
             self.failures[f"{kind}: {variant.label()}"] = f"{type(exc).__name__}: {exc}"
         store[variant] = values
@@ -428,7 +428,9 @@ def _quantity_budget(name: str, value, swap_values: dict, swap_list, total) -> d
     known = [v for v in contributions.values() if v is not None]
     total_sum = float(sum(known))
     t = total.get(name) if total is not None else None
-    inter = None if t is None or t == 0.0 else abs(t - total_sum) / abs(t)
+    incomplete = any(contributions[term] is None for term in TERMS if any(s.term == term for s in swap_list))
+    # a term not measured leaves the sum short of what the total holds: no interaction to report
+    inter = None if t is None or t == 0.0 or incomplete else abs(t - total_sum) / abs(t)
     return {"value": value, "contributions": contributions, "parts": parts, "sum": total_sum, "total_measured": t,
             "interaction_rel": inter}  # fmt: skip
 
@@ -495,7 +497,7 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
     if primary not in quantities:
         raise BudgetError(f"--quantity {primary}: not a quantity of this model (known: {', '.join(names)})")
     q = quantities[primary]
-    return {
+    return _finite_or_null({
         "contributions": q["contributions"], "sum": q["sum"], "total_measured": q["total_measured"],
         "interaction_rel": q["interaction_rel"], "quantity": _describe(primary, values[primary]),
         "quantities": quantities,
@@ -510,7 +512,18 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
         "options": {k: (v if not isinstance(v, dict) else {j: math.degrees(a) for j, a in v.items()})
                     for k, v in dataclasses.asdict(options).items()},
         "wall_s": time.perf_counter() - t0,
-    }  # fmt: skip
+    })  # fmt: skip
+
+
+def _finite_or_null(value):
+    """``value`` with every non-finite float replaced by ``None`` (the JSON is strict)."""
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 # --------------------------------------------------------------------------------------------- the figure

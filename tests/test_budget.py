@@ -191,6 +191,16 @@ def test_the_rhs_proxy_vanishes_in_translation_and_drops_omega_cross_rho_in_rota
     np.testing.assert_allclose(uv.lattice_rates(proxy, gp, spin).V_O, gp.V_O, atol=1e-15)
 
 
+def test_a_linear_run_refuses_a_load_transfer_it_does_not_linearize(tmp_path):
+    from pinflex import sim
+
+    system = assembly.build_system(io.load_model(_two_segments(tmp_path)))
+    for aero in (sim.AeroModel.LINEAR, sim.AeroModel.ROM):
+        with pytest.raises(sim.SimulationError, match="load transfer"):
+            sim.simulate(system, sim.SimulationOptions(t_end=0.02, aero_model=aero,
+                                                       load_transfer=LoadTransfer(station_proxy=True)))  # fmt: skip
+
+
 def test_a_rhs_proxy_changes_nothing_at_a_static_state(tmp_path):
     path = _two_segments(tmp_path)
     a, b = _static(path), _static(path, LoadTransfer(rhs_station_proxy=True))

@@ -23,7 +23,8 @@ velocity at the operator site ``X_O`` itself.
   it, eq:force_pullback);
 * ``station_proxy = True``: every load applied at its section's origin on the beam axis (``rho = 0``:
   the force referred to the station ``X_~L`` without its moment, eq:station_error), a proxy the
-  attachment's pullback never needs;
+  attachment's pullback never needs; on a morphing surface the load's work on the morphing parameter
+  stays that of its own site (the proxy moves the moment, not the chart);
 * ``rhs_station_proxy = True``: the no-penetration equation's surface velocity taken at the operator
   site's section origin ``X_R`` instead of ``X_O`` (eq:rhs_proxy_error, set through
   :attr:`pinflex.aero.lattice.LatticeOptions.rhs_at_station`): the proxy drops the section rotation's
@@ -103,6 +104,7 @@ class _GaussPoints:
 
 
 _GAUSS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_GAUSS_SETS = 8  # Gauss point sets kept per lattice (one per quadrature order and morphing parameters)
 
 
 def gauss_points(lat, order: int, alphas: tuple) -> _GaussPoints:
@@ -135,6 +137,8 @@ def gauss_points(lat, order: int, alphas: tuple) -> _GaussPoints:
     out = _GaussPoints(
         at.point_set(lat.surfaces, patches, us, vs, alphas), np.concatenate(rings), np.concatenate(weights)
     )
+    if len(cache) >= _GAUSS_SETS:  # a morphing run's parameters change every step: keep the latest few
+        cache.pop(next(iter(cache)))
     cache[key] = out
     return out
 

@@ -251,6 +251,11 @@ def linear_run_model(model: SimulationModel, start: SimulationState) -> LinearRu
         raise SimulationError(
             f"{spec.path}: --aero {o.aero_model.value} linearizes about the static start; this run starts at rest"
         )
+    if not o.load_transfer.is_default:
+        raise SimulationError(
+            f"{spec.path}: --aero {o.aero_model.value}: a load transfer other than the model's own map "
+            "(SimulationOptions.load_transfer) is not linearized; --aero uvlm runs it"
+        )
     moving = [law.surface for law in model.morphing if law is not None and law.start_value != law.end_value]
     if moving:
         raise SimulationError(
