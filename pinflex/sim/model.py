@@ -139,7 +139,8 @@ class SimulationOptions:
     load_transfer : pinflex.aero.load_transfer.LoadTransfer
         How the panel loads reach the structure; the default is the model's own map (loads at their
         pressure sites, pulled back there). The refined and proxy maps are the error budget's swaps
-        (:mod:`pinflex.budget`); the run's recorded aerodynamic force stays the lattice's.
+        (:mod:`pinflex.budget`); the run's recorded aerodynamic force stays the lattice's. Linear and ROM
+        runs take the model's own map only.
     """
 
     dt: float = 0.005
