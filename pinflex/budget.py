@@ -159,7 +159,9 @@ class BudgetOptions:
                 raise BudgetError(f"{name} must be > 1 (a longer wake), got {v}")
         if not (math.isfinite(self.dt_factor) and 0.0 < self.dt_factor < 1.0):
             raise BudgetError(f"dt_factor must be in (0, 1) (a shorter step), got {self.dt_factor}")
-        LoadTransfer(quadrature=int(self.quadrature), couple=True)  # names a bad quadrature
+        q = self.quadrature
+        if isinstance(q, bool) or int(q) != q or not 2 <= q <= 8:
+            raise BudgetError(f"--quadrature must be 2 to 8 Gauss points along each bound vortex, got {q}")
 
 
 @dataclass(frozen=True)

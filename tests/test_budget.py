@@ -265,6 +265,11 @@ def test_the_cli_budget_writes_the_contract_and_a_figure(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "pinflex.cli", "budget", path, "--quantity", "nope", "--t-end", "0",
                           "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "--quantity nope" in bad.stderr and "static.root_bending_moment" in bad.stderr
+    for args, named in ((["--t-end", "-1"], "--t-end"), (["--panel-factor", "1"], "--panel-factor"),
+                        (["--quadrature", "1"], "--quadrature")):  # fmt: skip
+        p = subprocess.run([sys.executable, "-m", "pinflex.cli", "budget", path, *args, "--quiet"],
+                           capture_output=True, text=True, cwd=ROOT, timeout=300)  # fmt: skip
+        assert p.returncode == 2 and named in p.stderr and "Traceback" not in p.stderr, p.stderr
     unloaded = _two_segments(tmp_path, incidence_deg=0.0, law='law="locked" from="0"').replace(".urdf", "_0g.urdf")
     Path(unloaded).write_text(Path(unloaded.replace("_0g.urdf", ".urdf")).read_text().replace("0 0 -9.81", "0 0 0"))
     none = subprocess.run([sys.executable, "-m", "pinflex.cli", "budget", unloaded, "--t-end", "0", "--quiet"],
