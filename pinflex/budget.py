@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 from defusedxml import ElementTree as SafeET
 
+from . import sweep as sw
 from .aero.load_transfer import LoadTransfer
 from .errors import InputError, InputWarning, NumericalFailure
 
@@ -286,7 +287,6 @@ def model_variant_text(text: str, path: str, variant: Variant) -> str:
     """The model file ``text`` with ``variant``'s file-level changes (panels, route degree) applied."""
     if variant.panel_factor == 1 and not variant.degree_up:
         return text
-    from . import sweep as sw
     from .reduction import RouteKind
 
     try:
@@ -499,7 +499,7 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
     if primary not in quantities:
         raise BudgetError(f"--quantity {primary}: not a quantity of this model (known: {', '.join(names)})")
     q = quantities[primary]
-    return _finite_or_null({
+    return sw.json_safe({
         "contributions": q["contributions"], "sum": q["sum"], "total_measured": q["total_measured"],
         "interaction_rel": q["interaction_rel"], "quantity": _describe(primary, values[primary]),
         "quantities": quantities,
@@ -515,17 +515,6 @@ def budget(model_path: str, options: BudgetOptions = BudgetOptions(), progress=N
                     for k, v in dataclasses.asdict(options).items()},
         "wall_s": time.perf_counter() - t0,
     })  # fmt: skip
-
-
-def _finite_or_null(value):
-    """``value`` with every non-finite float replaced by ``None`` (the JSON is strict)."""
-    if isinstance(value, dict):
-        return {k: _finite_or_null(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_null(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 # --------------------------------------------------------------------------------------------- the figure

@@ -79,6 +79,7 @@ __all__ = [
     "parse_parameter",
     "sweep_points",
     "point_model_text",
+    "json_safe",
     "run_point",
     "run_sweep",
     "envelope",
@@ -419,17 +420,19 @@ def _angles(values: dict) -> dict:
     return {k[len("angle.") :]: float(np.deg2rad(float(v))) for k, v in values.items() if k.startswith("angle.")}
 
 
-def _json_safe(value):
+def json_safe(value):
+    """``value`` as JSON takes it: NumPy numbers and arrays as Python's, non-finite floats as ``None``, keys
+    as strings."""
     if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, (np.floating, float)):
         return float(value) if math.isfinite(value) else None
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
+        return json_safe(value.tolist())
     return value
 
 
@@ -528,7 +531,7 @@ def run_point(model_text: str, model_path: str, run: str, values: dict, threads:
     except Exception as exc:  # noqa: BLE001 -- a point's failure is data: the sweep records it and goes on
         out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
     out["wall_s"] = time.perf_counter() - t0
-    return _json_safe(out)
+    return json_safe(out)
 
 
 def _warm_worker() -> float:
@@ -676,7 +679,7 @@ def heat_map(summary: dict, axes: tuple | None = None, quantity: str | None = No
 
 def _write_json_atomic(path: Path, data) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False))
+    tmp.write_text(json.dumps(json_safe(data), indent=1, allow_nan=False))
     os.replace(tmp, path)
 
 
