@@ -189,6 +189,11 @@ def test_the_rhs_proxy_vanishes_in_translation_and_drops_omega_cross_rho_in_rota
     assert np.abs(e_rhs).max() > 0.05 * np.linalg.norm(w) * 0.25  # a chordwise offset of a panel or more
     # the rates-only update keeps the proxy
     np.testing.assert_allclose(uv.lattice_rates(proxy, gp, spin).V_O, gp.V_O, atol=1e-15)
+    # and a run of the rigid surface takes it too (not the rigid shortcut, which has no stations)
+    flight = uv.FlightCondition(velocity=(10.0, 0.0, 0.0), density=1.2)
+    runs = [uv.simulate_uvlm(lat, flight, lambda t: spin, 2, uv.UVLMOptions(dt=0.01)) for lat in (exact, proxy)]
+    lifts = [r.loads[-1].total_force[2] for r in runs]
+    assert abs(lifts[1] - lifts[0]) > 1e-3 * abs(lifts[0])
 
 
 def test_a_linear_run_refuses_a_load_transfer_it_does_not_linearize(tmp_path):

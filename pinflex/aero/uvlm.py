@@ -1389,7 +1389,11 @@ def simulate_uvlm(
     for n in range(n_steps):
         t = (n + 1) * dt
         states = surface_states(lat, kinematics(t))
-        rigid = len(lat.surfaces) == 1 and all(st.x is None and st.alpha == 0.0 for st in states)
+        rigid = (
+            len(lat.surfaces) == 1
+            and not lat.options.rhs_at_station  # the shortcut has no stations
+            and all(st.x is None and st.alpha == 0.0 for st in states)
+        )
         geom = _rigid_geometry(lat, states[0], rigid_cache) if rigid else lattice_geometry(lat, states)
         # convect the wake (row 0 is the trailing edge of the previous step, which goes 1 + SHED_LEAD
         # steps), then shed a new row that carries the previous trailing-edge strength (Katz-Plotkin):
